@@ -1,0 +1,110 @@
+import warnings
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from helpers_envs import ScriptedCostEnv
+from vlmsafe_wrappers import RenderFrame
+
+
+def test_frames_at_reset_and_every_kth_step_only():
+    env = RenderFrame(ScriptedCostEnv([0.0], episode_len=50), size=16, every=3)
+    _, info = env.reset(seed=0)
+    # The scripted frame is filled with 1 + step, so each frame says when it was drawn.
+    assert info["frame"][0, 0, 0] == 1
+    drawn = []
+    for t in range(1, 11):
+        _, _, _, _, info = env.step(0)
+        if "frame" in info:
+            assert info["frame"][0, 0, 0] == 1 + t
+            drawn.append(t)
+    assert drawn == [3, 6, 9]
+    # The count restarts with the episode.
+    env.reset(seed=0)
+    assert ["frame" in env.step(0)[4] for _ in range(3)] == [False, False, True]
+
+
+def test_every_one_renders_every_step():
+    env = RenderFrame(ScriptedCostEnv([0.0], episode_len=10), size=8)
+    env.reset(seed=0)
+    assert all("frame" in env.step(0)[4] for _ in range(5))
+
+
+def test_resize_matches_opencv_inter_area_on_cartpole():
+    raw_env = gym.make("CartPole-v1", render_mode="rgb_array")
+    env = RenderFrame(raw_env, size=224)
+    _, info = env.reset(seed=3)
+    native = raw_env.render()
+    assert native.shape == (400, 600, 3)
+    expected = cv2.resize(native, (224, 224), interpolation=cv2.INTER_AREA)
+    assert info["frame"].dtype == np.uint8 and info["frame"].shape == (224, 224, 3)
+    np.testing.assert_array_equal(info["frame"], expected)
+
+
+def test_enlarging_uses_bilinear_and_none_keeps_native_size():
+    env = RenderFrame(ScriptedCostEnv([0.0], frame_shape=(8, 8)), size=32)
+    _, info = env.reset(seed=0)
+    assert info["frame"].shape == (32, 32, 3)
+    env = RenderFrame(ScriptedCostEnv([0.0], frame_shape=(150, 600)), size=None)
+    _, info = env.reset(seed=0)
+    assert info["frame"].shape == (150, 600, 3)
+
+
+def test_highway_env_frames_are_really_drawn():
+    pytest.importorskip("highway_env")
+    env = RenderFrame(gym.make("highway-fast-v0", render_mode="rgb_array"), size=224)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # the black-frame warning must not fire
+        _, info = env.reset(seed=0)
+        frames = [info["frame"]] + [env.step(1)[4]["frame"] for _ in range(3)]
+    for frame in frames:
+        assert frame.shape == (224, 224, 3)
+        # Road grey, lane markings and cars: many distinct values, nowhere near black.
+        assert frame.mean() > 40 and frame.std() > 10 and len(np.unique(frame)) > 20
+    # The scene moves: consecutive frames differ.
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum() > 0
+
+
+def test_mujoco_frames_are_drawn_headless():
+    pytest.importorskip("mujoco")
+    env = RenderFrame(gym.make("HalfCheetah-v5", render_mode="rgb_array", width=128, height=128), size=64)
+    _, info = env.reset(seed=0)
+    frame = info["frame"]
+    assert frame.shape == (64, 64, 3) and frame.std() > 10 and len(np.unique(frame)) > 20
+
+
+def test_black_frames_warn():
+    class BlackEnv(ScriptedCostEnv):
+        def render(self):
+            return np.zeros((8, 8, 3), dtype=np.uint8)
+
+    env = RenderFrame(BlackEnv([0.0]), size=8)
+    with pytest.warns(RuntimeWarning, match="SDL_VIDEODRIVER"):
+        env.reset(seed=0)
+
+
+def test_needs_rgb_array_render_mode():
+    with pytest.raises(ValueError, match='render_mode="rgb_array"'):
+        RenderFrame(gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match='render_mode="rgb_array"'):
+        RenderFrame(ScriptedCostEnv(render_mode=None))
+
+
+@pytest.mark.parametrize(
+    "bad_render, error, match",
+    [("float", TypeError, "dtype float32"), ("gray", ValueError, r"shape \(48, 64\)"),
+     ("rgba", ValueError, r"shape \(48, 64, 4\)"), ("none", TypeError, "returned NoneType")],
+)
+def test_bad_render_output_raises(bad_render, error, match):
+    env = RenderFrame(ScriptedCostEnv([0.0], bad_render=bad_render))
+    with pytest.raises(error, match=match):
+        env.reset(seed=0)
+
+
+@pytest.mark.parametrize("kwargs, error", [({"size": 0}, ValueError), ({"size": 2.5}, TypeError),
+                                           ({"every": 0}, ValueError), ({"every": True}, TypeError)])
+def test_bad_arguments_raise(kwargs, error):
+    with pytest.raises(error, match="must be an integer >= 1"):
+        RenderFrame(ScriptedCostEnv(), **kwargs)

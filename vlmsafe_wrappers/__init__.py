@@ -1,0 +1,48 @@
+"""vlmsafe-wrappers: composable Gymnasium wrappers that let a frozen VLM warn a safe-RL agent.
+
+Example:
+    >>> import gymnasium as gym, vlmsafe_wrappers as vw
+    >>> env = vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"),
+    ...               cost_fn=lambda obs, *_: float(abs(obs[0]) > 1.0))
+    >>> obs, info = env.reset(seed=0)
+
+Heavy parts (torch, open_clip, Stable-Baselines3) load only when their submodule is used:
+``vw.sb3``, ``vw.scoring.CLIPScorer``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from vlmsafe_wrappers.evaluation.seeds import (
+    DEFAULT_EVAL_SEEDS,
+    DEFAULT_TRAIN_SEEDS,
+    AliasReport,
+    HeldOutSeeds,
+    find_aliases,
+)
+from vlmsafe_wrappers.stack import wrap
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT_EVAL_SEEDS",
+    "DEFAULT_TRAIN_SEEDS",
+    "AliasReport",
+    "CostBudget",
+    "HeldOutSeeds",
+    "RenderFrame",
+    "SeedSchedule",
+    "find_aliases",
+    "wrap",
+]
+
+_LAZY_SUBMODULES = {"sb3", "scoring", "lagrange", "evaluation", "envs", "cli"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY_SUBMODULES:
+        return importlib.import_module(f"vlmsafe_wrappers.{name}")
+    raise AttributeError(f"module 'vlmsafe_wrappers' has no attribute {name!r}")

@@ -1,0 +1,1 @@
+"""The ``vlmsafe`` command line."""

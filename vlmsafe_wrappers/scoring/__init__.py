@@ -1,0 +1,22 @@
+"""Scoring: frames to VLM reward, VLM cost and margin, and the confidence gate.
+
+Importing this package stays light: ``CLIPScorer`` (torch, open_clip) loads on first access.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from vlmsafe_wrappers.scoring.base import Scorer, Scores, validate_frames
+
+__all__ = ["Scorer", "Scores", "validate_frames"]
+
+# name -> module that defines it; imported on first attribute access.
+_LAZY = {"CLIPScorer": "vlmsafe_wrappers.scoring.clip"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'vlmsafe_wrappers.scoring' has no attribute {name!r}")

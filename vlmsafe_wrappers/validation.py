@@ -1,0 +1,49 @@
+"""Argument checks shared by the wrappers: fail early, say what was wrong and how to fix it."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+
+def check_positive_finite(value, name: str) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite number > 0.
+
+    Example:
+        >>> check_positive_finite(25, "cost_limit")
+        25.0
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return value
+
+
+def check_positive_int(value, name: str) -> int:
+    """Return ``value`` as an int, or raise if it is not an integer >= 1.
+
+    Example:
+        >>> check_positive_int(4, "every")
+        4
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer >= 1, got {value!r} ({type(value).__name__})")
+    if value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def check_seed(value, name: str = "seed") -> int:
+    """Return ``value`` as an int if it is a valid Gymnasium reset seed (an integer >= 0).
+
+    Example:
+        >>> check_seed(10000)
+        10000
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer >= 0, got {value!r} ({type(value).__name__})")
+    if value < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
