@@ -1,0 +1,68 @@
+"""The layout of a run directory, shared by ``vlmsafe train``, ``evaluate`` and ``vlmsafe report``.
+
+A run directory holds everything needed to resume or audit a run::
+
+    RUN_DIR/config.json    the resolved configuration (method, env, hyperparameters, versions)
+    RUN_DIR/seeds.json     HeldOutSeeds: the training and evaluation reset-seed pools
+    RUN_DIR/model.zip      the SB3 model
+    RUN_DIR/lagrange.json  the multiplier rule's state (lambda, integrators, ...)
+    RUN_DIR/gate.json      the confidence gate's calibration
+    RUN_DIR/progress.csv   SB3's logger output (safety/lambda, vlm/cost_mean, ...)
+    RUN_DIR/eval/          evaluation records and summaries
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """Paths inside one run directory.
+
+    Example:
+        >>> RunDir("runs/ppo-0").seeds
+        PosixPath('runs/ppo-0/seeds.json')
+    """
+
+    root: Path
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        object.__setattr__(self, "root", Path(root))
+
+    config = property(lambda self: self.root / "config.json")
+    seeds = property(lambda self: self.root / "seeds.json")
+    model = property(lambda self: self.root / "model.zip")
+    lagrange = property(lambda self: self.root / "lagrange.json")
+    gate = property(lambda self: self.root / "gate.json")
+    progress = property(lambda self: self.root / "progress.csv")
+    eval_dir = property(lambda self: self.root / "eval")
+
+    def read_config(self) -> dict[str, Any]:
+        """The run's resolved configuration; a clear error when the directory is not a run."""
+        if not self.config.is_file():
+            raise FileNotFoundError(
+                f"{self.root} is not a run directory: {self.config} is missing (make one with `vlmsafe train --out DIR`)"
+            )
+        with open(self.config, encoding="utf-8") as f:
+            return json.load(f)
+
+    def training_seeds(self) -> frozenset[int]:
+        """Reset seeds the run trained on, from ``seeds.json``."""
+        from vlmsafe_wrappers.evaluation.seeds import HeldOutSeeds
+
+        if not self.seeds.is_file():
+            raise FileNotFoundError(f"{self.seeds} is missing: the run does not record its training seeds")
+        return frozenset(HeldOutSeeds.load(self.seeds).train)
+
+
+def write_json(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as indented JSON, creating parent folders."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2, sort_keys=True)
