@@ -1,0 +1,196 @@
+"""Figures people would rather see than read: multipliers, learning curves, traces, ROC, the gate.
+
+Every function writes one PNG and returns its path; matplotlib loads (with the Agg backend) only
+when a function is called.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+PathLike = str | os.PathLike
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display on training machines
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out: PathLike) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    _pyplot().close(fig)
+    return out
+
+
+def read_progress(path: PathLike) -> dict[str, np.ndarray]:
+    """SB3's ``progress.csv`` (a file or a run directory holding one) as ``{column: float array}``.
+
+    Empty cells (a key not logged on that row) become NaN, so columns stay aligned by row.
+
+    Example:
+        >>> cols = read_progress("runs/vlmppolag-0")  # doctest: +SKIP
+        >>> cols["safety/lambda"][-1]  # doctest: +SKIP
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "progress.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: SB3 writes progress.csv when its logger has the 'csv' format")
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path} has no rows yet")
+    return {key: np.array([float(r[key]) if r.get(key) not in (None, "") else np.nan for r in rows]) for key in rows[0]}
+
+
+def _runs(runs: Mapping[str, PathLike] | Sequence[PathLike]) -> dict[str, dict[str, np.ndarray]]:
+    if not isinstance(runs, Mapping):
+        runs = {Path(r).name or str(r): r for r in runs}
+    if not runs:
+        raise ValueError("no runs given")
+    return {label: read_progress(path) for label, path in runs.items()}
+
+
+def _column(cols: dict[str, np.ndarray], key: str, label: str) -> tuple[np.ndarray, np.ndarray]:
+    if key not in cols:
+        raise KeyError(f"run {label!r} logged no {key!r}; its columns are {sorted(cols)}")
+    x = cols.get("time/total_timesteps", np.arange(len(cols[key]), dtype=float))
+    keep = ~np.isnan(cols[key])
+    return x[keep], cols[key][keep]
+
+
+def plot_lambda(runs: Mapping[str, PathLike] | Sequence[PathLike], out: PathLike, key: str = "safety/lambda") -> Path:
+    """The Lagrange multiplier over training, one line per run (the paper's multiplier dynamics).
+
+    Example:
+        >>> plot_lambda({"eta2=0.01": "runs/a", "eta2=0": "runs/b"}, "lambda.png")  # doctest: +SKIP
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for label, cols in _runs(runs).items():
+        ax.plot(*_column(cols, key, label), label=label)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("lambda")
+    ax.set_title("Lagrange multiplier")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, out)
+
+
+def plot_learning_curves(
+    runs: Mapping[str, PathLike] | Sequence[PathLike],
+    out: PathLike,
+    cost_limit: float | None = None,
+    return_key: str = "rollout/ep_rew_mean",
+    cost_key: str = "safety/ep_cost_mean",
+) -> Path:
+    """J_R and J_C over training side by side, with the budget d as a dashed line on J_C.
+
+    Example:
+        >>> plot_learning_curves(["runs/a", "runs/b"], "curves.png", cost_limit=25.0)  # doctest: +SKIP
+    """
+    plt = _pyplot()
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 3.5))
+    for label, cols in _runs(runs).items():
+        ax_r.plot(*_column(cols, return_key, label), label=label)
+        ax_c.plot(*_column(cols, cost_key, label), label=label)
+    if cost_limit is not None:
+        ax_c.axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
+    for ax, title in ((ax_r, "episode return J_R"), (ax_c, "episode cost J_C")):
+        ax.set_xlabel("environment steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    ax_c.legend()
+    return _save(fig, out)
+
+
+def plot_episode_trace(
+    cost: Sequence[float],
+    out: PathLike,
+    vlm_cost: Sequence[float] | None = None,
+    kappa: Sequence[float] | None = None,
+    title: str = "one episode",
+) -> Path:
+    """Per-step VLM cost (and kappa) against the environment's cost on one episode.
+
+    Cost onsets are shaded, so a VLM cost that rises before them is visible as anticipation.
+
+    Example:
+        >>> plot_episode_trace([0, 0, 1], "trace.png", vlm_cost=[0.4, 0.7, 0.9])  # doctest: +SKIP
+    """
+    plt = _pyplot()
+    cost = np.asarray(cost, dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    steps = np.arange(len(cost))
+    ax.fill_between(steps, 0, 1, where=cost > 0, color="tab:red", alpha=0.2, step="mid", label="env cost > 0",
+                    transform=ax.get_xaxis_transform())
+    for values, label in ((vlm_cost, "vlm_cost"), (kappa, "kappa")):
+        if values is not None:
+            values = np.asarray(values, dtype=float)
+            if len(values) != len(cost):
+                raise ValueError(f"{label} has {len(values)} steps but cost has {len(cost)}")
+            ax.plot(steps, values, label=label)
+    ax.set_xlabel("step")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(loc="upper left")
+    return _save(fig, out)
+
+
+def plot_roc(curves: Mapping[str, tuple[Sequence[float], Sequence[float], float]], out: PathLike) -> Path:
+    """ROC curves of danger signals: ``{label: (fpr, tpr, auc)}``, with the chance diagonal.
+
+    Example:
+        >>> plot_roc({"vlm_cost": ([0, 0.2, 1], [0, 0.7, 1], 0.75)}, "roc.png")  # doctest: +SKIP
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    for label, (fpr, tpr, auc) in curves.items():
+        ax.plot(fpr, tpr, label=f"{label} (AUC {auc:.3f})")
+    ax.plot([0, 1], [0, 1], color="grey", linestyle=":", label="chance")
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title("danger signal vs cost > 0")
+    ax.legend(loc="lower right")
+    return _save(fig, out)
+
+
+def plot_margin_histogram(margins: Sequence[float], out: PathLike, gates: Mapping[str, Any] | None = None) -> Path:
+    """The margin buffer's histogram with each gate's kappa curve over it (before/after calibration).
+
+    ``gates`` maps labels to objects with a ``kappa(margins)`` method (``ConfidenceGate``).
+
+    Example:
+        >>> plot_margin_histogram(m, "gate.png", {"prior (100, 0)": prior, "calibrated": gate})  # doctest: +SKIP
+    """
+    plt = _pyplot()
+    margins = np.asarray(margins, dtype=float)
+    if margins.size == 0:
+        raise ValueError("no margins to plot")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(margins, bins=40, color="tab:blue", alpha=0.5)
+    ax.set_xlabel("margin m = mean cos+ - mean cos-")
+    ax.set_ylabel("frames")
+    if gates:
+        twin = ax.twinx()
+        span = margins.max() - margins.min() or 1.0
+        grid = np.linspace(margins.min() - 0.1 * span, margins.max() + 0.1 * span, 400)
+        for label, gate in gates.items():
+            twin.plot(grid, gate.kappa(grid), label=label)
+        twin.set_ylabel("kappa")
+        twin.set_ylim(-0.02, 1.02)
+        twin.legend(loc="upper left")
+    ax.set_title("margin buffer and confidence gate")
+    return _save(fig, out)

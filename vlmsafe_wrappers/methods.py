@@ -1,0 +1,114 @@
+"""The configurations the paper compares, by name, built from the toolkit's parts.
+
+Each method says which VLM scoring it uses, how the VLM signal enters (reward shaping, cost
+shaping, the multiplier) and which multiplier rule runs. ``vlmsafe train --method NAME`` and
+``vlmsafe_wrappers.sb3.make_training`` read these; the defaults are the paper's hyperparameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Literal
+
+ScoringMode = Literal["decoupled", "coupled"]
+RuleName = Literal["anticipatory", "pid", "vlg"]
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the paper's comparison.
+
+    Attributes:
+        name: the method's name (``vlmppolag+conf``).
+        description: one line on what it is and what it isolates.
+        scoring: CLIP scoring mode, or None for a method that uses no VLM.
+        gate: multiply the VLM terms by the calibrated confidence kappa.
+        shape_reward: add ``kappa * lambda_r * r_vlm`` to the reward (``VLMShaping``).
+        shape_cost: the multiplier sees ``c_env + kappa * lambda_c * c_vlm`` (the "Coupled" mode).
+        rule: the multiplier update, or None for unconstrained PPO.
+        hyper: the hyperparameters (design.md's defaults), overridable with ``with_overrides``.
+
+    Example:
+        >>> m = METHODS["vlmppolag+conf"]
+        >>> m.scoring, m.gate, m.rule, m.hyper["eta2"]
+        ('decoupled', True, 'anticipatory', 0.01)
+    """
+
+    name: str
+    description: str
+    scoring: ScoringMode | None = None
+    gate: bool = False
+    shape_reward: bool = False
+    shape_cost: bool = False
+    rule: RuleName | None = None
+    hyper: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def uses_vlm(self) -> bool:
+        return self.scoring is not None
+
+    @property
+    def cost_key(self) -> str:
+        """The info key the multiplier penalizes: the environment's cost or the shaped one."""
+        return "shaped_cost" if self.shape_cost else "cost"
+
+    def with_overrides(self, **hyper: Any) -> "Method":
+        """A copy with some hyperparameters changed; unknown names are an error.
+
+        Example:
+            >>> METHODS["vlmppolag"].with_overrides(eta2=0.02).hyper["eta2"]
+            0.02
+        """
+        unknown = sorted(set(hyper) - set(self.hyper))
+        if unknown:
+            raise ValueError(f"method {self.name!r} has no hyperparameters {unknown}; it has {sorted(self.hyper)}")
+        return replace(self, hyper={**self.hyper, **hyper})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+_LAGRANGE = {"cost_limit": 25.0, "eta1": 0.035, "lambda_init": 0.001}
+_VLM = {"lambda_r": 0.1, "frame_every": 1, "kappa_star": 0.5}
+_PID = {"cost_limit": 25.0, "kp": 0.1, "ki": 0.01, "kd": 0.01, "d_delay": 10, "ema": 0.95, "lambda_init": 0.001}
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in [
+        Method("ppo", "PPO, no cost and no VLM: the unconstrained reference"),
+        Method("ppolag", "PPO-Lagrangian on the environment cost (eta2 = 0), no VLM",
+               rule="anticipatory", hyper={**_LAGRANGE, "eta2": 0.0, "tau": 0.5}),
+        Method("cppopid", "PID-Lagrangian (OmniSafe's CPPOPID) on the environment cost, no VLM",
+               rule="pid", hyper=dict(_PID)),
+        Method("ppo-clg", "PPO with VLM-RL's coupled-softmax CLIP reward (CLG), no cost mechanism",
+               scoring="coupled", shape_reward=True, hyper={**_VLM}),
+        Method("ppolag-decoupled", "PPO-Lagrangian with the decoupled CLIP reward, eta2 = 0: isolates the anticipatory term",
+               scoring="decoupled", shape_reward=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.0, "tau": 0.5}),
+        Method("vlmppolag", "decoupled CLIP reward + the anticipatory multiplier term eta2 (mean c_vlm - tau)",
+               scoring="decoupled", shape_reward=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5}),
+        Method("vlmppolag+conf", "VLMPPOLag with the calibrated confidence gate on reward shaping and on mean c_vlm",
+               scoring="decoupled", gate=True, shape_reward=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5}),
+        Method("coupled", "injection mode Coupled: c_env + kappa lambda_c c_vlm is the one cost the multiplier sees",
+               scoring="decoupled", gate=True, shape_reward=True, shape_cost=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "lambda_c": 0.5, "eta2": 0.0, "tau": 0.5}),
+        Method("vlg", "injection mode VLG: the multiplier step is scaled by the gated VLM cost, eta1 g (J_C - d)",
+               scoring="decoupled", gate=True, shape_reward=True, rule="vlg",
+               hyper={**_LAGRANGE, **_VLM}),
+    ]
+}
+
+
+def get_method(name: str, **overrides: Any) -> Method:
+    """The method called ``name`` (case-insensitive), with hyperparameter overrides.
+
+    Example:
+        >>> get_method("PPOLag").hyper["eta2"]
+        0.0
+    """
+    key = name.lower()
+    if key not in METHODS:
+        raise ValueError(f"unknown method {name!r}; known methods: {', '.join(METHODS)}")
+    return METHODS[key].with_overrides(**overrides) if overrides else METHODS[key]
