@@ -60,9 +60,15 @@ class RunDir:
         return frozenset(HeldOutSeeds.load(self.seeds).train)
 
 
+def _numpy_to_python(value: Any) -> Any:
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
 def write_json(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as indented JSON, creating parent folders."""
+    """Write ``data`` as indented JSON (numpy values included), creating parent folders."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
+        json.dump(data, f, indent=2, sort_keys=True, default=_numpy_to_python)
