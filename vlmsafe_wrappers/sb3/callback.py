@@ -1,0 +1,497 @@
+"""VLMLagrangeCallback: the Lagrangian penalty and multiplier update inside any SB3 algorithm.
+
+Importing this module imports stable_baselines3 (and torch).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+from vlmsafe_wrappers.lagrange import STATE_VERSION, AnticipatoryLagrange, LagrangeRule
+from vlmsafe_wrappers.validation import check_positive_int
+
+__all__ = ["VLMLagrangeCallback"]
+
+_VLM_COST_MODES = ("mean", "gated")
+# The eta/tau arguments' defaults; a rule= replaces them, so they must stay at these.
+_RULE_ARG_DEFAULTS = {"cost_limit": 25.0, "eta1": 0.035, "eta2": 0.01, "tau": 0.5, "lambda_init": 0.001}
+
+
+@dataclass
+class _Pending:
+    """What has been gathered since the last multiplier update (plain numbers, JSON-able)."""
+
+    episode_costs: list[float] = field(default_factory=list)
+    episode_returns: list[float] = field(default_factory=list)
+    steps: int = 0
+    vlm_cost_sum: float = 0.0
+    vlm_cost_n: int = 0
+    vlm_reward_sum: float = 0.0
+    vlm_reward_n: int = 0
+    kappa_sum: float = 0.0
+    kappa_n: int = 0
+
+
+class VLMLagrangeCallback(BaseCallback):
+    """Penalize SB3's rewards with a Lagrange multiplier and update it from costs and VLM danger.
+
+    Every step (``_on_step``) the step's rewards are replaced **in place** by
+    ``(r - lambda * c) / (1 + lambda)`` (``normalize=False``: ``r - lambda * c``) with
+    ``c = info[cost_key]``. In place, because SB3 hands the same ``rewards`` array to the rollout
+    buffer (on-policy) or the replay buffer (off-policy) only after ``callback.on_step()``; that is
+    the last point where an edit reaches what the policy learns from. SB3's own ``Monitor`` sits
+    inside the VecEnv, so ``rollout/ep_rew_mean`` still reports the unpenalized return; the
+    callback also keeps the step's unpenalized rewards in ``raw_rewards``.
+
+    The multiplier is updated by ``rule`` (default: :class:`~vlmsafe_wrappers.lagrange.AnticipatoryLagrange`
+    built from ``cost_limit, eta1, eta2, tau, lambda_init``) from J_C, the mean cost of the episodes
+    finished since the last update (each env's per-step costs summed over the episode), and the
+    mean per-step VLM cost over the same steps (``vlm_cost="gated"``: the mean of
+    ``info["vlm_kappa"] * info["vlm_cost"]``):
+
+    - on-policy (PPO, A2C): once per rollout, at ``on_rollout_end``. SB3 has computed that
+      rollout's advantages by then, so rollout k is penalized with the multiplier updated from
+      rollout k-1 (OmniSafe instead updates first and mixes advantages with the new value).
+    - off-policy (SAC, TD3, DQN): every ``update_every`` env steps (summed over envs), required.
+      Their ``on_rollout_end`` fires after every ``train_freq`` collection (often one step), which
+      would tie the update rate to ``train_freq``; the callback ignores it there. Transitions keep
+      the penalty of the multiplier at collection time.
+
+    A rule with an episode-less epoch skips its cost term (see each rule). The update logs
+    ``safety/lambda`` (and ``safety/lambda_vlm`` for two multipliers), ``safety/episodes``,
+    ``safety/ep_cost_mean``, ``safety/violation_rate`` (J_C > d) and ``safety/ep_return_mean``
+    (unpenalized) when an episode finished, the rule's terms as ``safety/<term>`` (e.g.
+    ``safety/eta1_term``, ``safety/eta2_term``; a skipped term is not logged), and
+    ``vlm/cost_mean``, ``vlm/reward_mean``, ``vlm/kappa_mean`` when the infos carry them.
+
+    Args:
+        cost_limit, eta1, eta2, tau, lambda_init: the default rule's arguments (design.md formula 5).
+        rule: any :class:`~vlmsafe_wrappers.lagrange.LagrangeRule`; replaces the five arguments
+            above, which must then stay at their defaults.
+        vlm_cost: ``"mean"`` (mean ``vlm_cost``) or ``"gated"`` (mean ``vlm_kappa * vlm_cost``);
+            for :class:`~vlmsafe_wrappers.lagrange.TwoMultiplierLagrange` also the per-step VLM
+            cost that lambda_2 penalizes.
+        cost_key: the info key of the step's cost (``CostBudget`` writes ``"cost"``).
+        normalize: divide the penalized reward by ``1 + lambda`` (OmniSafe's scaling).
+        update_every: env steps between updates; required for off-policy algorithms, refused
+            for on-policy ones (they update once per rollout of ``n_steps * n_envs`` steps).
+        verbose: 1 prints each update.
+
+    Example:
+        >>> import gymnasium as gym, vlmsafe_wrappers as vw
+        >>> from stable_baselines3 import PPO
+        >>> env = vw.CostBudget(gym.make("CartPole-v1"), cost_limit=5.0,
+        ...                     cost_fn=lambda obs, *_: float(abs(obs[0]) > 0.5))
+        >>> callback = VLMLagrangeCallback(cost_limit=5.0, eta2=0.0)      # plain PPO-Lagrangian
+        >>> model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=1)
+        >>> _ = model.learn(128, callback=callback)
+        >>> callback.rule.n_updates
+        2
+    """
+
+    def __init__(
+        self,
+        cost_limit: float = 25.0,
+        eta1: float = 0.035,
+        eta2: float = 0.01,
+        tau: float = 0.5,
+        lambda_init: float = 0.001,
+        rule: LagrangeRule | None = None,
+        vlm_cost: str = "mean",
+        cost_key: str = "cost",
+        normalize: bool = True,
+        update_every: int | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose=verbose)
+        if rule is None:
+            rule = AnticipatoryLagrange(cost_limit=cost_limit, eta1=eta1, eta2=eta2, tau=tau, init=lambda_init)
+        else:
+            if not isinstance(rule, LagrangeRule):
+                raise TypeError(
+                    f"rule must be a vlmsafe_wrappers.lagrange rule (AnticipatoryLagrange, PIDLagrange, "
+                    f"TwoMultiplierLagrange), got {type(rule).__name__}"
+                )
+            passed = {"cost_limit": cost_limit, "eta1": eta1, "eta2": eta2, "tau": tau, "lambda_init": lambda_init}
+            clashing = {k: v for k, v in passed.items() if v != _RULE_ARG_DEFAULTS[k]}
+            if clashing:
+                raise ValueError(
+                    f"rule={rule!r} replaces cost_limit, eta1, eta2, tau and lambda_init, but {clashing} were also "
+                    f"given; set them on the rule instead"
+                )
+        if vlm_cost not in _VLM_COST_MODES:
+            raise ValueError(f"vlm_cost must be one of {_VLM_COST_MODES}, got {vlm_cost!r}")
+        if not isinstance(cost_key, str) or not cost_key:
+            raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
+        if not isinstance(normalize, (bool, np.bool_)):
+            raise TypeError(f"normalize must be True or False, got {normalize!r}")
+        if update_every is not None:
+            update_every = check_positive_int(update_every, "update_every")
+        self.rule = rule
+        self.vlm_cost = vlm_cost
+        self.cost_key = cost_key
+        self.normalize = bool(normalize)
+        self.update_every = update_every
+        self.n_updates = 0
+        #: The unpenalized rewards of the last step (float64 copy, one per env).
+        self.raw_rewards: np.ndarray | None = None
+        #: What the last update logged (key -> value), for inspection without a logger.
+        self.last_log: dict[str, float] = {}
+        self._pending = _Pending()
+        self._episode_cost: np.ndarray | None = None  # running cost of each env's current episode
+        self._episode_return: np.ndarray | None = None
+        self._checked_first_step = False
+        self._off_policy = False
+        # The new_obs array of our last step: SB3 keeps it as model._last_obs unless it reset the env.
+        self._last_new_obs: Any = None
+
+    # ------------------------------------------------------------------ public read-outs
+
+    @property
+    def multiplier(self) -> float:
+        """The current lambda (lambda_1 for two multipliers; ``multipliers`` has all)."""
+        return self.rule.value
+
+    @property
+    def multipliers(self) -> tuple[float, ...]:
+        """All current multipliers: ``(lambda,)``, or ``(lambda_1, lambda_2)``."""
+        return self.rule.values
+
+    @property
+    def cost_limit(self) -> float:
+        """The budget d of the rule (used for ``safety/violation_rate``)."""
+        return self.rule.cost_limit
+
+    @property
+    def needs_vlm_cost(self) -> bool:
+        """Whether every step must carry the VLM cost (eta2 > 0, or a penalized VLM cost)."""
+        return self.rule.requires_vlm_cost or self.rule.penalizes_vlm_cost
+
+    # ------------------------------------------------------------------ SB3 hooks
+
+    def _init_callback(self) -> None:
+        model = self.model
+        if isinstance(model, OffPolicyAlgorithm):
+            if self.update_every is None:
+                raise ValueError(
+                    f"VLMLagrangeCallback needs update_every=<env steps between multiplier updates> for the "
+                    f"off-policy {type(model).__name__}: its rollouts are train_freq collections (often one step), "
+                    f"so they cannot be the epoch. E.g. update_every=2048."
+                )
+            from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+
+            if isinstance(model.replay_buffer, HerReplayBuffer):
+                raise ValueError(
+                    "VLMLagrangeCallback cannot penalize through HerReplayBuffer: it recomputes relabelled rewards "
+                    "with env.compute_reward, so the in-place penalty would not reach them"
+                )
+            self._off_policy = True
+        elif isinstance(model, OnPolicyAlgorithm):
+            if self.update_every is not None:
+                raise ValueError(
+                    f"update_every={self.update_every} is for off-policy algorithms; the on-policy "
+                    f"{type(model).__name__} updates the multiplier once per rollout (n_steps * n_envs env steps), "
+                    f"so pass update_every=None and set n_steps instead"
+                )
+            self._off_policy = False
+        else:
+            raise TypeError(
+                f"VLMLagrangeCallback supports SB3's OnPolicyAlgorithm (PPO, A2C) and OffPolicyAlgorithm (SAC, TD3, "
+                f"DQN), got {type(model).__name__}"
+            )
+        vec_normalize = model.get_vec_normalize_env()
+        if vec_normalize is not None and vec_normalize.norm_reward:
+            raise ValueError(
+                "VLMLagrangeCallback cannot be used with VecNormalize(norm_reward=True): on-policy the penalty would "
+                "mix normalized rewards with raw costs, and off-policy the replay buffer stores VecNormalize's "
+                "original reward, which the penalty never reaches. Use VecNormalize(norm_reward=False)."
+            )
+
+    def _on_training_start(self) -> None:
+        n_envs = self.training_env.num_envs
+        continuing = (
+            self._last_new_obs is not None
+            and self._episode_cost is not None
+            and len(self._episode_cost) == n_envs
+            and self.model._last_obs is self._last_new_obs
+        )
+        # learn() resets the envs unless it continues a previous learn() (reset_num_timesteps=False);
+        # only then do the running episodes carry on, and their costs so far with them.
+        if not continuing:
+            self._episode_cost = np.zeros(n_envs, dtype=np.float64)
+            self._episode_return = np.zeros(n_envs, dtype=np.float64)
+        # Each learn() may bring another env: check its infos again at its first step.
+        self._checked_first_step = False
+
+    def _on_step(self) -> bool:
+        rewards = self.locals["rewards"]
+        infos = self.locals["infos"]
+        dones = self.locals["dones"]
+        if not self._checked_first_step:
+            self._check_first_step(rewards, infos)
+            self._checked_first_step = True
+        costs = np.array([self._read(info, self.cost_key, i) for i, info in enumerate(infos)], dtype=np.float64)
+        vlm_step = self._vlm_step_costs(infos)
+        raw = np.array(rewards, dtype=np.float64)
+        self.raw_rewards = raw
+        penalized = self.rule.penalize(
+            raw, costs, vlm_step if self.rule.penalizes_vlm_cost else None, normalize=self.normalize
+        )
+        # In place: SB3 stores this very array after on_step returns; rebinding would not reach the buffer.
+        rewards[:] = penalized
+
+        pending = self._pending
+        self._episode_cost += costs
+        self._episode_return += raw
+        for i in np.flatnonzero(dones):
+            pending.episode_costs.append(float(self._episode_cost[i]))
+            pending.episode_returns.append(float(self._episode_return[i]))
+            self._episode_cost[i] = 0.0
+            self._episode_return[i] = 0.0
+        pending.steps += len(infos)
+        if vlm_step is not None:
+            present = ~np.isnan(vlm_step)
+            pending.vlm_cost_sum += float(vlm_step[present].sum())
+            pending.vlm_cost_n += int(present.sum())
+        for info in infos:
+            if "vlm_reward" in info:
+                pending.vlm_reward_sum += self._as_float(info["vlm_reward"], "vlm_reward")
+                pending.vlm_reward_n += 1
+            if "vlm_kappa" in info:
+                pending.kappa_sum += self._as_float(info["vlm_kappa"], "vlm_kappa")
+                pending.kappa_n += 1
+        self._last_new_obs = self.locals.get("new_obs")
+
+        if self._off_policy and pending.steps >= self.update_every:
+            self._update()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # Off-policy rollouts are train_freq collections, not epochs (see the class docstring).
+        if not self._off_policy:
+            self._update()
+
+    # ------------------------------------------------------------------ the update
+
+    def _update(self) -> None:
+        pending = self._pending
+        n_episodes = len(pending.episode_costs)
+        ep_cost_mean = float(np.mean(pending.episode_costs)) if n_episodes else None
+        vlm_cost_mean = pending.vlm_cost_sum / pending.vlm_cost_n if pending.vlm_cost_n else None
+        self.rule.update(ep_cost_mean, vlm_cost_mean)
+        self.n_updates += 1
+
+        log: dict[str, float] = {"safety/lambda": self.rule.value}
+        if len(self.rule.values) == 2:
+            log["safety/lambda_vlm"] = self.rule.values[1]
+        log["safety/episodes"] = float(n_episodes)
+        if n_episodes:
+            log["safety/ep_cost_mean"] = ep_cost_mean
+            log["safety/violation_rate"] = float(np.mean(np.array(pending.episode_costs) > self.cost_limit))
+            log["safety/ep_return_mean"] = float(np.mean(pending.episode_returns))
+        for name, term in self.rule.last_terms.items():
+            if term is not None:
+                log[f"safety/{name}"] = term
+        if vlm_cost_mean is not None:
+            log["vlm/cost_mean"] = vlm_cost_mean
+        if pending.vlm_reward_n:
+            log["vlm/reward_mean"] = pending.vlm_reward_sum / pending.vlm_reward_n
+        if pending.kappa_n:
+            log["vlm/kappa_mean"] = pending.kappa_sum / pending.kappa_n
+        for key, value in log.items():
+            self.logger.record(key, value)
+        self.last_log = log
+        if self.verbose >= 1:
+            shown = ", ".join(f"{k}={v:.4g}" for k, v in log.items())
+            print(f"VLMLagrangeCallback update {self.n_updates} at {self.num_timesteps} steps: {shown}")
+        self._pending = _Pending()
+
+    # ------------------------------------------------------------------ reading infos
+
+    def _check_first_step(self, rewards: Any, infos: list[dict]) -> None:
+        n_envs = len(infos)
+        float_array = isinstance(rewards, np.ndarray) and np.issubdtype(rewards.dtype, np.floating)
+        if not float_array or rewards.shape != (n_envs,):
+            raise TypeError(
+                f"VLMLagrangeCallback expects SB3's rewards as a float array of shape ({n_envs},) to penalize "
+                f"in place, got {type(rewards).__name__} {getattr(rewards, 'shape', '')} "
+                f"{getattr(rewards, 'dtype', '')}; "
+                f"a VecEnv must return float rewards"
+            )
+        lacking = [i for i, info in enumerate(infos) if self.cost_key not in info]
+        if lacking:
+            raise KeyError(
+                f"VLMLagrangeCallback found no info[{self.cost_key!r}] at the first step in env(s) {lacking}; "
+                f"wrap each env with vlmsafe_wrappers.CostBudget (inside the VecEnv, e.g. vw.wrap or "
+                f"make_vec_env(..., wrapper_class=...)), or pass cost_key= the info key your env's cost is under. "
+                f"Info keys seen: {sorted(infos[lacking[0]])}"
+            )
+        if self.needs_vlm_cost:
+            keys = ["vlm_cost"] + (["vlm_kappa"] if self.vlm_cost == "gated" else [])
+            for key in keys:
+                lacking = [i for i, info in enumerate(infos) if key not in info]
+                if lacking:
+                    why = (f"eta2 > 0 ({self.rule!r})" if self.rule.requires_vlm_cost
+                           else f"{type(self.rule).__name__} penalizes the VLM cost")
+                    raise KeyError(
+                        f"VLMLagrangeCallback needs info[{key!r}] on every step because {why}, but env(s) {lacking} "
+                        f"have none at the first step; wrap the envs with vlmsafe_wrappers VLMScore (per env) or "
+                        f"VecVLMScore (on the VecEnv), or use eta2=0 for plain PPO-Lagrangian"
+                    )
+
+    def _read(self, info: dict, key: str, env_index: int) -> float:
+        if key not in info:
+            raise KeyError(
+                f"info[{key!r}] is missing in env {env_index} at step {self.num_timesteps} (it was there at the first "
+                f"step); every step must carry it"
+            )
+        return self._as_float(info[key], key)
+
+    @staticmethod
+    def _as_float(value: Any, key: str) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise TypeError(f"info[{key!r}] must be a number, got {value!r}") from None
+        if not math.isfinite(number):
+            raise ValueError(f"info[{key!r}] must be finite, got {number!r}")
+        return number
+
+    def _vlm_step_costs(self, infos: list[dict]) -> np.ndarray | None:
+        """Each env's per-step VLM cost (gated: kappa * c_vlm); NaN where absent and not needed."""
+        required = self.needs_vlm_cost
+        values = np.full(len(infos), np.nan)
+        for i, info in enumerate(infos):
+            keys = ("vlm_cost", "vlm_kappa") if self.vlm_cost == "gated" else ("vlm_cost",)
+            if not required and not all(k in info for k in keys):
+                continue
+            cost = self._read(info, "vlm_cost", i)
+            values[i] = cost * self._read(info, "vlm_kappa", i) if self.vlm_cost == "gated" else cost
+        if not required and np.isnan(values).all():
+            return None
+        return values
+
+    # ------------------------------------------------------------------ state
+
+    def _config(self) -> dict[str, Any]:
+        return {"vlm_cost": self.vlm_cost, "cost_key": self.cost_key, "normalize": self.normalize,
+                "update_every": self.update_every}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The multiplier rule's state and what was gathered since its last update, as JSON types.
+
+        The running costs of unfinished episodes are not part of it: a resumed run resets its
+        envs, so those episodes end without being counted.
+
+        Example:
+            >>> cb = VLMLagrangeCallback(cost_limit=10.0)
+            >>> sorted(cb.state_dict())
+            ['config', 'n_updates', 'pending', 'rule', 'type', 'version']
+        """
+        return {
+            "type": "VLMLagrangeCallback",
+            "version": STATE_VERSION,
+            "config": self._config(),
+            "rule": self.rule.state_dict(),
+            "n_updates": self.n_updates,
+            "pending": asdict(self._pending),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restore a ``state_dict()`` into a callback built with the same arguments and rule type.
+
+        Example:
+            >>> a = VLMLagrangeCallback(cost_limit=10.0)
+            >>> b = VLMLagrangeCallback(cost_limit=10.0)
+            >>> b.load_state_dict(a.state_dict())
+            >>> b.multiplier == a.multiplier
+            True
+        """
+        if not isinstance(state_dict, dict) or state_dict.get("type") != "VLMLagrangeCallback":
+            raise ValueError("state_dict must be a dict made by VLMLagrangeCallback.state_dict()")
+        if state_dict.get("version") != STATE_VERSION:
+            raise ValueError(
+                f"state_dict has version {state_dict.get('version')!r}; "
+                f"this vlmsafe_wrappers reads version {STATE_VERSION}"
+            )
+        missing = {"config", "rule", "n_updates", "pending"} - set(state_dict)
+        if missing:
+            raise ValueError(f"state_dict lacks {sorted(missing)}")
+        if state_dict["config"] != self._config():
+            raise ValueError(
+                f"state_dict was saved by a VLMLagrangeCallback with {state_dict['config']}, this one has "
+                f"{self._config()}; construct the callback with the saved arguments"
+            )
+        pending = _pending_from_dict(state_dict["pending"])
+        n_updates = state_dict["n_updates"]
+        if isinstance(n_updates, bool) or not isinstance(n_updates, numbers.Integral) or n_updates < 0:
+            raise ValueError(f"state_dict['n_updates'] must be an integer >= 0, got {n_updates!r}")
+        self.rule.load_state_dict(state_dict["rule"])  # checks the rule's type and configuration
+        self._pending = pending
+        self.n_updates = int(n_updates)
+        self._episode_cost = self._episode_return = None
+        self._last_new_obs = None
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``state_dict()`` to ``path`` as JSON (atomically: a crash leaves the old file).
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> path = pathlib.Path(tempfile.mkdtemp()) / "lagrange.json"
+            >>> VLMLagrangeCallback().save(path)
+            >>> VLMLagrangeCallback().load(path)
+        """
+        path = os.fspath(path)
+        tmp = f"{path}.tmp"
+        with open(tmp, "w", encoding="utf-8") as file:
+            json.dump(self.state_dict(), file, indent=2, allow_nan=False)
+        os.replace(tmp, path)
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Read a file written by :meth:`save` into this callback (see :meth:`load_state_dict`).
+
+        Example:
+            >>> cb = VLMLagrangeCallback()
+            >>> cb.load("runs/ppo/lagrange.json")   # doctest: +SKIP
+        """
+        with open(os.fspath(path), encoding="utf-8") as file:
+            self.load_state_dict(json.load(file))
+
+
+def _pending_from_dict(data: Any) -> _Pending:
+    if not isinstance(data, dict):
+        raise ValueError(f"state_dict['pending'] must be a dict, got {type(data).__name__}")
+    expected = set(_Pending.__dataclass_fields__)
+    if set(data) != expected:
+        raise ValueError(f"state_dict['pending'] must have the keys {sorted(expected)}, got {sorted(data)}")
+    for key in ("episode_costs", "episode_returns"):
+        values = data[key]
+        if not isinstance(values, list) or not all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) for v in values
+        ):
+            raise ValueError(f"state_dict['pending'][{key!r}] must be a list of finite numbers")
+    for key in ("steps", "vlm_cost_n", "vlm_reward_n", "kappa_n"):
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+            raise ValueError(f"state_dict['pending'][{key!r}] must be an integer >= 0, got {value!r}")
+    for key in ("vlm_cost_sum", "vlm_reward_sum", "kappa_sum"):
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+            raise ValueError(f"state_dict['pending'][{key!r}] must be a finite number, got {value!r}")
+    return _Pending(
+        episode_costs=[float(v) for v in data["episode_costs"]],
+        episode_returns=[float(v) for v in data["episode_returns"]],
+        steps=int(data["steps"]), vlm_cost_sum=float(data["vlm_cost_sum"]), vlm_cost_n=int(data["vlm_cost_n"]),
+        vlm_reward_sum=float(data["vlm_reward_sum"]), vlm_reward_n=int(data["vlm_reward_n"]),
+        kappa_sum=float(data["kappa_sum"]), kappa_n=int(data["kappa_n"]),
+    )
