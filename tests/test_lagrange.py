@@ -371,3 +371,22 @@ def test_rules_share_the_interface():
         assert isinstance(rule, LagrangeRule)
         assert isinstance(rule.value, float) and isinstance(rule.values, tuple)
         assert json_round_trip(rule.state_dict()) == rule.state_dict()
+
+
+# ----------------------------------------------------------------------------- VLG
+
+
+def test_vlg_scales_the_cost_step_by_the_vlm_cost():
+    from vlmsafe_wrappers.lagrange import VLGLagrange
+
+    rule = VLGLagrange(cost_limit=25.0, eta1=0.035, init=0.001)
+    lam = 0.001
+    for j_c, g in [(45.0, 0.5), (None, 0.9), (10.0, 0.2), (30.0, 0.0), (100.0, 1.0)]:
+        if j_c is not None:
+            lam = max(0.0, lam + 0.035 * g * (j_c - 25.0))
+        assert rule.update(j_c, g) == pytest.approx(lam)
+    assert rule.requires_vlm_cost
+    with pytest.raises(ValueError, match="VLM cost"):
+        rule.update(30.0, None)
+    restored = rule_from_state_dict(json.loads(json.dumps(rule.state_dict())))
+    assert restored.value == rule.value and restored.update(40.0, 0.5) == rule.update(40.0, 0.5)
