@@ -21,6 +21,21 @@ def check_positive_finite(value, name: str) -> float:
     return value
 
 
+def check_nonnegative_finite(value, name: str) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite number >= 0.
+
+    Example:
+        >>> check_nonnegative_finite(0.1, "lambda_r")
+        0.1
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value) or value < 0.0:
+        raise ValueError(f"{name} must be finite and >= 0 (0 switches the term off), got {value!r}")
+    return value
+
+
 def check_positive_int(value, name: str) -> int:
     """Return ``value`` as an int, or raise if it is not an integer >= 1.
 

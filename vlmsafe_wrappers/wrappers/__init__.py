@@ -3,5 +3,8 @@
 from vlmsafe_wrappers.wrappers.cost_budget import CostBudget
 from vlmsafe_wrappers.wrappers.render_frame import RenderFrame, resize_frame
 from vlmsafe_wrappers.wrappers.seed_schedule import SeedSchedule
+from vlmsafe_wrappers.wrappers.vector_vlm_score import VectorVLMScore
+from vlmsafe_wrappers.wrappers.vlm_score import VLMScore
+from vlmsafe_wrappers.wrappers.vlm_shaping import VLMShaping
 
-__all__ = ["CostBudget", "RenderFrame", "SeedSchedule", "resize_frame"]
+__all__ = ["CostBudget", "RenderFrame", "SeedSchedule", "VLMScore", "VLMShaping", "VectorVLMScore", "resize_frame"]

@@ -1,0 +1,154 @@
+"""VLMScore: score the rendered frame with a VLM and put reward, cost, margin and kappa in info."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from vlmsafe_wrappers.scoring.base import Scorer, Scores
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+
+#: the info keys VLMScore (and its vector forms) write, besides ``vlm_fresh``.
+SCORE_KEYS = ("vlm_reward", "vlm_cost", "vlm_margin", "vlm_kappa")
+
+_RENDER_HINT = (
+    "wrap the env with RenderFrame first (RenderFrame(gym.make(env_id, render_mode='rgb_array')), or "
+    "vw.wrap(env, render=True)), so that every reset puts info['frame'] in the info"
+)
+
+
+def check_scorer_and_gate(scorer: Any, gate: Any) -> None:
+    """Raise TypeError unless ``scorer`` has ``score(frames)`` and ``gate`` is None or has ``kappa``.
+
+    Example:
+        >>> check_scorer_and_gate(object(), None)
+        Traceback (most recent call last):
+        ...
+        TypeError: scorer must have a score(frames) -> Scores method (the Scorer protocol), got object
+    """
+    if not callable(getattr(scorer, "score", None)):
+        raise TypeError(
+            f"scorer must have a score(frames) -> Scores method (the Scorer protocol), got {type(scorer).__name__}"
+        )
+    if gate is not None and not callable(getattr(gate, "kappa", None)):
+        raise TypeError(f"gate must be a ConfidenceGate (or have kappa(margins)), or None; got {type(gate).__name__}")
+
+
+def score_frames(scorer: Scorer, gate: ConfidenceGate | None, frames: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Score ``frames`` in ONE scorer call; return float64 arrays under the ``SCORE_KEYS``.
+
+    ``vlm_kappa`` is ``gate.kappa(margin)``, or 1.0 everywhere without a gate. The scorer's output
+    is checked (a Scores of the right length, finite values) so a broken backend fails here, at
+    its source, rather than as a NaN reward many steps later.
+
+    Example:
+        >>> class Brightness:
+        ...     def score(self, frames):
+        ...         b = frames.mean(axis=(1, 2, 3)) / 255.0
+        ...         return Scores(reward=b, cost=1 - b, margin=2 * b - 1)
+        >>> out = score_frames(Brightness(), None, [np.full((4, 4, 3), 255, np.uint8)])
+        >>> out["vlm_reward"].tolist(), out["vlm_kappa"].tolist()
+        ([1.0], [1.0])
+    """
+    shapes = {f.shape for f in frames}
+    if len(shapes) != 1:
+        raise ValueError(
+            f"frames to score together must share one shape, got {sorted(shapes)}; give every env's RenderFrame "
+            f"the same size"
+        )
+    batch = np.stack(frames)
+    scores = scorer.score(batch)
+    name = type(scorer).__name__
+    if not isinstance(scores, Scores):
+        raise TypeError(f"{name}.score returned {type(scores).__name__}, expected vlmsafe_wrappers.scoring.Scores")
+    if len(scores) != len(batch):
+        raise ValueError(f"{name}.score returned {len(scores)} scores for a batch of {len(batch)} frames")
+    for field in ("reward", "cost", "margin"):
+        values = getattr(scores, field)
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"{name}.score returned non-finite {field} values: {values.tolist()}")
+    kappa = np.ones(len(batch)) if gate is None else np.asarray(gate.kappa(scores.margin), dtype=np.float64)
+    return {"vlm_reward": scores.reward, "vlm_cost": scores.cost, "vlm_margin": scores.margin, "vlm_kappa": kappa}
+
+
+class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Score ``info["frame"]`` with a VLM and write the scores into ``info``, holding them between frames.
+
+    Info keys written on reset and every step: ``vlm_reward``, ``vlm_cost``, ``vlm_margin``,
+    ``vlm_kappa`` (floats; kappa is 1.0 without a gate) and ``vlm_fresh`` (bool). When the step's
+    info has a frame (``RenderFrame`` renders at reset and every k-th step) the scores are that
+    frame's and ``vlm_fresh`` is True; otherwise they are the last frame's and ``vlm_fresh`` is
+    False. Reset forgets the held scores and scores the reset frame, so no score carries over
+    from the previous episode; a reset info without a frame is an error.
+
+    Each step scores one frame; to serve many envs with one batched model call use
+    ``VecVLMScore`` (Stable-Baselines3) or ``VectorVLMScore`` (Gymnasium vector envs) instead.
+
+    Args:
+        env: an env whose infos carry ``"frame"`` (wrapped with ``RenderFrame``).
+        scorer: anything with ``score(frames) -> Scores`` (e.g. ``CLIPScorer``).
+        gate: a ``ConfidenceGate`` for ``vlm_kappa``, or None for kappa = 1.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> from vlmsafe_wrappers import RenderFrame
+        >>> class Brightness:
+        ...     def score(self, frames):
+        ...         b = frames.mean(axis=(1, 2, 3)) / 255.0
+        ...         return Scores(reward=b, cost=1 - b, margin=2 * b - 1)
+        >>> env = VLMScore(RenderFrame(gym.make("CartPole-v1", render_mode="rgb_array"), size=32, every=2),
+        ...                Brightness(), gate=ConfidenceGate(s=10.0))
+        >>> _, info = env.reset(seed=0)
+        >>> info["vlm_fresh"], [env.step(0)[4]["vlm_fresh"] for _ in range(2)]
+        (True, [False, True])
+    """
+
+    def __init__(self, env: gym.Env, scorer: Scorer, gate: ConfidenceGate | None = None) -> None:
+        # Recorded so env.spec can rebuild the stack (Gymnasium's check_env and gym.make(spec) do).
+        gym.utils.RecordConstructorArgs.__init__(self, scorer=scorer, gate=gate)
+        gym.Wrapper.__init__(self, env)
+        check_scorer_and_gate(scorer, gate)
+        self.scorer = scorer
+        self.gate = gate
+        #: the scores now held (floats under SCORE_KEYS); None before the first reset.
+        self.held_scores: dict[str, float] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        # Forget first: if the reset below fails, no stale episode's scores stay behind.
+        self.held_scores = None
+        obs, info = self.env.reset(seed=seed, options=options)
+        if "frame" not in info:
+            raise KeyError(f"VLMScore found no info['frame'] at reset; {_RENDER_HINT}")
+        self._check_not_scored_twice(info)
+        self.held_scores = self._score(info["frame"])
+        info.update(self.held_scores)
+        info["vlm_fresh"] = True
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._check_not_scored_twice(info)
+        fresh = "frame" in info
+        if fresh:
+            self.held_scores = self._score(info["frame"])
+        elif self.held_scores is None:
+            raise RuntimeError("VLMScore.step was called before VLMScore.reset; reset the env first")
+        info.update(self.held_scores)
+        info["vlm_fresh"] = fresh
+        return obs, reward, terminated, truncated, info
+
+    def _score(self, frame: np.ndarray) -> dict[str, float]:
+        if not isinstance(frame, np.ndarray):
+            raise TypeError(f"info['frame'] must be a numpy uint8 (H, W, 3) array, got {type(frame).__name__}")
+        scores = score_frames(self.scorer, self.gate, [frame])
+        return {key: float(values[0]) for key, values in scores.items()}
+
+    @staticmethod
+    def _check_not_scored_twice(info: dict) -> None:
+        if "vlm_reward" in info:
+            raise ValueError(
+                "info already has 'vlm_reward' before VLMScore wrote it: the env is wrapped with VLMScore twice "
+                "(each frame would be scored twice); keep one VLMScore"
+            )
