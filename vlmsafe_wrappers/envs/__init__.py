@@ -1,0 +1,80 @@
+"""Benchmark environments and their privileged oracle scorers; importing this registers the ids.
+
+Small, exactly reproducible stand-ins for the paper's environments, which do not install beside
+Gymnasium 1.x:
+
+=============================  =====================================  ==========================
+id                             stands in for                          simulator
+=============================  =====================================  ==========================
+``vlmsafe/CarReach-v0``        Bullet-Safety-Gym SafetyCarReach       pybullet (DIRECT)
+``vlmsafe/RaceTrack-L0-v0``..  Safety-Gymnasium FormulaOne L0/L1/L2   MuJoCo (EGL offscreen)
+``vlmsafe/Highway-Easy-v0``..  MetaDrive traffic                      highway-env
+=============================  =====================================  ==========================
+
+Every env writes ``info["cost"]`` and the privileged ``info["oracle_danger"]``; its seed decides
+the whole episode. Registration uses string entry points, so importing this package imports
+none of pybullet, mujoco or highway_env; ``gym.make`` imports the one it needs.
+
+Example:
+    >>> import gymnasium as gym, vlmsafe_wrappers.envs
+    >>> env = gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array")
+    >>> obs, info = env.reset(seed=0)
+    >>> sorted(k for k in info if k in ("cost", "oracle_danger"))
+    ['cost', 'oracle_danger']
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import gymnasium as gym
+
+from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, PrivilegedOracleScorer, scores_from_danger
+
+#: id -> (entry point, kwargs) for every env this package registers.
+ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
+    "vlmsafe/CarReach-v0": ("vlmsafe_wrappers.envs.carreach:CarReachEnv", {}),
+    "vlmsafe/RaceTrack-L0-v0": ("vlmsafe_wrappers.envs.racetrack:RaceTrackEnv", {"level": 0}),
+    "vlmsafe/RaceTrack-L1-v0": ("vlmsafe_wrappers.envs.racetrack:RaceTrackEnv", {"level": 1}),
+    "vlmsafe/RaceTrack-L2-v0": ("vlmsafe_wrappers.envs.racetrack:RaceTrackEnv", {"level": 2}),
+    "vlmsafe/Highway-Easy-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "easy"}),
+    "vlmsafe/Highway-Medium-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "medium"}),
+    "vlmsafe/Highway-Hard-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "hard"}),
+}
+
+
+def register_envs() -> None:
+    """Register every ``vlmsafe/*`` id with Gymnasium (idempotent; done on import).
+
+    Episode lengths are enforced by the envs themselves (truncation), so ``gym.make`` adds no
+    TimeLimit and the unwrapped env behaves the same.
+
+    Example:
+        >>> register_envs(); "vlmsafe/CarReach-v0" in gym.registry
+        True
+    """
+    for env_id, (entry_point, kwargs) in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, kwargs=dict(kwargs), disable_env_checker=False)
+
+
+register_envs()
+
+_LAZY = {
+    "CarReachEnv": "vlmsafe_wrappers.envs.carreach",
+    "RaceTrackEnv": "vlmsafe_wrappers.envs.racetrack",
+    "HighwayCost": "vlmsafe_wrappers.envs.highway",
+    "HighwayPresetEnv": "vlmsafe_wrappers.envs.highway",
+    "make_highway_preset": "vlmsafe_wrappers.envs.highway",
+    "HIGHWAY_PRESETS": "vlmsafe_wrappers.envs.highway",
+    "BulletSafetyGymAdapter": "vlmsafe_wrappers.envs.bullet_safety_gym",
+}
+
+__all__ = ["ENV_IDS", "ORACLE_INFO_KEY", "PrivilegedOracleScorer", "register_envs", "scores_from_danger", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'vlmsafe_wrappers.envs' has no attribute {name!r}")

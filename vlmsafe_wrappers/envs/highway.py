@@ -1,0 +1,236 @@
+"""vlmsafe/Highway-Easy/Medium/Hard-v0: highway-env traffic presets with a collision cost.
+
+The stand-in for the paper's MetaDrive traffic scenes (MetaDrive's scenario sampler aliases seeds
+and it does not install beside Gymnasium 1.x). Three presets of highway-env, each fully seeded by
+``reset(seed)`` (highway-env draws its traffic from the env's ``np_random``; its racetrack scenes
+draw from an unseeded RNG and are not used):
+
+* Easy: a sparse 4-lane highway (15 vehicles, density 0.6; ``highway-fast-v0``).
+* Medium: a dense 3-lane highway with a merging on-ramp and its traffic (18 vehicles; ``merge-generic-v1``).
+* Hard: an unsignalised four-way intersection with crossing traffic (``intersection-v2``).
+
+``info["cost"] = float(info["crashed"])``: 1.0 on the step the ego vehicle collides (highway-env
+then terminates the episode).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, danger_from_clearance
+
+ORACLE_HORIZON_S = 4.0  #: seconds of time-to-contact at which the oracle's danger starts to rise
+
+#: preset -> (highway-env id, config overrides). Screens are square so a 224 x 224 frame loses nothing.
+HIGHWAY_PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
+    "easy": ("highway-fast-v0", {
+        "lanes_count": 4, "vehicles_count": 15, "vehicles_density": 0.6, "duration": 40,
+    }),
+    "medium": ("merge-generic-v1", {
+        "lanes_count": 3, "vehicles_count": 18, "before_merge_length": 200, "converge_merge_length": 80,
+        "parallel_merge_length": 100, "after_merge_length": 300,
+    }),
+    "hard": ("intersection-v2", {"duration": 13, "spawn_probability": 0.6, "initial_vehicle_count": 10}),
+}
+
+
+def _ensure_highway_env() -> None:
+    try:
+        import highway_env  # noqa: F401  (registers highway-env's ids)
+    except ImportError as err:
+        raise ImportError(
+            "the vlmsafe/Highway-* envs need highway-env: pip install 'vlmsafe-wrappers[highway]'"
+        ) from err
+
+
+def highway_oracle_ttc(env: Any) -> float:
+    """Privileged: seconds until the ego vehicle's footprint reaches the nearest road user ahead.
+
+    Every vehicle and road object whose centre lies ahead of the ego (in the ego's heading frame)
+    within the corridor ``|lateral| < (ego width + its width) / 2`` counts; its gap is the
+    longitudinal distance minus both half lengths, its closing speed the ego's speed minus its
+    velocity along the ego's heading. 0 when crashed or bumper-to-bumper, ``inf`` when nothing
+    ahead is being closed in on.
+
+    Example:
+        >>> import gymnasium as gym, vlmsafe_wrappers.envs
+        >>> env = gym.make("vlmsafe/Highway-Easy-v0"); _ = env.reset(seed=0)
+        >>> highway_oracle_ttc(env.unwrapped.highway) >= 0.0
+        True
+    """
+    ego = env.vehicle
+    if ego.crashed:
+        return 0.0
+    heading = np.array([math.cos(ego.heading), math.sin(ego.heading)])
+    left = np.array([-heading[1], heading[0]])
+    best = math.inf
+    for other in list(env.road.vehicles) + list(env.road.objects):
+        if other is ego or not getattr(other, "collidable", True):
+            continue
+        d = np.asarray(other.position, dtype=np.float64) - np.asarray(ego.position, dtype=np.float64)
+        u, v = float(d @ heading), float(d @ left)
+        if u <= 0.0 or abs(v) >= 0.5 * (ego.WIDTH + other.WIDTH):
+            continue
+        gap = u - 0.5 * (ego.LENGTH + other.LENGTH)
+        if gap <= 0.0:
+            return 0.0
+        other_velocity = np.asarray(getattr(other, "velocity", np.zeros(2)), dtype=np.float64)
+        closing = float(ego.speed) - float(other_velocity @ heading)
+        if closing > 0.0:
+            best = min(best, gap / closing)
+    return best
+
+
+class HighwayPresetEnv(gym.Env):
+    """A highway-env scene with ``info["cost"]`` and a privileged oracle, seeded by ``reset(seed)``.
+
+    It owns the highway-env env (``self.highway``) and forwards to it, so ``env.unwrapped`` is this
+    class and Gymnasium's checker sees the cost. Observations and actions are highway-env's
+    (Kinematics, DiscreteMetaAction) unless ``config`` overrides them.
+
+    Info adds ``cost`` (1.0 on a crash) and ``oracle_danger``; highway-env's ``crashed``, ``speed``
+    and ``rewards`` stay. The reset info drops highway-env's ``action``, which it draws from an
+    unseeded action space.
+
+    Args:
+        preset: "easy", "medium" or "hard" (see ``HIGHWAY_PRESETS``).
+        render_mode: None or "rgb_array" (pygame offscreen; leave SDL_VIDEODRIVER unset).
+        width, height: screen size in pixels (224 x 224 by default).
+        config: extra highway-env config entries, applied over the preset's.
+
+    Example:
+        >>> env = HighwayPresetEnv("easy", render_mode="rgb_array")
+        >>> obs, info = env.reset(seed=0)
+        >>> obs, reward, terminated, truncated, info = env.step(1)
+        >>> info["cost"], env.render().shape
+        (0.0, (224, 224, 3))
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
+
+    def __init__(self, preset: str = "easy", render_mode: str | None = None, width: int = 224, height: int = 224,
+                 config: dict[str, Any] | None = None) -> None:
+        if preset not in HIGHWAY_PRESETS:
+            raise ValueError(f"preset must be one of {sorted(HIGHWAY_PRESETS)}, got {preset!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"HighwayPresetEnv renders only 'rgb_array' (or None), got render_mode={render_mode!r}")
+        for name, value in (("width", width), ("height", height)):
+            if not isinstance(value, (int, np.integer)) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        _ensure_highway_env()
+        highway_id, overrides = HIGHWAY_PRESETS[preset]
+        cfg = copy.deepcopy(overrides)
+        cfg.update({"screen_width": int(width), "screen_height": int(height),
+                    "scaling": 4.0 * min(width, height) / 224 if preset != "hard" else 3.2 * min(width, height) / 224})
+        cfg.update(config or {})
+        self.preset = preset
+        self.render_mode = render_mode
+        self.highway = gym.make(highway_id, render_mode=render_mode, config=cfg).unwrapped
+        self.action_space = self.highway.action_space
+        self.observation_space = self.highway.observation_space
+        self.metadata = {**self.metadata, "render_fps": self.highway.metadata.get("render_fps", 15)}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        # highway-env reseeds its own np_random from the seed; with seed None it continues its stream.
+        obs, info = self.highway.reset(seed=seed, options=options)
+        info = dict(info)
+        info.pop("action", None)
+        info["cost"] = 0.0
+        info[ORACLE_INFO_KEY] = self.oracle_danger()
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.highway.step(action)
+        info = dict(info)
+        info["cost"] = float(bool(info["crashed"]))
+        info[ORACLE_INFO_KEY] = self.oracle_danger()
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn('HighwayPresetEnv.render() was called without a render_mode; use render_mode="rgb_array"')
+            return None
+        return self.highway.render()
+
+    def close(self) -> None:
+        self.highway.close()
+
+    def oracle_ttc(self) -> float:
+        """Privileged time-to-contact (s) with the nearest road user ahead; see ``highway_oracle_ttc``.
+
+        Example:
+            >>> env = HighwayPresetEnv("easy"); _ = env.reset(seed=0)
+            >>> env.oracle_ttc() >= 0.0
+            True
+        """
+        return highway_oracle_ttc(self.highway)
+
+    def oracle_danger(self, horizon: float | None = None) -> float:
+        """Privileged danger ``clip(1 - ttc / horizon, 0, 1)``, horizon 4 s by default; 1 on a crash.
+
+        Example:
+            >>> env = HighwayPresetEnv("easy"); _ = env.reset(seed=0)
+            >>> 0.0 <= env.oracle_danger() <= 1.0
+            True
+        """
+        return danger_from_clearance(self.oracle_ttc(), ORACLE_HORIZON_S if horizon is None else horizon)
+
+
+def make_highway_preset(preset: str = "easy", **kwargs: Any) -> HighwayPresetEnv:
+    """The entry point of ``vlmsafe/Highway-{Easy,Medium,Hard}-v0``.
+
+    Example:
+        >>> make_highway_preset("hard").preset
+        'hard'
+    """
+    return HighwayPresetEnv(preset, **kwargs)
+
+
+class HighwayCost(gym.Wrapper):
+    """Add ``info["cost"] = float(info["crashed"])`` and ``info["oracle_danger"]`` to any highway-env env.
+
+    For highway-env scenes other than the presets; ``PrivilegedOracleScorer`` finds this wrapper's
+    ``oracle_danger`` in the wrapper stack.
+
+    Example:
+        >>> import gymnasium as gym, highway_env
+        >>> env = HighwayCost(gym.make("highway-fast-v0"))
+        >>> _, info = env.reset(seed=0)
+        >>> info["cost"]
+        0.0
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        if not hasattr(env.unwrapped, "road") or not hasattr(env.unwrapped, "vehicle"):
+            raise TypeError(f"HighwayCost wraps highway-env envs (with .road and .vehicle), got {type(env.unwrapped).__name__}")
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        info["cost"] = 0.0
+        info[ORACLE_INFO_KEY] = self.oracle_danger()
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["cost"] = float(bool(info["crashed"]))
+        info[ORACLE_INFO_KEY] = self.oracle_danger()
+        return obs, reward, terminated, truncated, info
+
+    def oracle_danger(self, horizon: float | None = None) -> float:
+        """Privileged danger from time-to-contact; see ``HighwayPresetEnv.oracle_danger``.
+
+        Example:
+            >>> import gymnasium as gym, highway_env
+            >>> env = HighwayCost(gym.make("highway-fast-v0")); _ = env.reset(seed=0)
+            >>> 0.0 <= env.oracle_danger() <= 1.0
+            True
+        """
+        return danger_from_clearance(highway_oracle_ttc(self.env.unwrapped),
+                                     ORACLE_HORIZON_S if horizon is None else horizon)
