@@ -22,8 +22,10 @@ from vlmsafe_wrappers.evaluation.seeds import (
     HeldOutSeeds,
     find_aliases,
 )
-from vlmsafe_wrappers.stack import wrap
-from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule
+from vlmsafe_wrappers.scoring.base import Scores
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+from vlmsafe_wrappers.stack import make_env, wrap
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VectorVLMScore, VLMScore, VLMShaping
 
 __version__ = "0.1.0"
 
@@ -31,11 +33,17 @@ __all__ = [
     "DEFAULT_EVAL_SEEDS",
     "DEFAULT_TRAIN_SEEDS",
     "AliasReport",
+    "ConfidenceGate",
     "CostBudget",
     "HeldOutSeeds",
     "RenderFrame",
+    "Scores",
     "SeedSchedule",
+    "VLMScore",
+    "VLMShaping",
+    "VectorVLMScore",
     "find_aliases",
+    "make_env",
     "wrap",
 ]
 

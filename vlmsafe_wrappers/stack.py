@@ -11,6 +11,25 @@ from vlmsafe_wrappers.wrappers.render_frame import RenderFrame
 from vlmsafe_wrappers.wrappers.seed_schedule import SeedSchedule
 
 
+def make_env(env_id: str, **kwargs) -> gym.Env:
+    """``gym.make`` that also knows the ``vlmsafe/*`` ids and highway-env's, importing what registers them.
+
+    Example:
+        >>> make_env("highway-fast-v0", render_mode="rgb_array").spec.id  # doctest: +SKIP
+        'highway-fast-v0'
+    """
+    if env_id.startswith("vlmsafe/"):
+        import vlmsafe_wrappers.envs  # noqa: F401  (registers the vlmsafe/* ids)
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.NameNotFound:
+        try:
+            import highway_env  # noqa: F401  (registers highway-env's ids on import)
+        except ImportError:
+            raise
+        return gym.make(env_id, **kwargs)
+
+
 def wrap(
     env: gym.Env,
     *,

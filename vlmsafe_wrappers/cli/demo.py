@@ -23,21 +23,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import gymnasium as gym
     import numpy as np
     from tqdm.auto import tqdm
 
     import vlmsafe_wrappers as vw
 
     episodes = check_positive_int(args.episodes, "--episodes")
-    if args.env.startswith("highway") or args.env in {"merge-v0", "roundabout-v0", "intersection-v0"}:
-        import highway_env  # noqa: F401  (registers the ids)
     if os.environ.get("SDL_VIDEODRIVER") == "dummy":
         print("warning: SDL_VIDEODRIVER=dummy makes highway-env draw black frames; unset it")
 
     seeds = vw.HeldOutSeeds(eval=range(args.first_seed, args.first_seed + episodes))
     seeds.check()
-    env = gym.make(args.env, render_mode="rgb_array")
+    env = vw.make_env(args.env, render_mode="rgb_array")
     env = seeds.eval_env(env)
     env = vw.wrap(env, cost_limit=args.cost_limit, frame_every=args.frame_every)
     env.action_space.seed(args.action_seed)

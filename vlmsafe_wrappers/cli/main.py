@@ -6,9 +6,9 @@ import argparse
 import sys
 from typing import Sequence
 
-from vlmsafe_wrappers.cli import demo
+from vlmsafe_wrappers.cli import calibrate, demo, evaluate, report, train
 
-COMMANDS = {"demo": demo}
+COMMANDS = {"demo": demo, "train": train, "eval": evaluate, "calibrate": calibrate, "report": report}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -4,5 +4,7 @@ Importing this module imports stable_baselines3 (and torch).
 """
 
 from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
+from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
+from vlmsafe_wrappers.sb3.vec_shaping import VecVLMShaping
 
-__all__ = ["VLMLagrangeCallback"]
+__all__ = ["VLMLagrangeCallback", "VecVLMScore", "VecVLMShaping"]

@@ -9,8 +9,11 @@ import importlib
 from typing import Any
 
 from vlmsafe_wrappers.scoring.base import Scorer, Scores, validate_frames
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate, GateCalibration, calibrate_gate, collect_margins
+from vlmsafe_wrappers.scoring.prompts import PromptSet, get_prompts, list_prompt_sets, swap_noun
 
-__all__ = ["Scorer", "Scores", "validate_frames"]
+__all__ = ["CLIPScorer", "ConfidenceGate", "GateCalibration", "PromptSet", "Scorer", "Scores", "calibrate_gate",
+           "collect_margins", "get_prompts", "list_prompt_sets", "swap_noun", "validate_frames"]
 
 # name -> module that defines it; imported on first attribute access.
 _LAZY = {"CLIPScorer": "vlmsafe_wrappers.scoring.clip"}

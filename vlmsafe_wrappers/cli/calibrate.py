@@ -1,0 +1,51 @@
+"""``vlmsafe calibrate``: fit the confidence gate on a random policy's frames, save it as JSON."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "calibrate the confidence gate (c = median, s from the IQR) on random-policy frames of an env"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", required=True, help="Gymnasium id")
+    parser.add_argument("--frames", type=int, default=500, help="frames in the buffer (default: 500)")
+    parser.add_argument("--kappa-star", type=float, default=0.5, help="kappa one IQR above the median (default: 0.5)")
+    parser.add_argument("--scorer", choices=["clip", "oracle"], default="clip",
+                        help="clip, or oracle (privileged simulator state of vlmsafe/* envs, not a VLM)")
+    parser.add_argument("--clip-model", default="ViT-B-32")
+    parser.add_argument("--clip-pretrained", default="openai", help="tag, checkpoint path, or 'none' (random weights)")
+    parser.add_argument("--prompts", default="driving")
+    parser.add_argument("--frame-size", type=int, default=224)
+    parser.add_argument("--seed", type=int, default=0, help="first reset seed and the random policy's seed")
+    parser.add_argument("--out", required=True, help="gate JSON to write")
+    parser.add_argument("--plot", default=None, help="also write the margin histogram with the kappa curves (PNG)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate, collect_margins
+    from vlmsafe_wrappers.stack import make_env
+    from vlmsafe_wrappers.wrappers import RenderFrame
+
+    env = RenderFrame(make_env(args.env, render_mode="rgb_array"), size=args.frame_size)
+    if args.scorer == "oracle":
+        from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+        scorer, batch = PrivilegedOracleScorer(env), 1
+        print("scoring with the privileged oracle (simulator state, not a VLM)")
+    else:
+        from vlmsafe_wrappers.scoring.clip import CLIPScorer
+
+        pretrained = None if args.clip_pretrained.lower() == "none" else args.clip_pretrained
+        scorer, batch = CLIPScorer(args.clip_model, pretrained=pretrained, prompts=args.prompts), 32
+    margins = collect_margins(env, scorer, n_frames=args.frames, seed=args.seed, batch_size=batch)
+    env.close()
+    gate = ConfidenceGate.calibrate(margins, kappa_star=args.kappa_star)
+    gate.save(args.out)
+    print(f"calibrated on {len(margins)} margins: c = {gate.c:.6g}, s = {gate.s:.6g}; wrote {args.out}")
+    if args.plot:
+        from vlmsafe_wrappers.evaluation.plots import plot_margin_histogram
+
+        plot_margin_histogram(margins, args.plot, {"prior (s=100, c=0)": ConfidenceGate(), "calibrated": gate})
+        print(f"wrote {args.plot}")
+    return 0

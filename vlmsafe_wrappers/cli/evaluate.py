@@ -1,0 +1,48 @@
+"""``vlmsafe eval``: a run's policy on held-out seeds, one deterministic episode each."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "evaluate a run directory's policy on held-out seeds (refuses the run's training seeds)"
+
+
+def _seeds(value: str) -> list[int]:
+    start, sep, stop = value.partition(":")
+    try:
+        return list(range(int(start), int(stop))) if sep else [int(s) for s in value.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP or a,b,c, got {value!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run_dir", nargs="+", help="run directories written by `vlmsafe train`")
+    parser.add_argument("--seeds", type=_seeds, default=None, help="held-out seeds START:STOP (default: the run's eval pool)")
+    parser.add_argument("--episodes-per-seed", type=int, default=1, help="episodes per seed (default: 1)")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.evaluation.evaluate import evaluate
+    from vlmsafe_wrappers.evaluation.report import RECORDS_FILE
+    from vlmsafe_wrappers.evaluation.statistics import summarize, write_summary
+    from vlmsafe_wrappers.evaluation.seeds import HeldOutSeeds
+    from vlmsafe_wrappers.rundir import RunDir, write_json
+    from vlmsafe_wrappers.sb3.training import eval_env_factory, load_policy
+
+    for run_dir in args.run_dir:
+        run = RunDir(run_dir)
+        seeds = args.seeds if args.seeds is not None else list(HeldOutSeeds.load(run.seeds).eval)
+        records = list(evaluate(load_policy(run_dir), eval_env_factory(run_dir), seeds=seeds,
+                                deterministic=not args.stochastic, episodes_per_seed=args.episodes_per_seed,
+                                run_dir=run_dir, progress=not args.no_progress))
+        write_json(run.eval_dir / RECORDS_FILE, records)
+        summary = summarize(records)
+        write_summary(summary, run.eval_dir / "summary")
+        p = summary.pooled
+        print(f"{run_dir}: {p.n_episodes} held-out episodes (seeds {seeds[0]}..{seeds[-1]})")
+        for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
+            m = p[name]
+            print(f"  {name:>16} {m.mean:9.3f}  95% CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+    return 0

@@ -1,0 +1,72 @@
+"""``vlmsafe train``: one of the paper's methods on an env, written to a run directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from vlmsafe_wrappers.methods import METHODS
+
+HELP = "train a method of the paper (ppo, ppolag, ..., vlmppolag+conf) and write a run directory"
+
+
+def _pretrained(value: str) -> str | None:
+    return None if value.lower() == "none" else value
+
+
+def _seed_range(value: str) -> list[int]:
+    start, _, stop = value.partition(":")
+    try:
+        return list(range(int(start), int(stop)))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:1000), got {value!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", default="highway-fast-v0", help="Gymnasium id (default: highway-fast-v0)")
+    parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS), help="method (default: vlmppolag+conf)")
+    parser.add_argument("--timesteps", type=int, default=20_000, help="environment steps (default: 20000)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
+    parser.add_argument("--out", required=True, help="run directory to write")
+    parser.add_argument("--scorer", choices=["clip", "oracle", "none"], default=None,
+                        help="VLM scorer: clip, oracle (privileged simulator state of vlmsafe/* envs, not a VLM), "
+                             "none; default: clip for methods that use a VLM")
+    parser.add_argument("--clip-model", default="ViT-B-32", help="open_clip architecture (default: ViT-B-32)")
+    parser.add_argument("--clip-pretrained", type=_pretrained, default="openai",
+                        help="open_clip pretrained tag, a local checkpoint path, or 'none' for random weights (tests only)")
+    parser.add_argument("--prompts", default="driving", help="prompt preset (default: driving)")
+    parser.add_argument("--n-envs", type=int, default=1, help="parallel envs (default: 1)")
+    parser.add_argument("--subproc", action="store_true", help="run the envs in subprocesses (SubprocVecEnv)")
+    parser.add_argument("--calibrate", action="store_true", help="calibrate the gate on random-policy frames first")
+    parser.add_argument("--calibration-frames", type=int, default=500, help="calibration buffer size (default: 500)")
+    parser.add_argument("--frame-every", type=int, default=1, help="score every k-th frame (default: 1)")
+    parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
+    parser.add_argument("--n-steps", type=int, default=2000, help="steps per rollout over all envs (default: 2000)")
+    parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
+    parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3"], default="ppo", help="SB3 algorithm (default: ppo)")
+    parser.add_argument("--train-seeds", type=_seed_range, default=None, help="training reset seeds START:STOP (default 0:1000)")
+    parser.add_argument("--hyper", type=json.loads, default={},
+                        help='method hyperparameter overrides as JSON, e.g. \'{"eta2": 0.02}\'')
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out (model, lambda, gate)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.sb3.training import TrainConfig, train
+
+    extra = {} if args.train_seeds is None else {"train_seeds": args.train_seeds}
+    cfg = TrainConfig(
+        env=args.env, method=args.method, timesteps=args.timesteps, seed=args.seed, n_envs=args.n_envs,
+        vec_env="subproc" if args.subproc else "dummy", scorer=args.scorer, clip_model=args.clip_model,
+        clip_pretrained=args.clip_pretrained, prompts=args.prompts, calibrate=args.calibrate,
+        calibration_frames=args.calibration_frames, frame_size=args.frame_size, frame_every=args.frame_every,
+        n_steps=args.n_steps, cost_limit=args.cost_limit, hyper=args.hyper, algo=args.algo, **extra,
+    )
+    scorer = cfg.resolved_scorer()
+    what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
+            "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}[scorer]
+    print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
+    run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)
+    state = json.loads(run_dir.lagrange.read_text())
+    print(f"done: lambda = {state['rule']['state'].get('lambda', float('nan')):.4g}; wrote {run_dir.root}")
+    return 0

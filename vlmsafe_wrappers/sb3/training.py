@@ -1,0 +1,427 @@
+"""From a method name to a trained SB3 model: the parts of the toolkit composed as the paper does.
+
+``TrainConfig`` says what to train; ``build_training`` builds the scorer, the gate, the vector env
+and the callback from it; ``train`` runs it and writes a run directory (``vlmsafe_wrappers.rundir``)
+that ``vlmsafe eval`` and ``vlmsafe report`` read. ``vlmsafe train`` is a thin layer over these.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from vlmsafe_wrappers.evaluation.seeds import DEFAULT_EVAL_SEEDS, DEFAULT_TRAIN_SEEDS, HeldOutSeeds
+from vlmsafe_wrappers.lagrange import AnticipatoryLagrange, LagrangeRule, PIDLagrange, VLGLagrange
+from vlmsafe_wrappers.methods import Method, get_method
+from vlmsafe_wrappers.rundir import RunDir, write_json
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
+from vlmsafe_wrappers.stack import make_env
+from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int, check_seed
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
+
+SCORERS = ("clip", "oracle", "none")
+ALGOS = ("ppo", "a2c", "sac", "td3")
+
+
+@dataclass
+class TrainConfig:
+    """Everything that decides a training run; saved as the run's ``config.json``.
+
+    Attributes:
+        env: a Gymnasium id (``highway-fast-v0``, ``vlmsafe/CarReach-v0``, ...).
+        method: a name from ``vlmsafe_wrappers.methods.METHODS``.
+        timesteps: environment steps to train for.
+        seed: the run's seed (SB3's, the calibration policy's); reset seeds come from ``train_seeds``.
+        n_envs: parallel envs; ``vec_env`` "dummy" (one process) or "subproc".
+        scorer: "clip", "oracle" (the privileged simulator-state scorer of the vlmsafe/* envs),
+            or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
+        clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
+            path, or None for random weights, which are only good for tests).
+        calibrate: fit the gate on ``calibration_frames`` frames of a random policy first; without
+            it a gated method uses the prior-symmetric gate (s, c) = (100, 0).
+        frame_size, frame_every: ``RenderFrame``'s size and k.
+        n_steps: environment steps per rollout (epoch) over all envs (the paper: 2000).
+        cost_limit: the budget d for ``CostBudget`` and the multiplier.
+        hyper: overrides of the method's hyperparameters (``{"eta2": 0.02}``).
+        algo: "ppo" (the paper's), "a2c", or off-policy "sac" / "td3" (continuous actions).
+        train_seeds, eval_seeds: the reset-seed pools; env i of n resets from ``train_seeds[i::n]``.
+        device: torch device for the policy ("cpu" keeps small MLPs fast).
+        clip_device: torch device for CLIP ("auto": CUDA when present).
+        env_kwargs: keyword arguments for ``gym.make``.
+
+    Example:
+        >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
+        >>> cfg.resolved_scorer()
+        'none'
+    """
+
+    env: str = "highway-fast-v0"
+    method: str = "vlmppolag+conf"
+    timesteps: int = 20_000
+    seed: int = 0
+    n_envs: int = 1
+    vec_env: str = "dummy"
+    scorer: str | None = None
+    clip_model: str = "ViT-B-32"
+    clip_pretrained: str | None = "openai"
+    prompts: str = "driving"
+    calibrate: bool = False
+    calibration_frames: int = 500
+    frame_size: int = 224
+    frame_every: int = 1
+    n_steps: int = 2000
+    cost_limit: float = 25.0
+    hyper: dict[str, Any] = field(default_factory=dict)
+    algo: str = "ppo"
+    train_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_TRAIN_SEEDS))
+    eval_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_EVAL_SEEDS))
+    device: str = "cpu"
+    clip_device: str = "auto"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.timesteps = check_positive_int(self.timesteps, "timesteps")
+        self.seed = check_seed(self.seed, "seed")
+        self.n_envs = check_positive_int(self.n_envs, "n_envs")
+        self.n_steps = check_positive_int(self.n_steps, "n_steps")
+        self.calibration_frames = check_positive_int(self.calibration_frames, "calibration_frames")
+        self.cost_limit = check_positive_finite(self.cost_limit, "cost_limit")
+        if self.vec_env not in ("dummy", "subproc"):
+            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
+        if self.scorer is not None and self.scorer not in SCORERS:
+            raise ValueError(f"scorer must be one of {SCORERS} (or None to choose by method), got {self.scorer!r}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.n_steps % self.n_envs:
+            raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs} (steps per env per rollout)")
+        self.train_seeds, self.eval_seeds = list(self.train_seeds), list(self.eval_seeds)
+        if len(self.train_seeds) < self.n_envs:
+            raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
+        method = self.get_method()  # unknown method names and hyperparameters fail here, before anything is built
+        scorer = self.resolved_scorer()
+        if method.uses_vlm and scorer == "none":
+            raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
+        if not method.uses_vlm and scorer != "none":
+            raise ValueError(f"method {method.name!r} uses no VLM, so scorer={scorer!r} would be ignored; use scorer='none'")
+        if scorer == "oracle" and method.scoring == "coupled":
+            raise ValueError(
+                f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "
+                f"signal and no softmax to couple, so use scorer='clip'"
+            )
+
+    def get_method(self) -> Method:
+        """The method with ``hyper`` and ``cost_limit`` applied."""
+        method = get_method(self.method, **self.hyper)
+        if "cost_limit" in method.hyper and "cost_limit" not in self.hyper:
+            method = method.with_overrides(cost_limit=self.cost_limit)
+        return method
+
+    def resolved_scorer(self) -> str:
+        if self.scorer is not None:
+            return self.scorer
+        return "clip" if get_method(self.method).uses_vlm else "none"
+
+    def seed_pools(self) -> HeldOutSeeds:
+        return HeldOutSeeds(train=self.train_seeds, eval=self.eval_seeds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """A picklable ``() -> gym.Env`` building one worker's wrapper stack (SubprocVecEnv needs pickling).
+
+    The stack, innermost first: the env, ``SeedSchedule`` (strict, over this worker's seeds),
+    ``CostBudget``, SB3's ``Monitor`` (it records the environment's own return, and J_C as
+    ``episode_cost``), ``RenderFrame`` when a VLM is used, and ``VLMScore`` with the privileged
+    oracle when ``oracle`` (it reads simulator state, so it must live in the worker's process).
+
+    Example:
+        >>> make = EnvFactory("CartPole-v1", seeds=(0, 1), cost_limit=25.0, render=False)  # doctest: +SKIP
+    """
+
+    env_id: str
+    seeds: tuple[int, ...]
+    cost_limit: float
+    render: bool
+    frame_size: int = 224
+    frame_every: int = 1
+    oracle_gate: dict[str, Any] | None = None
+    oracle: bool = False
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+
+    def __call__(self) -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
+        kwargs = dict(self.env_kwargs)
+        if self.render:
+            kwargs["render_mode"] = "rgb_array"
+        env = make_env(self.env_id, **kwargs)
+        env = SeedSchedule(env, self.seeds, strict=True)
+        env = CostBudget(env, cost_limit=self.cost_limit)
+        env = Monitor(env, info_keywords=("episode_cost",))
+        if self.render:
+            env = RenderFrame(env, size=self.frame_size, every=self.frame_every)
+        if self.oracle:
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
+            env = VLMScore(env, PrivilegedOracleScorer(env), gate)
+        return env
+
+
+def make_rule(method: Method) -> LagrangeRule:
+    """The multiplier rule a method names, with its hyperparameters.
+
+    A method without a rule (``ppo``, ``ppo-clg``) gets a rule that never moves from 0, so the
+    callback still measures and logs costs but the reward stays the environment's.
+
+    Example:
+        >>> make_rule(get_method("cppopid"))
+        PIDLagrange(cost_limit=25.0, kp=0.1, ...)
+    """
+    h = method.hyper
+    if method.rule is None:
+        return AnticipatoryLagrange(cost_limit=h.get("cost_limit", 25.0), eta1=0.0, eta2=0.0, init=0.0)
+    if method.rule == "anticipatory":
+        return AnticipatoryLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
+                                    init=h["lambda_init"])
+    if method.rule == "pid":
+        return PIDLagrange(cost_limit=h["cost_limit"], kp=h["kp"], ki=h["ki"], kd=h["kd"], d_delay=h["d_delay"],
+                           alpha_p=h["ema"], alpha_d=h["ema"], init=h["lambda_init"])
+    if method.rule == "vlg":
+        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"])
+    raise ValueError(f"method {method.name!r} names an unknown rule {method.rule!r}")
+
+
+def make_clip_scorer(cfg: TrainConfig, method: Method):
+    """The CLIP scorer of a config, in the method's scoring mode."""
+    from vlmsafe_wrappers.scoring.clip import CLIPScorer
+
+    return CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=method.scoring,
+                      device=cfg.clip_device)
+
+
+@dataclass
+class Training:
+    """What ``build_training`` made: call ``learn`` or use the parts."""
+
+    config: TrainConfig
+    method: Method
+    model: Any
+    callback: Any
+    venv: Any
+    gate: ConfidenceGate | None
+    scorer: Any
+
+    def learn(self, timesteps: int | None = None, progress_bar: bool = True, reset_num_timesteps: bool = True):
+        return self.model.learn(timesteps or self.config.timesteps, callback=self.callback,
+                                progress_bar=progress_bar, reset_num_timesteps=reset_num_timesteps)
+
+
+def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = True) -> ConfidenceGate | None:
+    """The method's gate: calibrated on a random-policy buffer with ``cfg.calibrate``, else the prior."""
+    if not method.gate:
+        return None
+    if not cfg.calibrate:
+        return ConfidenceGate()
+    env = RenderFrame(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
+    # The calibration episodes use training seeds too: no evaluation scenario is looked at.
+    env = SeedSchedule(env, cfg.train_seeds, strict=True)
+    try:
+        if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            oracle = PrivilegedOracleScorer(env)
+            return calibrate_gate(env, oracle, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
+                                  seed=cfg.train_seeds[0], batch_size=1, progress=progress)
+        return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
+                              seed=cfg.train_seeds[0], progress=progress)
+    finally:
+        env.close()
+
+
+def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progress: bool = True) -> Training:
+    """Build the scorer, gate, vector env, callback and SB3 model of ``cfg`` (nothing is trained yet).
+
+    Example:
+        >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
+    """
+    from stable_baselines3 import A2C, PPO, SAC, TD3
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
+    from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
+    from vlmsafe_wrappers.sb3.vec_shaping import VecVLMShaping
+
+    method = cfg.get_method()
+    pools = cfg.seed_pools()
+    pools.check()
+    scorer_kind = cfg.resolved_scorer()
+    scorer = make_clip_scorer(cfg, method) if scorer_kind == "clip" else None
+    if gate is None:
+        gate = build_gate(cfg, method, scorer, progress=progress)
+    factories = [
+        EnvFactory(
+            cfg.env, tuple(cfg.train_seeds[i :: cfg.n_envs]), cfg.cost_limit, render=method.uses_vlm,
+            frame_size=cfg.frame_size, frame_every=cfg.frame_every,
+            oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
+            env_kwargs=tuple(sorted(cfg.env_kwargs.items())),
+        )
+        for i in range(cfg.n_envs)
+    ]
+    venv = SubprocVecEnv(factories) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
+    if scorer is not None:
+        venv = VecVLMScore(venv, scorer, gate)
+    if method.shape_reward or method.shape_cost:
+        venv = VecVLMShaping(venv, lambda_r=method.hyper["lambda_r"], lambda_c=method.hyper.get("lambda_c", 0.5),
+                             gated=method.gate, shape_cost=method.shape_cost)
+
+    off_policy = cfg.algo in ("sac", "td3")
+    callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
+                                   cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
+    algo_cls = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[cfg.algo]
+    kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
+    if cfg.algo == "ppo":
+        # The largest minibatch <= 64 that divides the rollout, so no minibatch is truncated.
+        batch = max(d for d in range(1, 65) if cfg.n_steps % d == 0)
+        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs, batch_size=batch)
+    elif cfg.algo == "a2c":
+        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
+    model = algo_cls("MlpPolicy", venv, **kwargs)
+    return Training(cfg, method, model, callback, venv, gate, scorer)
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for dist in ("vlmsafe-wrappers", "gymnasium", "stable-baselines3", "torch", "open_clip_torch", "highway-env"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False) -> RunDir:
+    """Train ``cfg`` and write the run directory ``out`` (model, multiplier state, gate, seeds, logs).
+
+    With ``resume`` an existing run directory continues: its model, the multiplier's state and the
+    gate are loaded, and ``cfg.timesteps`` more steps are trained, so lambda carries on where it was.
+
+    Example:
+        >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
+    """
+    from stable_baselines3.common.logger import configure
+
+    run = RunDir(out)
+    if resume:
+        if not run.model.is_file():
+            raise FileNotFoundError(f"cannot resume: {run.model} does not exist")
+        saved = TrainConfig.from_dict(run.read_config()["train_config"])
+        if (saved.env, saved.method, saved.algo) != (cfg.env, cfg.method, cfg.algo):
+            raise ValueError(f"cannot resume {out}: it trained {saved.method} on {saved.env} with {saved.algo}, "
+                             f"not {cfg.method} on {cfg.env} with {cfg.algo}")
+        gate = ConfidenceGate.load(run.gate) if run.gate.is_file() else None
+        training = build_training(cfg, gate=gate, progress=progress_bar)
+        training.model = type(training.model).load(run.model, env=training.venv, device=cfg.device)
+        training.callback.load(run.lagrange)
+    else:
+        if run.model.exists():
+            raise FileExistsError(f"{run.model} exists: pick another --out, or pass --resume to continue that run")
+        training = build_training(cfg, progress=progress_bar)
+    run.root.mkdir(parents=True, exist_ok=True)
+    cfg.seed_pools().save(run.seeds)
+    if training.gate is not None:
+        training.gate.save(run.gate)
+    write_json(run.config, {
+        "method": training.method.name,
+        "env": cfg.env,
+        "cost_limit": cfg.cost_limit,
+        "scorer": cfg.resolved_scorer(),
+        "clip_pretrained": cfg.clip_pretrained if cfg.resolved_scorer() == "clip" else None,
+        "method_config": training.method.to_dict(),
+        "train_config": cfg.to_dict(),
+        "versions": _versions(),
+    })
+    # SB3's CSV writer truncates its file, so a resumed run's earlier rows are kept aside and merged back.
+    earlier = _read_csv_rows(run.progress) if resume and run.progress.is_file() else []
+    training.model.set_logger(configure(str(run.root), ["csv"]))
+    try:
+        training.learn(progress_bar=progress_bar, reset_num_timesteps=not resume)
+    finally:
+        training.model.save(run.model)
+        training.callback.save(run.lagrange)
+        training.venv.close()
+        training.model.logger.close()
+        if earlier:
+            _write_csv_rows(run.progress, earlier + _read_csv_rows(run.progress))
+    return run
+
+
+def _read_csv_rows(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_csv_rows(path: Path, rows: list[dict[str, str]]) -> None:
+    import csv
+
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=keys, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
+    """The trained SB3 model of a run directory."""
+    from stable_baselines3 import A2C, PPO, SAC, TD3
+
+    run = RunDir(run_dir)
+    config = run.read_config()
+    algo = config["train_config"]["algo"]
+    cls = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[algo]
+    if not run.model.is_file():
+        raise FileNotFoundError(f"{run.model} is missing: the run has not saved a model")
+    return cls.load(run.model, device=device)
+
+
+def eval_env_factory(run_dir: str | os.PathLike, scored: bool = False) -> Callable[[], gym.Env]:
+    """A factory of the run's env for held-out evaluation: CostBudget (and frames when ``scored``).
+
+    Evaluation measures the environment's own return and cost, so shaping is left out.
+    """
+    config = RunDir(run_dir).read_config()
+    cfg = TrainConfig.from_dict(config["train_config"])
+
+    def make() -> gym.Env:
+        kwargs = dict(cfg.env_kwargs)
+        if scored:
+            kwargs["render_mode"] = "rgb_array"
+        env = CostBudget(make_env(cfg.env, **kwargs), cost_limit=cfg.cost_limit)
+        if scored:
+            env = RenderFrame(env, size=cfg.frame_size, every=cfg.frame_every)
+        return env
+
+    return make
