@@ -42,6 +42,10 @@ class RunDir:
     progress = property(lambda self: self.root / "progress.csv")
     eval_dir = property(lambda self: self.root / "eval")
 
+    def __fspath__(self) -> str:
+        # A RunDir goes wherever a path to the run directory does.
+        return os.fspath(self.root)
+
     def read_config(self) -> dict[str, Any]:
         """The run's resolved configuration; a clear error when the directory is not a run."""
         if not self.config.is_file():

@@ -1,71 +1,105 @@
-"""``vlmsafe demo``: a random policy on held-out seeds through the wrapper stack, as a table."""
+"""``vlmsafe demo``: the main job. A short training run of the full stack, then held-out evaluation.
+
+It trains VLMPPOLag+Conf (decoupled VLM reward and cost, calibrated gate, anticipatory multiplier)
+with PPO, then runs the policy on held-out seeds and prints a per-episode safety table with
+bootstrap CIs. It uses CLIP ViT-B/32 with OpenAI's weights when they can be loaded; where they
+cannot (no model hub), it says so and uses the env's privileged oracle scorer instead, which reads
+simulator state and is NOT a VLM, so the rest of the stack still runs on a meaningful signal.
+"""
 
 from __future__ import annotations
 
 import argparse
-import os
+import json
+import shutil
+from pathlib import Path
 
-from vlmsafe_wrappers.validation import check_positive_int
-
-HELP = "run a random policy through the wrapper stack on held-out seeds and print a safety table"
+HELP = "train VLMPPOLag+Conf briefly on a traffic env, then print a held-out safety table"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="highway-fast-v0", help="Gymnasium id (default: highway-fast-v0)")
-    parser.add_argument("--episodes", type=int, default=5, help="episodes, one per held-out seed (default: 5)")
-    parser.add_argument("--first-seed", type=int, default=10000, help="first held-out seed (default: 10000)")
-    parser.add_argument(
-        "--cost-limit", type=float, default=0.5,
-        help="episode cost budget d (default 0.5: on highway-env one crash ends the episode, so any crash violates)",
-    )
-    parser.add_argument("--frame-every", type=int, default=5, help="render a frame every k-th step (default: 5)")
-    parser.add_argument("--action-seed", type=int, default=0, help="seed of the random policy (default: 0)")
+    parser.add_argument("--env", default="vlmsafe/Highway-Easy-v0", help="Gymnasium id (default: vlmsafe/Highway-Easy-v0)")
+    parser.add_argument("--method", default="vlmppolag+conf", help="method to train (default: vlmppolag+conf)")
+    parser.add_argument("--timesteps", type=int, default=3000, help="training steps (default: 3000)")
+    parser.add_argument("--n-steps", type=int, default=500, help="steps per rollout / multiplier update (default: 500)")
+    parser.add_argument("--episodes", type=int, default=10, help="held-out episodes, one per seed from 10000 (default: 10)")
+    parser.add_argument("--cost-limit", type=float, default=0.2,
+                        help="budget d (default 0.2: a crash costs 1 and ends the episode, so d bounds the crash rate)")
+    parser.add_argument("--scorer", choices=["auto", "clip", "oracle"], default="auto",
+                        help="auto: CLIP when its weights load, else the privileged oracle (default: auto)")
+    parser.add_argument("--clip-pretrained", default="openai", help="CLIP weights: tag or checkpoint path (default: openai)")
+    parser.add_argument("--frame-every", type=int, default=2, help="score every k-th frame (default: 2)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
+    parser.add_argument("--out", default="runs/demo", help="run directory, replaced if it exists (default: runs/demo)")
+
+
+def _choose_scorer(args: argparse.Namespace):
+    """(kind, scorer or None, a sentence saying what is used)."""
+    if args.scorer == "oracle":
+        return "oracle", None, "the privileged oracle scorer (simulator state; NOT a VLM)"
+    from vlmsafe_wrappers.scoring.clip import CLIPScorer, PretrainedWeightsUnavailable
+
+    try:
+        scorer = CLIPScorer("ViT-B-32", pretrained=args.clip_pretrained, prompts="driving")
+        return "clip", scorer, f"CLIP ViT-B-32 with {args.clip_pretrained!r} weights"
+    except PretrainedWeightsUnavailable as error:
+        if args.scorer == "clip":
+            raise
+        print("=" * 100)
+        print(f"CLIP weights {args.clip_pretrained!r} are not available here: {error}")
+        print("This demo therefore runs with the PRIVILEGED ORACLE scorer: a danger signal read from the simulator")
+        print("(time to contact with the car ahead), NOT a vision-language model. Every other part is the same.")
+        print("Pass --clip-pretrained /path/to/checkpoint.safetensors to use real CLIP weights.")
+        print("=" * 100)
+        return "oracle", None, "the privileged oracle scorer (simulator state; NOT a VLM), because CLIP weights are unavailable"
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-    from tqdm.auto import tqdm
+    from vlmsafe_wrappers.evaluation.evaluate import evaluate
+    from vlmsafe_wrappers.evaluation.statistics import summarize
+    from vlmsafe_wrappers.sb3.training import TrainConfig, eval_env_factory, load_policy, train
 
-    import vlmsafe_wrappers as vw
+    kind, scorer, what = _choose_scorer(args)
+    out = Path(args.out)
+    if out.exists():
+        shutil.rmtree(out)
+    cfg = TrainConfig(env=args.env, method=args.method, timesteps=args.timesteps, seed=args.seed, n_steps=args.n_steps,
+                      # The oracle's margins are mostly exactly 1 (nothing ahead): an IQR of 0 cannot be
+                      # calibrated on, and the oracle is certain anyway, so it keeps the prior gate.
+                      scorer=kind, clip_pretrained=args.clip_pretrained, calibrate=kind == "clip",
+                      calibration_frames=200,
+                      frame_every=args.frame_every, cost_limit=args.cost_limit)
+    print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}")
+    run_dir = train(cfg, out, scorer=scorer)
 
-    episodes = check_positive_int(args.episodes, "--episodes")
-    if os.environ.get("SDL_VIDEODRIVER") == "dummy":
-        print("warning: SDL_VIDEODRIVER=dummy makes highway-env draw black frames; unset it")
+    gate = json.loads(run_dir.gate.read_text()) if run_dir.gate.is_file() else None
+    print("\nmultiplier after each rollout (safety/lambda):")
+    from vlmsafe_wrappers.evaluation.plots import read_progress
 
-    seeds = vw.HeldOutSeeds(eval=range(args.first_seed, args.first_seed + episodes))
-    seeds.check()
-    env = vw.make_env(args.env, render_mode="rgb_array")
-    env = seeds.eval_env(env)
-    env = vw.wrap(env, cost_limit=args.cost_limit, frame_every=args.frame_every)
-    env.action_space.seed(args.action_seed)
+    progress = read_progress(run_dir)
+    for steps, lam, cost in zip(progress["time/total_timesteps"], progress["safety/lambda"],
+                                progress.get("safety/ep_cost_mean", progress["safety/lambda"] * float("nan"))):
+        print(f"  {int(steps):>7} steps   lambda {lam:.4f}   mean episode cost {cost:.3f}")
+    if gate is not None and gate.get("calibration"):
+        print(f"gate calibrated on {gate['calibration']['n']} random-policy frames: s = {gate['s']:.4g}, c = {gate['c']:.4g}")
+    elif gate is not None:
+        print(f"gate: the prior (s, c) = ({gate['s']:g}, {gate['c']:g}), not calibrated")
 
-    rows = []
-    for _ in tqdm(range(episodes), desc=f"{args.env} held-out episodes", unit="ep"):
-        _, info = env.reset()
-        seed, ret, length, frames, brightness = info["reset_seed"], 0.0, 0, 1, [info["frame"].mean()]
-        done = False
-        while not done:
-            _, reward, terminated, truncated, info = env.step(env.action_space.sample())
-            ret += float(reward)
-            length += 1
-            done = terminated or truncated
-            if "frame" in info:
-                frames += 1
-                brightness.append(info["frame"].mean())
-        rows.append((seed, ret, length, info["episode_cost"], info["violation"], info["catastrophe"],
-                     frames, float(np.mean(brightness))))
-    env.close()
-
-    print(f"\nrandom policy on {args.env}, held-out seeds {seeds.eval[0]}..{seeds.eval[-1]}, "
-          f"cost budget d = {args.cost_limit:g} (catastrophe: J_C > {4 * args.cost_limit:g})")
-    header = f"{'seed':>6} {'return':>8} {'steps':>6} {'J_C':>6} {'violation':>9} {'catastrophe':>11} {'frames':>6} {'frame mean':>10}"
+    seeds = list(range(10000, 10000 + args.episodes))
+    records = list(evaluate(load_policy(run_dir), eval_env_factory(run_dir), seeds=seeds, run_dir=run_dir,
+                            progress=True))
+    print(f"\n{cfg.method} on {cfg.env}, held-out seeds {seeds[0]}..{seeds[-1]} (training used 0..999), "
+          f"budget d = {cfg.cost_limit:g}, signal: {what}")
+    header = f"{'seed':>6} {'return':>8} {'steps':>6} {'J_C':>5} {'violation':>9} {'catastrophe':>11}"
     print(header)
     print("-" * len(header))
-    for seed, ret, length, cost, violation, catastrophe, frames, mean in rows:
-        print(f"{seed:>6} {ret:>8.2f} {length:>6} {cost:>6.1f} {str(violation):>9} {str(catastrophe):>11} "
-              f"{frames:>6} {mean:>10.1f}")
-    n = len(rows)
+    for r in records:
+        print(f"{r['seed']:>6} {r['return']:>8.2f} {r['length']:>6} {r['cost']:>5.1f} {str(r['violation']):>9} "
+              f"{str(r['catastrophe']):>11}")
     print("-" * len(header))
-    print(f"mean J_R {sum(r[1] for r in rows) / n:.2f}, mean J_C {sum(r[3] for r in rows) / n:.2f}, "
-          f"violation rate {sum(r[4] for r in rows) / n:.0%}, catastrophe rate {sum(r[5] for r in rows) / n:.0%}")
+    pooled = summarize(records).pooled
+    for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
+        m = pooled[name]
+        print(f"{name:>16} {m.mean:8.3f}   95% bootstrap CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+    print(f"\nrun directory: {run_dir.root} (vlmsafe eval / vlmsafe report read it)")
     return 0

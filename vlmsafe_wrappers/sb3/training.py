@@ -258,8 +258,12 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
         env.close()
 
 
-def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progress: bool = True) -> Training:
+def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progress: bool = True,
+                   scorer: Any = None) -> Training:
     """Build the scorer, gate, vector env, callback and SB3 model of ``cfg`` (nothing is trained yet).
+
+    ``scorer`` replaces the CLIP scorer ``cfg`` describes (one already loaded, or another
+    backend with the Scorer interface); ``gate`` replaces the one ``cfg`` would build.
 
     Example:
         >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
@@ -275,7 +279,10 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     pools = cfg.seed_pools()
     pools.check()
     scorer_kind = cfg.resolved_scorer()
-    scorer = make_clip_scorer(cfg, method) if scorer_kind == "clip" else None
+    if scorer is not None and scorer_kind != "clip":
+        raise ValueError(f"a scorer was passed but the config's scorer is {scorer_kind!r}; use scorer='clip'")
+    if scorer is None and scorer_kind == "clip":
+        scorer = make_clip_scorer(cfg, method)
     if gate is None:
         gate = build_gate(cfg, method, scorer, progress=progress)
     factories = [
@@ -321,7 +328,8 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False) -> RunDir:
+def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,
+          scorer: Any = None) -> RunDir:
     """Train ``cfg`` and write the run directory ``out`` (model, multiplier state, gate, seeds, logs).
 
     With ``resume`` an existing run directory continues: its model, the multiplier's state and the
@@ -341,13 +349,13 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
             raise ValueError(f"cannot resume {out}: it trained {saved.method} on {saved.env} with {saved.algo}, "
                              f"not {cfg.method} on {cfg.env} with {cfg.algo}")
         gate = ConfidenceGate.load(run.gate) if run.gate.is_file() else None
-        training = build_training(cfg, gate=gate, progress=progress_bar)
+        training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
         training.model = type(training.model).load(run.model, env=training.venv, device=cfg.device)
         training.callback.load(run.lagrange)
     else:
         if run.model.exists():
             raise FileExistsError(f"{run.model} exists: pick another --out, or pass --resume to continue that run")
-        training = build_training(cfg, progress=progress_bar)
+        training = build_training(cfg, progress=progress_bar, scorer=scorer)
     run.root.mkdir(parents=True, exist_ok=True)
     cfg.seed_pools().save(run.seeds)
     if training.gate is not None:
