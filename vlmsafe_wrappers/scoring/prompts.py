@@ -44,7 +44,9 @@ def _check_group(prompts: Any, group: str) -> tuple[str, ...]:
     """Validate one prompt group and return it as a tuple of strings."""
     if isinstance(prompts, str):
         # A bare string would otherwise be iterated character by character.
-        raise ValueError(f"{group} prompts must be a list of strings, got a single string {prompts!r}; wrap it in a list")
+        raise ValueError(
+            f"{group} prompts must be a list of strings, got a single string {prompts!r}; wrap it in a list"
+        )
     try:
         items = tuple(prompts)
     except TypeError:

@@ -1,0 +1,536 @@
+"""CLIPScorer: a frozen open_clip model that scores frames against positive and negative prompts.
+
+Per frame o with unit image embedding f_I(o) and cached unit text embeddings F+_1..K (positive)
+and F-_1..L (negative), with cos(x, y) = x . y:
+
+- mode "decoupled" (the paper's dual path):
+  ``r = mean_k (cos(f_I, F+_k) + 1) / 2`` and ``c = mean_l (cos(f_I, F-_l) + 1) / 2``, each in
+  [0, 1] and free to move independently;
+- mode "coupled" (the CLG baseline of VLM-RL): one softmax over ``logit_scale * cos`` of all
+  K + L prompts; r is the probability mass on the positives, c the mass on the negatives, so
+  r + c = 1;
+- both modes: margin ``m = mean_k cos(f_I, F+_k) - mean_l cos(f_I, F-_l)``, which the confidence
+  gate reads.
+
+The text features are computed once, when the scorer is built; scoring runs only the image tower.
+This module imports torch and open_clip; ``vlmsafe_wrappers.scoring`` loads it on first use.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Sequence
+from urllib.parse import urlparse
+
+import numpy as np
+import open_clip
+from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
+import torch
+import torch.nn.functional as F
+
+from vlmsafe_wrappers.scoring.base import Scores, validate_frames
+from vlmsafe_wrappers.scoring.preprocess import BatchPreprocess
+from vlmsafe_wrappers.scoring.prompts import PromptSet, PromptSpec, get_prompts
+
+__all__ = ["CLIPScorer", "PretrainedWeightsUnavailable", "MODES", "DEFAULT_PROMPTS"]
+
+#: The scoring modes; see the module docstring for their formulas.
+MODES = ("decoupled", "coupled")
+
+#: Prompt preset used when neither ``prompts`` nor ``positive``/``negative`` is given: the paper's
+#: v1 racing set, the one behind all of its main results.
+DEFAULT_PROMPTS = "racing-v1"
+
+_PRECISIONS = ("fp32", "fp16", "bf16")
+_CHECKPOINT_SUFFIXES = (".pt", ".pth", ".bin", ".safetensors", ".ckpt")
+_HUB_PROBE_TIMEOUT_S = 3.0
+
+
+class PretrainedWeightsUnavailable(RuntimeError):
+    """Pretrained weights named by an open_clip tag are neither cached here nor downloadable.
+
+    The message says how to provide them: a local checkpoint path, or a Hugging Face cache that
+    already holds them.
+
+    Example:
+        >>> raise PretrainedWeightsUnavailable("weights 'openai' for 'ViT-B-32' ...")  # doctest: +SKIP
+    """
+
+
+class CLIPScorer:
+    """Score uint8 RGB frames with a frozen open_clip model: VLM reward, VLM cost and margin.
+
+    Args:
+        model: an open_clip architecture name (``open_clip.list_models()``), e.g. "ViT-B-32".
+        pretrained: the weights. An open_clip pretrained tag ("openai", "laion2b_s34b_b79k", ...;
+            downloaded by open_clip unless already in the Hugging Face cache), a path to a local
+            checkpoint file (a state dict saved with ``torch.save`` or as ``.safetensors``; loaded
+            with ``weights_only=True``), or None for random weights (tests only; warns).
+        positive, negative: prompt lists; give both, or neither and use ``prompts``.
+        prompts: a preset name (``prompts.list_prompt_sets()``), a ``PromptSet`` or a dict with
+            "positive" and "negative". Default, when no prompts are given at all: "racing-v1".
+        mode: "decoupled" (independent r and c) or "coupled" (one softmax, r + c = 1).
+        device: "auto" (CUDA when available, else CPU), or a torch device such as "cpu", "cuda:1".
+        precision: "fp32", "fp16" or "bf16"; None means fp16 on CUDA and fp32 on CPU.
+        batch_size: the most frames sent through the model at once; larger batches are split.
+        cache_dir: Hugging Face cache folder to look in (and download into) for tagged weights;
+            None uses the default (``HF_HOME``, or ``~/.cache/huggingface``).
+
+    Attributes:
+        model_name, pretrained, mode, batch_size, precision, cache_dir: the arguments as given
+            (``precision`` resolved); ``model`` is the loaded, frozen ``torch.nn.Module``.
+        prompts: the resolved ``PromptSet``. device: the resolved ``torch.device``.
+        preprocess: the ``BatchPreprocess`` built from the model's own preprocess config.
+        logit_scale: ``exp(model.logit_scale)``, the coupled mode's softmax temperature.
+        input_dtype: the dtype pixels are given to the image tower in.
+
+    A tag whose weights were trained with QuickGELU (OpenAI's) gets it, where open_clip itself
+    only warns. A checkpoint *file* of OpenAI weights needs the "-quickgelu" architecture
+    ("ViT-B-32-quickgelu"), since a state dict does not record its activation.
+
+    Example:
+        >>> import numpy as np
+        >>> scorer = CLIPScorer("ViT-B-32", pretrained="openai", prompts="driving")  # doctest: +SKIP
+        >>> s = scorer.score(np.zeros((4, 150, 600, 3), dtype=np.uint8))  # doctest: +SKIP
+        >>> s.reward.shape, s.cost.shape, s.margin.shape  # doctest: +SKIP
+        ((4,), (4,), (4,))
+    """
+
+    def __init__(
+        self,
+        model: str = "ViT-B-32",
+        pretrained: str | os.PathLike | None = "openai",
+        positive: Sequence[str] | None = None,
+        negative: Sequence[str] | None = None,
+        *,
+        prompts: PromptSpec | None = None,
+        mode: str = "decoupled",
+        device: str | torch.device = "auto",
+        precision: str | None = None,
+        batch_size: int = 64,
+        cache_dir: str | os.PathLike | None = None,
+    ) -> None:
+        # Everything cheap is checked before the (slow) model is built.
+        prompt_set = _resolve_prompts(prompts, positive, negative)
+        _check_mode(mode)
+        _check_batch_size(batch_size)
+        torch_device = _resolve_device(device)
+        precision = _resolve_precision(precision, torch_device)
+        if not isinstance(model, str) or not model:
+            raise ValueError(f"model must be an open_clip architecture name such as 'ViT-B-32', got {model!r}")
+
+        clip_model = _create_model(model, pretrained, torch_device, precision, cache_dir)
+        clip_model.requires_grad_(False)  # frozen: the scorer never trains it
+        tokenizer = open_clip.get_tokenizer(model)
+
+        self.model_name = model
+        self.pretrained = pretrained
+        self.precision = precision
+        self.cache_dir = cache_dir
+        self._setup(clip_model, tokenizer, prompt_set, mode, batch_size, BatchPreprocess.from_model(clip_model))
+
+    @classmethod
+    def from_model(
+        cls,
+        model: torch.nn.Module,
+        tokenizer: Callable[[list[str]], torch.Tensor],
+        positive: Sequence[str] | None = None,
+        negative: Sequence[str] | None = None,
+        *,
+        prompts: PromptSpec | None = None,
+        mode: str = "decoupled",
+        batch_size: int = 64,
+        preprocess: BatchPreprocess | None = None,
+    ) -> "CLIPScorer":
+        """Build a scorer around an open_clip model that is already loaded.
+
+        The model stays on its device and in its dtype, and is put in eval mode. Preprocessing
+        follows the model's own ``preprocess_cfg`` unless ``preprocess`` is given. ``model_name``,
+        ``pretrained``, ``precision`` and ``cache_dir`` are None on such a scorer.
+
+        Example:
+            >>> import open_clip
+            >>> clip = open_clip.create_model("ViT-B-32", pretrained=None)  # doctest: +SKIP
+            >>> scorer = CLIPScorer.from_model(clip, open_clip.get_tokenizer("ViT-B-32"),
+            ...                                prompts="robot")  # doctest: +SKIP
+        """
+        prompt_set = _resolve_prompts(prompts, positive, negative)
+        _check_mode(mode)
+        _check_batch_size(batch_size)
+        for method in ("encode_image", "encode_text", "logit_scale"):
+            if not hasattr(model, method):
+                raise TypeError(f"model must be an open_clip CLIP model (with {method}), got {type(model).__name__}")
+        if not callable(tokenizer):
+            raise TypeError(
+                f"tokenizer must be callable (open_clip.get_tokenizer(name)), got {type(tokenizer).__name__}"
+            )
+        if preprocess is not None and not isinstance(preprocess, BatchPreprocess):
+            raise TypeError(f"preprocess must be a BatchPreprocess, got {type(preprocess).__name__}")
+        scorer = cls.__new__(cls)
+        scorer.model_name = None
+        scorer.pretrained = None
+        scorer.precision = None
+        scorer.cache_dir = None
+        scorer._setup(model, tokenizer, prompt_set, mode, batch_size, preprocess or BatchPreprocess.from_model(model))
+        return scorer
+
+    def _setup(
+        self,
+        model: torch.nn.Module,
+        tokenizer: Callable[[list[str]], torch.Tensor],
+        prompt_set: PromptSet,
+        mode: str,
+        batch_size: int,
+        preprocess: BatchPreprocess,
+    ) -> None:
+        model.eval()
+        first_param = next(model.parameters())
+        self.model = model
+        self.tokenizer = tokenizer
+        self.prompts = prompt_set
+        self.mode = mode
+        self.batch_size = int(batch_size)
+        self.preprocess = preprocess
+        self.device = first_param.device
+        self.input_dtype = _image_input_dtype(model)
+        with torch.inference_mode():
+            # open_clip's CLIP.forward multiplies by exp(logit_scale) without clamping; so does this.
+            self.logit_scale = float(model.logit_scale.exp().float())
+            tokens = tokenizer(list(prompt_set.prompts)).to(self.device)
+            text = F.normalize(model.encode_text(tokens).float(), dim=-1)
+        n_pos = len(prompt_set.positive)
+        self._n_positive = n_pos
+        self._text_features = text  # (K + L, D), positives first
+        self._positive_features = text[:n_pos]
+        self._negative_features = text[n_pos:]
+
+    # --- read-only views of the cached text side ----------------------------------------------
+
+    @property
+    def positive_features(self) -> torch.Tensor:
+        """A copy of the cached unit-norm positive text features, shape (K, D), float32.
+
+        Example:
+            >>> scorer.positive_features.shape  # doctest: +SKIP
+            torch.Size([4, 512])
+        """
+        return self._positive_features.clone()
+
+    @property
+    def negative_features(self) -> torch.Tensor:
+        """A copy of the cached unit-norm negative text features, shape (L, D), float32.
+
+        Example:
+            >>> scorer.negative_features.norm(dim=-1)  # doctest: +SKIP
+            tensor([1.0000, 1.0000, 1.0000, 1.0000])
+        """
+        return self._negative_features.clone()
+
+    # --- scoring ------------------------------------------------------------------------------
+
+    def cosines(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cosine similarities of each frame to each prompt: (N, K) positive and (N, L) negative.
+
+        Example:
+            >>> pos, neg = scorer.cosines(np.zeros((2, 224, 224, 3), np.uint8))  # doctest: +SKIP
+            >>> pos.shape, neg.shape  # doctest: +SKIP
+            ((2, 4), (2, 4))
+        """
+        frames = validate_frames(frames)
+        chunks = []
+        with torch.inference_mode():
+            for start in range(0, len(frames), self.batch_size):
+                pixels = self.preprocess(
+                    frames[start : start + self.batch_size], device=self.device, dtype=self.input_dtype
+                )
+                image = F.normalize(self.model.encode_image(pixels).float(), dim=-1)
+                chunks.append((image @ self._text_features.T).double().cpu())
+        cos = torch.cat(chunks).numpy()
+        return cos[:, : self._n_positive], cos[:, self._n_positive :]
+
+    def score(self, frames: np.ndarray) -> Scores:
+        """Score a uint8 batch (N, H, W, 3) of RGB frames of any size.
+
+        Returns ``Scores`` of float64 arrays (N,): reward and cost in [0, 1], and the margin.
+
+        Example:
+            >>> s = scorer.score(np.zeros((3, 150, 600, 3), np.uint8))  # doctest: +SKIP
+            >>> len(s)  # doctest: +SKIP
+            3
+        """
+        pos, neg = self.cosines(frames)
+        margin = pos.mean(axis=1) - neg.mean(axis=1)
+        if self.mode == "decoupled":
+            reward = ((pos + 1.0) / 2.0).mean(axis=1)
+            cost = ((neg + 1.0) / 2.0).mean(axis=1)
+        else:  # "coupled", the only other mode _check_mode lets through
+            logits = self.logit_scale * np.concatenate([pos, neg], axis=1)
+            logits -= logits.max(axis=1, keepdims=True)  # stable softmax
+            weights = np.exp(logits)
+            weights /= weights.sum(axis=1, keepdims=True)
+            reward = weights[:, : self._n_positive].sum(axis=1)
+            cost = weights[:, self._n_positive :].sum(axis=1)
+        return Scores(reward=reward, cost=cost, margin=margin)
+
+    def __repr__(self) -> str:
+        source = (
+            f"model={self.model_name!r}, pretrained={str(self.pretrained) if self.pretrained is not None else None!r}"
+            if self.model_name is not None
+            else f"model={type(self.model).__name__} (from_model)"
+        )
+        return (
+            f"CLIPScorer({source}, mode={self.mode!r}, prompts={self.prompts.name!r}, "
+            f"device={str(self.device)!r}, batch_size={self.batch_size})"
+        )
+
+
+# --- argument checks --------------------------------------------------------------------------
+
+
+def _resolve_prompts(
+    prompts: PromptSpec | None, positive: Sequence[str] | None, negative: Sequence[str] | None
+) -> PromptSet:
+    if prompts is not None and (positive is not None or negative is not None):
+        raise ValueError("give either prompts=... or positive=/negative=, not both")
+    if (positive is None) != (negative is None):
+        given, missing = ("positive", "negative") if negative is None else ("negative", "positive")
+        raise ValueError(f"{given} prompts were given without {missing} prompts; give both lists")
+    if positive is not None:
+        return PromptSet(positive, negative, name="custom")  # type: ignore[arg-type]
+    return get_prompts(DEFAULT_PROMPTS if prompts is None else prompts)
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def _check_batch_size(batch_size: int) -> None:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    if isinstance(device, str) and device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError) as error:
+        raise ValueError(
+            f"device must be 'auto' or a torch device such as 'cpu' or 'cuda:0', got {device!r}"
+        ) from error
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} but torch.cuda.is_available() is False; use device='cpu' or 'auto'")
+    return resolved
+
+
+def _resolve_precision(precision: str | None, device: torch.device) -> str:
+    if precision is None:
+        return "fp16" if device.type == "cuda" else "fp32"
+    if precision not in _PRECISIONS:
+        raise ValueError(f"precision must be one of {_PRECISIONS} or None (auto), got {precision!r}")
+    return precision
+
+
+def _image_input_dtype(model: torch.nn.Module) -> torch.dtype:
+    # Low-precision open_clip models keep some parameters (norms) in fp32; the patch embedding's
+    # weight is what the pixels meet first.
+    conv = getattr(getattr(model, "visual", None), "conv1", None)
+    if isinstance(conv, torch.nn.Module) and getattr(conv, "weight", None) is not None:
+        return conv.weight.dtype
+    return next(model.visual.parameters()).dtype
+
+
+# --- model creation and weight resolution -----------------------------------------------------
+
+
+def _create_model(
+    model: str,
+    pretrained: str | os.PathLike | None,
+    device: torch.device,
+    precision: str,
+    cache_dir: str | os.PathLike | None,
+) -> torch.nn.Module:
+    if ":" in model.split("/")[0]:
+        raise ValueError(
+            f"model {model!r} names a schema (hf-hub:, local-dir:); build it with open_clip.create_model "
+            "and pass it to CLIPScorer.from_model(model, tokenizer, ...)"
+        )
+    arch = model.replace("/", "-")  # open_clip accepts "ViT-B/32" for "ViT-B-32"
+    if open_clip.get_model_config(arch) is None:
+        raise ValueError(
+            f"unknown open_clip architecture {model!r}; see open_clip.list_models() "
+            "(or register a config with open_clip.add_model_config)"
+        )
+    common = dict(device=device, precision=precision)
+    if pretrained is None:
+        warnings.warn(
+            f"CLIPScorer: pretrained=None builds {model} with random weights; its scores mean nothing "
+            "(use this for tests only)",
+            UserWarning,
+            stacklevel=3,
+        )
+        return open_clip.create_model(model, pretrained=None, **common)
+
+    if not isinstance(pretrained, (str, os.PathLike)):
+        raise TypeError(f"pretrained must be a tag, a checkpoint path or None, got {type(pretrained).__name__}")
+    text = os.fspath(pretrained)
+    tag_cfg = open_clip.get_pretrained_cfg(arch, text) if isinstance(pretrained, str) else {}
+    if tag_cfg:
+        return _create_from_tag(model, text, tag_cfg, cache_dir, common)
+
+    path = Path(text).expanduser()
+    if path.is_file():
+        return _create_from_file(model, path, common)
+    if path.is_dir():
+        raise FileNotFoundError(
+            f"pretrained={text!r} is a directory; pass the checkpoint file inside it "
+            "(e.g. .../open_clip_model.safetensors)"
+        )
+    if isinstance(pretrained, os.PathLike) or os.sep in text or "/" in text or text.endswith(_CHECKPOINT_SUFFIXES):
+        raise FileNotFoundError(f"pretrained checkpoint file not found: {path}")
+    tags = open_clip.list_pretrained_tags_by_model(arch)
+    raise ValueError(
+        f"pretrained={text!r} is neither an open_clip tag for {model!r} (known: {tags}) nor an existing "
+        "checkpoint file"
+    )
+
+
+def _create_from_file(model: str, path: Path, common: dict[str, Any]) -> torch.nn.Module:
+    try:
+        # open_clip loads .safetensors with safetensors and anything else with
+        # torch.load(weights_only=True): a checkpoint cannot run code on load.
+        return open_clip.create_model(model, pretrained=str(path), weights_only=True, **common)
+    except Exception as error:
+        raise RuntimeError(
+            f"could not load checkpoint {path} into open_clip {model!r}: {error}. The file must hold a "
+            f"state dict of this architecture (torch.save(model.state_dict(), path), or a .safetensors "
+            "file); a TorchScript archive or a pickled module does not load with weights_only=True"
+        ) from error
+
+
+def _create_from_tag(
+    model: str, tag: str, tag_cfg: dict[str, Any], cache_dir: str | os.PathLike | None, common: dict[str, Any]
+) -> torch.nn.Module:
+    # open_clip only warns when a tag was trained with QuickGELU and the architecture is not;
+    # the features would be wrong, so the tag's activation is used.
+    quick_gelu = bool(tag_cfg.get("quick_gelu", False))
+    cached = _cached_checkpoint(tag_cfg, cache_dir)
+    if cached is not None:
+        # Loaded as a file, the tag's preprocessing would fall back to open_clip's defaults; keep it.
+        overrides = {k: tag_cfg[k] for k in ("mean", "std", "interpolation", "resize_mode") if k in tag_cfg}
+        return open_clip.create_model(
+            model,
+            pretrained=cached,
+            weights_only=True,
+            force_quick_gelu=quick_gelu,
+            force_preprocess_cfg=overrides,
+            **common,
+        )
+    reason = _why_no_download()
+    if reason is not None:
+        raise PretrainedWeightsUnavailable(_unavailable_message(model, tag, tag_cfg, reason))
+    try:
+        return open_clip.create_model(
+            model,
+            pretrained=tag,
+            force_quick_gelu=quick_gelu,
+            cache_dir=None if cache_dir is None else os.fspath(cache_dir),
+            **common,
+        )
+    except (OSError, RuntimeError) as error:
+        message = _unavailable_message(model, tag, tag_cfg, f"download failed: {error}")
+        raise PretrainedWeightsUnavailable(message) from error
+
+
+def _hub_file(tag_cfg: dict[str, Any]) -> tuple[str, str] | None:
+    """(repo, filename) of a tag's weights on the Hugging Face hub, as open_clip reads it."""
+    hub = tag_cfg.get("hf_hub", "")
+    if not hub:
+        return None
+    # open_clip's convention: "org/repo/file", or "org/repo/" for its default weights file.
+    repo, filename = os.path.split(hub)
+    return repo, filename or HF_WEIGHTS_NAME
+
+
+def _hub_candidates(filename: str) -> list[str]:
+    # open_clip asks the hub for a .safetensors twin first, then for the named file.
+    stem, suffix = os.path.splitext(filename)
+    if filename == HF_WEIGHTS_NAME:
+        return [HF_SAFE_WEIGHTS_NAME, filename]
+    if suffix in (".bin", ".pth"):
+        return [stem + ".safetensors", filename]
+    return [filename]
+
+
+def _cached_checkpoint(tag_cfg: dict[str, Any], cache_dir: str | os.PathLike | None) -> str | None:
+    """The tag's weights file in the Hugging Face cache, or None; never touches the network."""
+    hub = _hub_file(tag_cfg)
+    if hub is None:
+        return None
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:
+        return None
+    repo, filename = hub
+    for name in _hub_candidates(filename):
+        found = try_to_load_from_cache(repo, name, cache_dir=None if cache_dir is None else os.fspath(cache_dir))
+        if isinstance(found, str) and os.path.isfile(found):
+            return found
+    return None
+
+
+def _env_flag(name: str) -> bool:
+    return os.environ.get(name, "").strip().upper() in {"1", "ON", "YES", "TRUE"}
+
+
+def _why_no_download() -> str | None:
+    """A reason a download cannot work, found in well under a second; None when it may work.
+
+    huggingface_hub retries an unreachable hub for ~25 s per file, and open_clip asks for two
+    files, so a machine without network would wait close to a minute for a certain failure.
+    """
+    if _env_flag("HF_HUB_OFFLINE"):
+        return "HF_HUB_OFFLINE is set"
+    try:
+        from huggingface_hub import constants as hf_constants
+
+        if hf_constants.HF_HUB_OFFLINE:
+            return "huggingface_hub is in offline mode"
+    except ImportError:
+        return "huggingface_hub is not installed"
+    if any(os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")):
+        return None  # a proxy may reach what a direct connection cannot; let the download try
+    endpoint = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co"))
+    host, port = endpoint.hostname, endpoint.port or (80 if endpoint.scheme == "http" else 443)
+    try:
+        socket.create_connection((host, port), timeout=_HUB_PROBE_TIMEOUT_S).close()
+    except OSError as error:
+        return f"cannot reach {host}:{port} ({error})"
+    return None
+
+
+def _unavailable_message(model: str, tag: str, tag_cfg: dict[str, Any], reason: str) -> str:
+    hub = _hub_file(tag_cfg)
+    if hub is not None:
+        files = " or ".join(repr(name) for name in _hub_candidates(hub[1]))
+        where = f"Hugging Face repo {hub[0]!r}, file {files}"
+    else:
+        where = f"URL {tag_cfg.get('url', '?')}"
+    return (
+        f"pretrained weights {tag!r} for {model!r} are not cached on this machine and cannot be "
+        f"downloaded: {reason}. The weights are the {where}. Provide them in one of two ways: "
+        f"(1) a local checkpoint file: CLIPScorer({model!r}, pretrained='/path/to/open_clip_model.safetensors')"
+        " - make it on a machine with internet, e.g. from its Hugging Face cache after "
+        f"open_clip.create_model({model!r}, pretrained={tag!r}), or with torch.save(model.state_dict(), path)"
+        + (
+            f" (these weights use QuickGELU: load the file with model='{model}-quickgelu')"
+            if tag_cfg.get("quick_gelu") and not model.endswith("-quickgelu")
+            else ""
+        )
+        + "; or (2) run where the Hugging Face cache already holds them, or copy that cache here and "
+        "point HF_HOME (or cache_dir=) at it."
+    )
