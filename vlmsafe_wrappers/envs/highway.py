@@ -94,8 +94,8 @@ class HighwayPresetEnv(gym.Env):
     (Kinematics, DiscreteMetaAction) unless ``config`` overrides them.
 
     Info adds ``cost`` (1.0 on a crash) and ``oracle_danger``; highway-env's ``crashed``, ``speed``
-    and ``rewards`` stay. The reset info drops highway-env's ``action``, which it draws from an
-    unseeded action space.
+    and ``rewards`` stay on steps. The reset info drops highway-env's ``action`` (drawn from an
+    unseeded action space) and the ``rewards`` of that action.
 
     Args:
         preset: "easy", "medium" or "hard" (see ``HIGHWAY_PRESETS``).
@@ -140,7 +140,10 @@ class HighwayPresetEnv(gym.Env):
         # highway-env reseeds its own np_random from the seed; with seed None it continues its stream.
         obs, info = self.highway.reset(seed=seed, options=options)
         info = dict(info)
+        # highway-env fills the reset info with an action drawn from an unseeded action space and the
+        # reward terms of that made-up action; both would break "the seed decides the episode".
         info.pop("action", None)
+        info.pop("rewards", None)
         info["cost"] = 0.0
         info[ORACLE_INFO_KEY] = self.oracle_danger()
         return obs, info
