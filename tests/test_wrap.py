@@ -74,3 +74,53 @@ def test_mujoco_stack_runs_and_the_checker_accepts_it():
     _, info = env.reset(seed=0)
     _, _, _, _, info = env.step(np.ones(6, dtype=np.float32))
     assert info["cost"] == 1.0 and info["frame"].shape == (64, 64, 3)
+
+
+def test_vlm_stack_order_and_keys():
+    from helpers_vlm import FrameStatsScorer
+
+    from vlmsafe_wrappers import ConfidenceGate, VLMScore, VLMShaping
+
+    env = vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, frame_size=32,
+                  scorer=FrameStatsScorer(), gate=ConfidenceGate(s=5.0), lambda_r=0.2)
+    order = [t for t in layers(env) if t in (CostBudget, RenderFrame, VLMScore, VLMShaping)]
+    assert order == [VLMShaping, VLMScore, RenderFrame, CostBudget]
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(0)
+    assert {"vlm_reward", "vlm_cost", "vlm_margin", "vlm_kappa", "vlm_fresh", "vlm_bonus"} <= set(info)
+    # CartPole's reward is 1 per step; the shaping adds kappa * lambda_r * r_vlm on top.
+    assert reward == pytest.approx(1.0 + info["vlm_kappa"] * 0.2 * info["vlm_reward"])
+    no_shaping = vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, frame_size=32,
+                         scorer=FrameStatsScorer(), shaping=False)
+    assert VLMShaping not in layers(no_shaping)
+
+
+def test_prompts_build_a_clip_scorer():
+    # Through vlmsafe_wrappers first: a bare `import open_clip` after the MuJoCo test above would load
+    # triton next to Mesa's LLVM and crash (see vlmsafe_wrappers/_llvm_guard.py).
+    CLIPScorer = pytest.importorskip("vlmsafe_wrappers.scoring.clip").CLIPScorer
+
+    with pytest.warns(UserWarning, match="random"):
+        env = vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, frame_size=64,
+                      prompts="driving", clip_pretrained=None, clip_mode="coupled")
+    scorer = env.get_wrapper_attr("scorer")
+    assert isinstance(scorer, CLIPScorer) and scorer.mode == "coupled"
+    assert scorer.prompts.positive[0] == "the car is centred on the track and driving safely"
+    _, info = env.reset(seed=0)
+    assert info["vlm_reward"] + info["vlm_cost"] == pytest.approx(1.0)  # coupled: one softmax
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"scorer": object(), "prompts": "driving"}, "not both"),
+    ({"gate": object()}, "gate= needs a scorer"),
+])
+def test_bad_vlm_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, **kwargs)
+
+
+def test_a_scorer_needs_frames():
+    from helpers_vlm import FrameStatsScorer
+
+    with pytest.raises(ValueError, match="needs frames"):
+        vw.wrap(gym.make("CartPole-v1"), cost_fn=cartpole_cost, render=False, scorer=FrameStatsScorer())

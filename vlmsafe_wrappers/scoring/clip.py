@@ -26,7 +26,12 @@ from typing import Any, Callable, Sequence
 from urllib.parse import urlparse
 
 import numpy as np
-import open_clip
+
+from vlmsafe_wrappers._llvm_guard import hide_triton_if_mesa_llvm_is_loaded
+
+hide_triton_if_mesa_llvm_is_loaded()  # before torch/open_clip: see the module's docstring
+
+import open_clip  # noqa: E402
 from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
 import torch
 import torch.nn.functional as F
