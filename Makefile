@@ -26,5 +26,8 @@ test: $(STAMP)
 	@MUJOCO_GL=egl $(BIN)/python -m pytest; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
 
+# Benchmarks print ratios measured side by side in one run; they are not tests.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scoring.py --quick
+	$(BIN)/python benchmarks/bench_vec_scoring.py --quick
+	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_envs.py

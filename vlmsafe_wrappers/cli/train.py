@@ -47,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-seeds", type=_seed_range, default=None, help="training reset seeds START:STOP (default 0:1000)")
     parser.add_argument("--hyper", type=json.loads, default={},
                         help='method hyperparameter overrides as JSON, e.g. \'{"eta2": 0.02}\'')
+    parser.add_argument("--env-kwargs", type=json.loads, default={},
+                        help='keyword arguments for gym.make as JSON, e.g. \'{"width": 64, "height": 64}\'')
     parser.add_argument("--resume", action="store_true", help="continue the run in --out (model, lambda, gate)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         vec_env="subproc" if args.subproc else "dummy", scorer=args.scorer, clip_model=args.clip_model,
         clip_pretrained=args.clip_pretrained, prompts=args.prompts, calibrate=args.calibrate,
         calibration_frames=args.calibration_frames, frame_size=args.frame_size, frame_every=args.frame_every,
-        n_steps=args.n_steps, cost_limit=args.cost_limit, hyper=args.hyper, algo=args.algo, **extra,
+        n_steps=args.n_steps, cost_limit=args.cost_limit, hyper=args.hyper, algo=args.algo,
+        env_kwargs=args.env_kwargs, **extra,
     )
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
