@@ -65,6 +65,7 @@ def test_train_eval_report_and_resume_through_the_cli(tmp_path, capsys):
     assert main(args) == 0
     for name in ("config.json", "seeds.json", "model.zip", "lagrange.json", "progress.csv"):
         assert (run / name).is_file(), name
+    assert list(run.glob("**/events.out.tfevents*")), "TensorBoard events next to the CSV"
     config = json.loads((run / "config.json").read_text())
     assert config["method"] == "ppolag" and config["cost_limit"] == 0.5
     lam = json.loads((run / "lagrange.json").read_text())["rule"]["state"]["lambda"]

@@ -8,6 +8,7 @@ A run directory holds everything needed to resume or audit a run::
     RUN_DIR/lagrange.json  the multiplier rule's state (lambda, integrators, ...)
     RUN_DIR/gate.json      the confidence gate's calibration
     RUN_DIR/progress.csv   SB3's logger output (safety/lambda, vlm/cost_mean, ...)
+    RUN_DIR/events.out.*   the same as TensorBoard events (tensorboard --logdir RUN_DIR)
     RUN_DIR/eval/          evaluation records and summaries
 """
 

@@ -372,7 +372,7 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     })
     # SB3's CSV writer truncates its file, so a resumed run's earlier rows are kept aside and merged back.
     earlier = _read_csv_rows(run.progress) if resume and run.progress.is_file() else []
-    training.model.set_logger(configure(str(run.root), ["csv"]))
+    training.model.set_logger(configure(str(run.root), ["csv", "tensorboard"]))
     try:
         training.learn(progress_bar=progress_bar, reset_num_timesteps=not resume)
     finally:
