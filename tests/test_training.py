@@ -97,3 +97,13 @@ def test_train_eval_report_and_resume_through_the_cli(tmp_path, capsys):
         main(["eval", str(run), "--seeds", "5:8", "--no-progress"])
     assert main(["report", str(run), "--out", str(tmp_path / "report"), "--resamples", "200"]) == 0
     assert "| ppolag | 1 | 3 |" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_every_reset_seed_comes_from_the_workers_pools():
+    # SB3's seed=7 would reset env i with 7 + i; the pools are 100.. and must win.
+    cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=64, n_steps=32, n_envs=2, seed=7,
+                      train_seeds=list(range(100, 110)))
+    t = build_training(cfg, progress=False)
+    t.venv.reset()
+    assert [info["reset_seed"] for info in t.venv.reset_infos] == [100, 101]
+    t.venv.close()

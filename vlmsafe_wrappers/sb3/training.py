@@ -313,6 +313,9 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     elif cfg.algo == "a2c":
         kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
     model = algo_cls("MlpPolicy", venv, **kwargs)
+    # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
+    # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
+    venv.unwrapped._reset_seeds()
     return Training(cfg, method, model, callback, venv, gate, scorer)
 
 
