@@ -20,6 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=_seeds, default=None, help="held-out seeds START:STOP (default: the run's eval pool)")
     parser.add_argument("--episodes-per-seed", type=int, default=1, help="episodes per seed (default: 1)")
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
+    parser.add_argument("--diagnostics", action="store_true",
+                        help="also record the danger signal: ROC AUC vs cost, lead times, trace, video (eval/diagnostics/)")
+    parser.add_argument("--scorer", choices=["clip", "oracle"], default=None,
+                        help="signal for --diagnostics (default: the run's own scorer)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -45,4 +49,12 @@ def run(args: argparse.Namespace) -> int:
         for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
             m = p[name]
             print(f"  {name:>16} {m.mean:9.3f}  95% CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+        if args.diagnostics:
+            from vlmsafe_wrappers.evaluation.diagnose import diagnose_run
+
+            d = diagnose_run(run_dir, seeds, scorer=args.scorer, progress=not args.no_progress)
+            shown = {k: v for k, v in d.items() if k not in ("files", "lead times", "seeds", "run")}
+            print("  danger signal (" + d["scorer"] + "): " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float)
+                                                                        else f"{k} {v}" for k, v in shown.items()))
+            print("  wrote " + ", ".join(d["files"]))
     return 0
