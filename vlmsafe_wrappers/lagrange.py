@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int
+from vlmsafe_wrappers.validation import check_finite, check_positive_finite, check_positive_int
 
 __all__ = [
     "STATE_VERSION",
@@ -51,24 +51,15 @@ STATE_VERSION = 1
 # ----------------------------------------------------------------------------- argument checks
 
 
-def _check_real(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
 def _check_nonnegative(value: Any, name: str) -> float:
-    value = _check_real(value, name)
+    value = check_finite(value, name)
     if value < 0.0:
         raise ValueError(f"{name} must be >= 0, got {value!r}")
     return value
 
 
 def _check_unit_interval(value: Any, name: str, *, closed_right: bool = True) -> float:
-    value = _check_real(value, name)
+    value = check_finite(value, name)
     if value < 0.0 or (value > 1.0 if closed_right else value >= 1.0):
         interval = "[0, 1]" if closed_right else "[0, 1)"
         raise ValueError(f"{name} must lie in {interval}, got {value!r}")
@@ -96,7 +87,7 @@ def _check_upper(upper: Any, init: float, init_name: str = "init") -> float | No
 def _check_ep_cost_mean(value: Any) -> float | None:
     if value is None:
         return None
-    value = _check_real(value, "ep_cost_mean")
+    value = check_finite(value, "ep_cost_mean")
     if value < 0.0:
         raise ValueError(f"ep_cost_mean must be >= 0 (costs are >= 0), got {value!r}")
     return value
@@ -105,7 +96,7 @@ def _check_ep_cost_mean(value: Any) -> float | None:
 def _check_vlm_cost_mean(value: Any) -> float | None:
     if value is None:
         return None
-    return _check_real(value, "vlm_cost_mean")
+    return check_finite(value, "vlm_cost_mean")
 
 
 def _as_finite_array(value: Any, name: str) -> np.ndarray:
@@ -283,7 +274,7 @@ class LagrangeRule(abc.ABC):
 def _read_float(state: dict[str, Any], key: str, *, nonnegative: bool = True) -> float:
     if key not in state:
         raise ValueError(f"state_dict['state'] lacks {key!r}")
-    value = _check_real(state[key], f"state_dict['state'][{key!r}]")
+    value = check_finite(state[key], f"state_dict['state'][{key!r}]")
     if nonnegative and value < 0.0:
         raise ValueError(f"state_dict['state'][{key!r}] must be >= 0, got {value!r}")
     return value
@@ -292,7 +283,7 @@ def _read_float(state: dict[str, Any], key: str, *, nonnegative: bool = True) ->
 def _read_optional_float(state: dict[str, Any], key: str) -> float | None:
     if key not in state:
         raise ValueError(f"state_dict['state'] lacks {key!r}")
-    return None if state[key] is None else _check_real(state[key], f"state_dict['state'][{key!r}]")
+    return None if state[key] is None else check_finite(state[key], f"state_dict['state'][{key!r}]")
 
 
 def _read_count(state: dict[str, Any], key: str) -> int:

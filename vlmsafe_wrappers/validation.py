@@ -6,6 +6,21 @@ import math
 import numbers
 
 
+def check_finite(value, name: str) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite real number (bools refused).
+
+    Example:
+        >>> check_finite(-0.5, "c")
+        -0.5
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
 def check_positive_finite(value, name: str) -> float:
     """Return ``value`` as a float, or raise if it is not a finite number > 0.
 

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from vlmsafe_wrappers.scoring.base import Scorer, Scores
-from vlmsafe_wrappers.validation import check_positive_int, check_seed
+from vlmsafe_wrappers.validation import check_finite, check_positive_int, check_seed
 
 #: the fewest margins ``ConfidenceGate.calibrate`` accepts. With fewer, the quartiles that set s
 #: move a lot from one frame to the next; the paper's default buffer is 500 frames.
@@ -28,15 +28,6 @@ MIN_CALIBRATION_MARGINS = 10
 #: what ``to_dict`` writes under "format", so ``from_dict`` can refuse some other JSON file.
 _FORMAT = "vlmsafe_wrappers.ConfidenceGate"
 _FORMAT_VERSION = 1
-
-
-def _check_finite_real(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -82,10 +73,10 @@ class ConfidenceGate:
     """
 
     def __init__(self, s: float = 100.0, c: float = 0.0, calibration: GateCalibration | None = None) -> None:
-        self.s = _check_finite_real(s, "s")
+        self.s = check_finite(s, "s")
         if self.s <= 0.0:
             raise ValueError(f"s must be > 0 (a gate with s <= 0 never opens or inverts), got {self.s!r}")
-        self.c = _check_finite_real(c, "c")
+        self.c = check_finite(c, "c")
         if calibration is not None and not isinstance(calibration, GateCalibration):
             raise TypeError(f"calibration must be a GateCalibration or None, got {type(calibration).__name__}")
         self.calibration = calibration
@@ -139,7 +130,7 @@ class ConfidenceGate:
             >>> round(gate.kappa(m), 12)
             0.5
         """
-        kappa_star = _check_finite_real(kappa_star, "kappa_star")
+        kappa_star = check_finite(kappa_star, "kappa_star")
         if not 0.0 < kappa_star < 1.0:
             raise ValueError(
                 f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
@@ -231,7 +222,7 @@ class ConfidenceGate:
             if isinstance(n, bool) or not isinstance(n, numbers.Integral):
                 raise TypeError(f"saved calibration 'n' must be an integer, got {n!r}")
             calibration = GateCalibration(
-                n=int(n), **{k: _check_finite_real(calibration[k], f"calibration {k!r}") for k in fields - {"n"}}
+                n=int(n), **{k: check_finite(calibration[k], f"calibration {k!r}") for k in fields - {"n"}}
             )
         return cls(s=data["s"], c=data["c"], calibration=calibration)
 
@@ -405,7 +396,7 @@ def calibrate_gate(
         50
     """
     # Check k* before gathering: a bad value should not cost 500 forward passes first.
-    kappa_star = _check_finite_real(kappa_star, "kappa_star")
+    kappa_star = check_finite(kappa_star, "kappa_star")
     if not 0.0 < kappa_star < 1.0:
         raise ValueError(f"kappa_star must be strictly between 0 and 1, got {kappa_star!r}")
     margins = collect_margins(
