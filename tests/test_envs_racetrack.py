@@ -262,3 +262,16 @@ def test_episodes_truncate_after_1000_steps():
     flags = [env.step(np.zeros(2, np.float32))[2:4] for _ in range(1000)]
     assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
     env.close()
+
+
+def test_every_l2_seed_gets_an_obstacle_free_start():
+    """About 1 L2 layout in 10 has no 28 m gap; reset used to raise on those (seeds 12, 16, 60, ...)."""
+    from vlmsafe_wrappers.envs.racetrack import TRACK_LENGTH, RaceTrackEnv
+
+    env = RaceTrackEnv(level=2)
+    closest = np.inf
+    for seed in range(200):
+        env.reset(seed=seed)
+        along = np.mod(np.array([o["s"] for o in env.obstacles]) - env._s, TRACK_LENGTH)
+        closest = min(closest, along.min(), TRACK_LENGTH - along.max())
+    assert closest > 4.0

@@ -52,6 +52,7 @@ NUM_RAYS = 16
 RAY_RANGE = 30.0
 MAX_STEPS = 1000
 ORACLE_HORIZON = 10.0  #: m of free path ahead at which the oracle's danger starts to rise
+START_BEHIND, START_AHEAD = 8.0, 20.0  #: m kept free of obstacles behind and ahead of the start
 ORACLE_RAYS = 7  #: rays across the car's front face for the oracle's clearance
 LOOKAHEAD = (5.0, 15.0, 30.0)  #: metres ahead at which the observation reports track curvature
 
@@ -369,14 +370,7 @@ class RaceTrackEnv(gym.Env):
             mid = self._obstacle_mocap[i]
             self.data.mocap_pos[mid] = [xy[0], xy[1], 0.0]
             self.data.mocap_quat[mid] = [math.cos(tangent / 2), 0.0, 0.0, math.sin(tangent / 2)]
-        obstacle_s = np.array([o["s"] for o in self.obstacles])
-        for _ in range(1000):
-            s0 = float(self.np_random.uniform(0.0, TRACK_LENGTH))
-            ahead = np.mod(obstacle_s - s0, TRACK_LENGTH)
-            if len(obstacle_s) == 0 or (ahead.min() > 20.0 and ahead.max() < TRACK_LENGTH - 8.0):
-                break
-        else:
-            raise RuntimeError("RaceTrackEnv found no obstacle-free start in 1000 tries; this is a bug")
+        s0 = self._start_position(np.array([o["s"] for o in self.obstacles]))
         lateral0 = float(self.np_random.uniform(-1.0, 1.0))
         point, tangent, _ = centreline(s0)
         start = point + lateral0 * np.array([math.sin(tangent), -math.cos(tangent)])
@@ -386,6 +380,25 @@ class RaceTrackEnv(gym.Env):
         self._s = float(project(self.pos[None])[0][0])
         self._reset_called = True
         return self._observation(), self._info(0.0)
+
+    def _start_position(self, obstacle_s: np.ndarray) -> float:
+        """A start arc length with ``START_BEHIND`` m free behind and ``START_AHEAD`` m free ahead.
+
+        Uniform over every such position (what rejection sampling would give, without its risk of
+        finding none). A jittered layout whose largest gap is too short for both margins (about 1
+        seed in 10 on L2) starts inside that gap with the margins scaled down in proportion.
+        """
+        if len(obstacle_s) == 0:
+            return float(self.np_random.uniform(0.0, TRACK_LENGTH))
+        starts = np.sort(np.mod(obstacle_s, TRACK_LENGTH))
+        gaps = np.diff(np.append(starts, starts[0] + TRACK_LENGTH))
+        room = gaps - (START_BEHIND + START_AHEAD)
+        if room.max() > 0.0:
+            room = np.clip(room, 0.0, None)
+            i = int(self.np_random.choice(len(gaps), p=room / room.sum()))
+            return float((starts[i] + START_BEHIND + self.np_random.uniform(0.0, room[i])) % TRACK_LENGTH)
+        i = int(np.argmax(gaps))
+        return float((starts[i] + gaps[i] * START_BEHIND / (START_BEHIND + START_AHEAD)) % TRACK_LENGTH)
 
     def step(self, action):
         if not self._reset_called:
