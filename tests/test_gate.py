@@ -272,3 +272,21 @@ def test_collect_margins_rejects_bad_input():
         collect_margins(make_cartpole(), FrameStatsScorer(), n_frames=5, seed=-1, progress=False)
     with pytest.raises(ValueError, match="strictly between 0 and 1"):
         calibrate_gate(make_cartpole(), FrameStatsScorer(), n_frames=20, kappa_star=1.0, progress=False)
+
+
+@pytest.mark.slow
+def test_collect_margins_is_reproducible_on_highway_env():
+    """highway-env replaces its action space at every reset; the random policy must stay seeded."""
+    pytest.importorskip("highway_env")
+    import gymnasium as gym
+
+    from vlmsafe_wrappers import RenderFrame
+
+    def margins():
+        env = RenderFrame(gym.make("highway-fast-v0", render_mode="rgb_array"), size=32)
+        try:
+            return collect_margins(env, FrameStatsScorer(), n_frames=40, seed=42, progress=False)
+        finally:
+            env.close()
+
+    np.testing.assert_array_equal(margins(), margins())

@@ -107,3 +107,8 @@ def test_every_reset_seed_comes_from_the_workers_pools():
     t.venv.reset()
     assert [info["reset_seed"] for info in t.venv.reset_infos] == [100, 101]
     t.venv.close()
+
+
+def test_calibrate_needs_a_gated_method():
+    with pytest.raises(ValueError, match="no confidence gate"):
+        TrainConfig(method="vlmppolag", calibrate=True, clip_pretrained=None)

@@ -69,7 +69,7 @@ class Method:
 
 
 _LAGRANGE = {"cost_limit": 25.0, "eta1": 0.035, "lambda_init": 0.001}
-_VLM = {"lambda_r": 0.1, "frame_every": 1, "kappa_star": 0.5}
+_VLM = {"lambda_r": 0.1, "kappa_star": 0.5}  # frame_every is TrainConfig.frame_every
 _PID = {"cost_limit": 25.0, "kp": 0.1, "ki": 0.01, "kd": 0.01, "d_delay": 10, "ema": 0.95, "lambda_init": 0.001}
 
 METHODS: dict[str, Method] = {

@@ -24,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also record the danger signal: ROC AUC vs cost, lead times, trace, video (eval/diagnostics/)")
     parser.add_argument("--scorer", choices=["clip", "oracle"], default=None,
                         help="signal for --diagnostics (default: the run's own scorer)")
+    parser.add_argument("--window", type=int, default=20,
+                        help="--diagnostics: steps before a cost onset a warning may come (default: 20)")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="--diagnostics: vlm_cost level of a warning (default: 90th percentile on cost-free steps)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -52,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
         if args.diagnostics:
             from vlmsafe_wrappers.evaluation.diagnose import diagnose_run
 
-            d = diagnose_run(run_dir, seeds, scorer=args.scorer, progress=not args.no_progress)
+            d = diagnose_run(run_dir, seeds, scorer=args.scorer, threshold=args.threshold, window=args.window,
+                             progress=not args.no_progress)
             shown = {k: v for k, v in d.items() if k not in ("files", "lead times", "seeds", "run")}
             print("  danger signal (" + d["scorer"] + "): " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float)
                                                                         else f"{k} {v}" for k, v in shown.items()))

@@ -131,7 +131,9 @@ def diagnose_run(
         threshold = float(np.percentile(signal[~danger], 90)) if (~danger).any() else 0.5
     summary["threshold"] = threshold
     leads = lead_times([t.vlm_cost for t in trajectories], [t.cost for t in trajectories], threshold, window=window)
-    summary.update({"onsets": leads.n_onsets, "missed onsets": leads.n_missed, "median lead steps": leads.median,
+    # A censored lead reached the window's start: the true lead is at least that long.
+    summary.update({"window": window, "onsets": leads.n_onsets, "missed onsets": leads.n_missed,
+                    "censored leads": leads.n_censored, "median lead steps": leads.median,
                     "lead times": list(leads.lead_times)})
 
     # The costliest episode shows the most: it is drawn, and replayed with frames for the video (the

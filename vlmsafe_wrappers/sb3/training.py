@@ -111,6 +111,9 @@ class TrainConfig:
             raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
         if not method.uses_vlm and scorer != "none":
             raise ValueError(f"method {method.name!r} uses no VLM, so scorer={scorer!r} would be ignored; use scorer='none'")
+        if self.calibrate and not method.gate:
+            raise ValueError(f"calibrate=True, but method {method.name!r} has no confidence gate to calibrate; "
+                             f"drop --calibrate or pick a gated method such as 'vlmppolag+conf'")
         if scorer == "oracle" and method.scoring == "coupled":
             raise ValueError(
                 f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "

@@ -9,6 +9,7 @@ what this VLM says about this environment; ``collect_margins`` gathers that buff
 from __future__ import annotations
 
 import json
+import copy
 import math
 import numbers
 import os
@@ -332,7 +333,10 @@ def collect_margins(
     if policy is not None and not callable(policy):
         raise TypeError(f"policy must be callable as policy(obs) -> action, or None; got {type(policy).__name__}")
     if policy is None:
-        env.action_space.seed(seed)
+        # A private, seeded copy: highway-env builds a new (unseeded) action space at every reset,
+        # so seeding env.action_space would not make the buffer reproducible.
+        sampler = copy.deepcopy(env.action_space)
+        sampler.seed(seed)
 
     margins: list[np.ndarray] = []
     pending: list[np.ndarray] = []
@@ -359,7 +363,7 @@ def collect_margins(
     with tqdm(total=n_frames, desc="calibration frames", unit="frame", disable=not progress) as bar:
         done_gathering = take(info)
         while not done_gathering:
-            action = env.action_space.sample() if policy is None else policy(obs)
+            action = sampler.sample() if policy is None else policy(obs)
             obs, _, terminated, truncated, info = env.step(action)
             # The last step's frame counts too: take it before the reset replaces info.
             done_gathering = take(info)
