@@ -34,9 +34,12 @@ def run(args: argparse.Namespace) -> int:
         scorer, batch = PrivilegedOracleScorer(env), 1
         print("scoring with the privileged oracle (simulator state, not a VLM)")
     else:
+        import torch
+
         from vlmsafe_wrappers.scoring.clip import CLIPScorer
 
         pretrained = None if args.clip_pretrained.lower() == "none" else args.clip_pretrained
+        torch.manual_seed(args.seed)  # random weights (pretrained none) are then the same on every run
         scorer, batch = CLIPScorer(args.clip_model, pretrained=pretrained, prompts=args.prompts), 32
     margins = collect_margins(env, scorer, n_frames=args.frames, seed=args.seed, batch_size=batch)
     env.close()
