@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 
 import numpy as np
 import open_clip
@@ -392,12 +391,23 @@ def test_unknown_tag_lists_the_known_tags():
         CLIPScorer("ViT-B-32", pretrained="no-such-tag")
 
 
+def _forbid_downloads(monkeypatch):
+    """Failing fast means not entering open_clip's download (and huggingface_hub's ~25 s retries) at all."""
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("a download was attempted although it cannot succeed")
+
+    monkeypatch.setattr(clip_module.open_clip, "create_model", no_download)
+    import huggingface_hub
+
+    monkeypatch.setattr(huggingface_hub, "hf_hub_download", no_download)
+
+
 def test_offline_tag_fails_fast_and_says_how_to_provide_weights(monkeypatch, tmp_path):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    start = time.perf_counter()
+    _forbid_downloads(monkeypatch)
     with pytest.raises(PretrainedWeightsUnavailable) as info:
         CLIPScorer("ViT-B-32", pretrained="openai", cache_dir=tmp_path)
-    assert time.perf_counter() - start < 5.0
     message = str(info.value)
     assert "HF_HUB_OFFLINE" in message
     assert "pretrained='/path/to/" in message  # way 1: a local file
@@ -414,10 +424,9 @@ def test_unreachable_hub_fails_fast_without_retries(monkeypatch, tmp_path):
 
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", False)
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")  # the discard port: nothing listens
-    start = time.perf_counter()
+    _forbid_downloads(monkeypatch)
     with pytest.raises(PretrainedWeightsUnavailable, match=r"cannot reach 127\.0\.0\.1:9"):
         CLIPScorer("ViT-B-32", pretrained="openai", cache_dir=tmp_path)
-    assert time.perf_counter() - start < 5.0
 
 
 def test_tag_loads_from_the_hugging_face_cache_without_network(monkeypatch, tiny, tmp_path):
