@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 from typing import Sequence
 
 from vlmsafe_wrappers.cli import calibrate, demo, evaluate, report, train
@@ -28,6 +30,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         >>> main(["demo", "--episodes", "2"])  # doctest: +SKIP
     """
     args = build_parser().parse_args(argv)
+    if not os.environ.get("XDG_RUNTIME_DIR"):
+        # SDL (highway-env's pygame) prints an error on every start without one, on headless machines.
+        os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="vlmsafe-xdg-")
     return COMMANDS[args.command].run(args) or 0
 
 
