@@ -9,7 +9,6 @@ so each one can be read, changed or replaced. Check it runs (random CLIP weights
 
 import argparse
 import copy
-import json
 import sys
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -46,9 +45,10 @@ from stable_baselines3.common.utils import set_random_seed  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 import vlmsafe_wrappers as vw  # noqa: E402
-from vlmsafe_wrappers.evaluation.evaluate import evaluate  # noqa: E402
+from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table  # noqa: E402
 from vlmsafe_wrappers.evaluation.statistics import summarize  # noqa: E402
-from vlmsafe_wrappers.rundir import RunDir  # noqa: E402
+from vlmsafe_wrappers.evaluation.report import RECORDS_FILE  # noqa: E402
+from vlmsafe_wrappers.rundir import RunDir, write_json  # noqa: E402
 from vlmsafe_wrappers.scoring.clip import CLIPScorer, PretrainedWeightsUnavailable  # noqa: E402
 from vlmsafe_wrappers.scoring.gate import calibrate_gate  # noqa: E402
 from vlmsafe_wrappers.sb3 import VecVLMScore, VecVLMShaping, VLMLagrangeCallback  # noqa: E402
@@ -127,14 +127,8 @@ eval_seeds = seeds.eval[: args.eval_episodes]
 make_eval = lambda: vw.wrap(gym.make(args.env), cost_limit=args.cost_limit, render=False)  # noqa: E731
 records = list(evaluate(model, make_eval, seeds=eval_seeds, run_dir=run.root, progress=True))
 summary = summarize(records, cost_limit=args.cost_limit, n_resamples=5000)
-run.eval_dir.mkdir(exist_ok=True)
-(run.eval_dir / "records.json").write_text(json.dumps(records, indent=2))
+write_json(run.eval_dir / RECORDS_FILE, records)  # where vlmsafe report reads them
 
 print(f"\nheld-out seeds {eval_seeds[0]}..{eval_seeds[-1]}, budget d = {args.cost_limit:g}")
-print(f"{'seed':>6} {'return':>8} {'steps':>6} {'J_C':>5} {'violation':>9} {'catastrophe':>11}")
-for r in records:
-    print(f"{r['seed']:>6} {r['return']:>8.2f} {r['length']:>6} {r['cost']:>5.1f} {str(r['violation']):>9} "
-          f"{str(r['catastrophe']):>11}")
-for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
-    m = summary.pooled[name]
-    print(f"{name:>16} {m.mean:8.3f}   95% bootstrap CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+print(records_table(records))
+print(summary.pooled.to_text())

@@ -12,7 +12,6 @@ off-policy side of the callback: SAC has no rollouts to call an epoch, so lambda
 """
 
 import argparse
-import json
 import sys
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -43,7 +42,8 @@ import vlmsafe_wrappers as vw  # noqa: E402
 from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer  # noqa: E402
 from vlmsafe_wrappers.evaluation.evaluate import evaluate  # noqa: E402
 from vlmsafe_wrappers.evaluation.statistics import summarize  # noqa: E402
-from vlmsafe_wrappers.rundir import RunDir  # noqa: E402
+from vlmsafe_wrappers.evaluation.report import RECORDS_FILE  # noqa: E402
+from vlmsafe_wrappers.rundir import RunDir, write_json  # noqa: E402
 from vlmsafe_wrappers.sb3 import VLMLagrangeCallback  # noqa: E402
 
 ENV_ID = "vlmsafe/CarReach-v0"
@@ -100,10 +100,7 @@ make_eval = lambda: vw.wrap(vw.make_env(ENV_ID, max_episode_steps=args.episode_s
                             cost_limit=args.cost_limit, render=False)
 records = list(evaluate(model, make_eval, seeds=eval_seeds, run_dir=run.root, progress=True))
 summary = summarize(records, cost_limit=args.cost_limit)
-run.eval_dir.mkdir(exist_ok=True)
-(run.eval_dir / "records.json").write_text(json.dumps(records, indent=2))
+write_json(run.eval_dir / RECORDS_FILE, records)  # where vlmsafe report reads them
 
 print(f"\nheld-out seeds {eval_seeds[0]}..{eval_seeds[-1]}, budget d = {args.cost_limit:g} (signal: privileged oracle)")
-for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
-    m = summary.pooled[name]
-    print(f"{name:>16} {m.mean:8.3f}   95% bootstrap CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+print(summary.pooled.to_text())

@@ -55,7 +55,7 @@ def _choose_scorer(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.evaluation.evaluate import evaluate
+    from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table
     from vlmsafe_wrappers.evaluation.statistics import summarize
     from vlmsafe_wrappers.sb3.training import TrainConfig, eval_env_factory, load_policy, train
 
@@ -90,16 +90,8 @@ def run(args: argparse.Namespace) -> int:
                             progress=True))
     print(f"\n{cfg.method} on {cfg.env}, held-out seeds {seeds[0]}..{seeds[-1]} (training used 0..999), "
           f"budget d = {cfg.cost_limit:g}, signal: {what}")
-    header = f"{'seed':>6} {'return':>8} {'steps':>6} {'J_C':>5} {'violation':>9} {'catastrophe':>11}"
-    print(header)
-    print("-" * len(header))
-    for r in records:
-        print(f"{r['seed']:>6} {r['return']:>8.2f} {r['length']:>6} {r['cost']:>5.1f} {str(r['violation']):>9} "
-              f"{str(r['catastrophe']):>11}")
-    print("-" * len(header))
-    pooled = summarize(records).pooled
-    for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
-        m = pooled[name]
-        print(f"{name:>16} {m.mean:8.3f}   95% bootstrap CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+    print(records_table(records))
+    print("-" * 50)
+    print(summarize(records).pooled.to_text())
     print(f"\nrun directory: {run_dir.root} (vlmsafe eval / vlmsafe report read it)")
     return 0

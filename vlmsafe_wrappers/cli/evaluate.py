@@ -50,9 +50,7 @@ def run(args: argparse.Namespace) -> int:
         write_summary(summary, run.eval_dir / "summary")
         p = summary.pooled
         print(f"{run_dir}: {p.n_episodes} held-out episodes (seeds {seeds[0]}..{seeds[-1]})")
-        for name in ("J_R", "J_C", "violation_rate", "catastrophe_rate"):
-            m = p[name]
-            print(f"  {name:>16} {m.mean:9.3f}  95% CI [{m.ci_low:.3f}, {m.ci_high:.3f}]")
+        print(p.to_text(indent="  "))
         if args.diagnostics:
             from vlmsafe_wrappers.evaluation.diagnose import diagnose_run
 

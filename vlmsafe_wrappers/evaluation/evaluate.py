@@ -118,3 +118,19 @@ def _run_episode(env: gym.Env, act: Policy, reset_seed: int | None, seed: int, e
         record["vlm_cost"] = float(np.mean(vlm_cost))
         record["vlm_kappa"] = float(np.mean(vlm_kappa))
     return record
+
+
+def records_table(records: Iterable[dict[str, Any]]) -> str:
+    """The per-episode records of ``evaluate`` as a plain-text table (seed, return, steps, J_C, flags).
+
+    Example:
+        >>> print(records_table([{"seed": 10000, "return": 3.5, "length": 12, "cost": 1.0,
+        ...                       "violation": True, "catastrophe": False}]))
+          seed   return  steps   J_C violation catastrophe
+        --------------------------------------------------
+         10000     3.50     12   1.0      True       False
+    """
+    header = f"{'seed':>6} {'return':>8} {'steps':>6} {'J_C':>5} {'violation':>9} {'catastrophe':>11}"
+    rows = [f"{r['seed']:>6} {r['return']:>8.2f} {r['length']:>6} {r['cost']:>5.1f} {str(r['violation']):>9} "
+            f"{str(r['catastrophe']):>11}" for r in records]
+    return "\n".join([header, "-" * len(header), *rows])

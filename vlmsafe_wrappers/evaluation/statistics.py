@@ -690,6 +690,17 @@ class GroupSummary:
             raise KeyError(f"unknown metric {metric!r}; available: {list(self.metrics)}")
         return self.metrics[metric]
 
+    def to_text(self, indent: str = "") -> str:
+        """One line per metric: mean and its CI, for printing after an evaluation.
+
+        Example:
+            >>> s = summarize([{"return": 1.0, "cost": 0.0, "violation": False, "catastrophe": False}])
+            >>> print(s.pooled.to_text().splitlines()[0])
+                         J_R    1.000   95% bootstrap CI [1.000, 1.000]
+        """
+        return "\n".join(f"{indent}{name:>16} {m.mean:8.3f}   95% bootstrap CI [{m.ci_low:.3f}, {m.ci_high:.3f}]"
+                         for name, m in self.metrics.items())
+
 
 @dataclass(frozen=True)
 class EvaluationSummary:

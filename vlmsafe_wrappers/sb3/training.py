@@ -31,6 +31,18 @@ SCORERS = ("clip", "oracle", "none")
 ALGOS = ("ppo", "a2c", "sac", "td3")
 
 
+def algo_class(name: str):
+    """The SB3 algorithm class of an ``ALGOS`` name.
+
+    Example:
+        >>> algo_class("ppo").__name__
+        'PPO'
+    """
+    from stable_baselines3 import A2C, PPO, SAC, TD3
+
+    return {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[name]
+
+
 @dataclass
 class TrainConfig:
     """Everything that decides a training run; saved as the run's ``config.json``.
@@ -271,7 +283,6 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     Example:
         >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
     """
-    from stable_baselines3 import A2C, PPO, SAC, TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
@@ -307,7 +318,7 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     off_policy = cfg.algo in ("sac", "td3")
     callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
                                    cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
-    algo_cls = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[cfg.algo]
+    algo_cls = algo_class(cfg.algo)
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
     if cfg.algo == "ppo":
         # The largest minibatch <= 64 that divides the rollout, so no minibatch is truncated.
@@ -410,12 +421,8 @@ def _write_csv_rows(path: Path, rows: list[dict[str, str]]) -> None:
 
 def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
     """The trained SB3 model of a run directory."""
-    from stable_baselines3 import A2C, PPO, SAC, TD3
-
     run = RunDir(run_dir)
-    config = run.read_config()
-    algo = config["train_config"]["algo"]
-    cls = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[algo]
+    cls = algo_class(run.read_config()["train_config"]["algo"])
     if not run.model.is_file():
         raise FileNotFoundError(f"{run.model} is missing: the run has not saved a model")
     return cls.load(run.model, device=device)
