@@ -64,6 +64,19 @@ class RunDir:
             raise FileNotFoundError(f"{self.seeds} is missing: the run does not record its training seeds")
         return frozenset(HeldOutSeeds.load(self.seeds).train)
 
+    def refuse_training_seeds(self, seeds) -> None:
+        """Raise ValueError if any of ``seeds`` is one the run trained on (held-out means unseen).
+
+        Example:
+            >>> RunDir("runs/ppolag-0").refuse_training_seeds(range(10000, 10020))  # doctest: +SKIP
+        """
+        leaked = sorted(set(seeds) & self.training_seeds())
+        if leaked:
+            raise ValueError(
+                f"evaluation seeds {leaked[:20]}{' ...' if len(leaked) > 20 else ''} are training seeds of "
+                f"{self.root} (its seeds.json): held-out numbers need seeds the run never trained on"
+            )
+
 
 def _numpy_to_python(value: Any) -> Any:
     if hasattr(value, "tolist"):  # numpy scalars and arrays

@@ -87,10 +87,7 @@ def diagnose_run(
 
     run = RunDir(run_dir)
     seeds = list(seeds)
-    trained = run.training_seeds()
-    leaked = sorted(set(seeds) & trained)
-    if leaked:
-        raise ValueError(f"seeds {leaked[:20]} are training seeds of {run_dir}; diagnose on held-out seeds")
+    run.refuse_training_seeds(seeds)
     kind, make = _scorer_and_env_factory(run_dir, scorer)
     model = load_policy(run_dir)
     act = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731

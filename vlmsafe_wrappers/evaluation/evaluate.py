@@ -58,13 +58,7 @@ def evaluate(
     if run_dir is not None:
         from vlmsafe_wrappers.rundir import RunDir
 
-        trained = RunDir(run_dir).training_seeds()
-        leaked = sorted(set(seeds) & trained)
-        if leaked:
-            raise ValueError(
-                f"evaluation seeds {leaked[:20]}{' ...' if len(leaked) > 20 else ''} are training seeds of "
-                f"{run_dir} (its seeds.json): held-out numbers need seeds the run never trained on"
-            )
+        RunDir(run_dir).refuse_training_seeds(seeds)
     # Checks above run now, not at the first next(): a bad call fails where it is made.
     return _episodes(_as_policy(policy, deterministic), env_fn, seeds, episodes_per_seed, progress)
 
