@@ -261,14 +261,13 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
     # The calibration episodes use training seeds too: no evaluation scenario is looked at.
     env = SeedSchedule(env, cfg.train_seeds, strict=True)
     try:
+        batch_size = 32
         if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
             from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
 
-            oracle = PrivilegedOracleScorer(env)
-            return calibrate_gate(env, oracle, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
-                                  seed=cfg.train_seeds[0], batch_size=1, progress=progress)
+            scorer, batch_size = PrivilegedOracleScorer(env), 1
         return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
-                              seed=cfg.train_seeds[0], progress=progress)
+                              seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
     finally:
         env.close()
 
