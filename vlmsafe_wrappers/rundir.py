@@ -14,11 +14,12 @@ A run directory holds everything needed to resume or audit a run::
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from vlmsafe_wrappers.fileio import read_json, write_json  # noqa: F401  (write_json is re-exported)
 
 
 @dataclass(frozen=True)
@@ -53,8 +54,7 @@ class RunDir:
             raise FileNotFoundError(
                 f"{self.root} is not a run directory: {self.config} is missing (make one with `vlmsafe train --out DIR`)"
             )
-        with open(self.config, encoding="utf-8") as f:
-            return json.load(f)
+        return read_json(self.config, "the run's resolved configuration")
 
     def training_seeds(self) -> frozenset[int]:
         """Reset seeds the run trained on, from ``seeds.json``."""
@@ -76,17 +76,3 @@ class RunDir:
                 f"evaluation seeds {leaked[:20]}{' ...' if len(leaked) > 20 else ''} are training seeds of "
                 f"{self.root} (its seeds.json): held-out numbers need seeds the run never trained on"
             )
-
-
-def _numpy_to_python(value: Any) -> Any:
-    if hasattr(value, "tolist"):  # numpy scalars and arrays
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serializable")
-
-
-def write_json(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as indented JSON (numpy values included), creating parent folders."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=2, sort_keys=True, default=_numpy_to_python)
