@@ -94,7 +94,7 @@ def read_json(path: str | os.PathLike, what: str = "state file") -> Any:
         >>> import tempfile, pathlib
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "seeds.json"
         >>> _ = p.write_text('{"train": [0, 1')
-        >>> read_json(p, "the seed pools")
+        >>> read_json(p, "the seed pools")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
         vlmsafe_wrappers.fileio.StateFileError: ...seeds.json (the seed pools) is not valid JSON...
