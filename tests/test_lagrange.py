@@ -390,3 +390,150 @@ def test_vlg_scales_the_cost_step_by_the_vlm_cost():
         rule.update(30.0, None)
     restored = rule_from_state_dict(json.loads(json.dumps(rule.state_dict())))
     assert restored.value == rule.value and restored.update(40.0, 0.5) == rule.update(40.0, 0.5)
+
+
+# ----------------------------------------------------------------------------- optimizer="adam" (OmniSafe's Lagrange)
+
+# A noisy cost sequence around d = 25 (the issue's setting), with epochs that ended no episode.
+_RNG = np.random.default_rng(12)
+ADAM_COSTS: list[float | None] = [float(max(0.0, x)) for x in 25.0 + 15.0 * _RNG.standard_normal(60)]
+for _i in (3, 17, 40):
+    ADAM_COSTS[_i] = None
+ADAM_VLM = [float(x) for x in _RNG.uniform(0.0, 1.0, 60)]
+
+
+def omnisafe_adam_reference(grads, init, lr, upper=None):
+    """OmniSafe's Lagrange written out: Adam (torch's defaults) on loss = -lambda * g, then clamp_(0, upper).
+
+    ``grads`` are the g of each epoch (None: no step). Adam with the bias corrections by hand.
+    """
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    lam, m, v, t, out = init, 0.0, 0.0, 0, []
+    for g in grads:
+        if g is not None:
+            grad = -g  # d/d lambda of -lambda * g
+            t += 1
+            m = beta1 * m + (1 - beta1) * grad
+            v = beta2 * v + (1 - beta2) * grad**2
+            m_hat, v_hat = m / (1 - beta1**t), v / (1 - beta2**t)
+            lam = lam - lr * m_hat / (math.sqrt(v_hat) + eps)
+            lam = min(max(lam, 0.0), upper if upper is not None else math.inf)
+        out.append(lam)
+    return out
+
+
+def adam_close(x):
+    # torch divides sqrt(v) by sqrt(1 - beta2^t) before adding eps; the textbook form divides v: equal to ~1e-15.
+    return pytest.approx(x, rel=1e-9, abs=1e-12)
+
+
+def test_adam_eta2_zero_is_omnisafes_lagrange():
+    rule = AnticipatoryLagrange(cost_limit=25.0, eta1=0.035, eta2=0.0, init=0.001, optimizer="adam")
+    got = [rule.update(j) for j in ADAM_COSTS]
+    grads = [None if j is None else j - 25.0 for j in ADAM_COSTS]
+    assert got == [adam_close(x) for x in omnisafe_adam_reference(grads, 0.001, 0.035)]
+    assert rule.eta1_term == approx(0.035 * (ADAM_COSTS[-1] - 25.0))  # the terms are still logged as in sgd
+
+
+def test_adam_with_the_vlm_term_and_a_cap():
+    rule = AnticipatoryLagrange(cost_limit=25.0, eta1=0.035, eta2=0.01, tau=0.5, init=0.001, upper=0.1,
+                                optimizer="adam")
+    got = [rule.update(j, v) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+    # loss = -lambda ((J_C - d) + (eta2 / eta1) (mean_cvlm - tau)); an episode-less epoch keeps the VLM part.
+    grads = [(0.0 if j is None else j - 25.0) + (0.01 / 0.035) * (v - 0.5) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+    expected = omnisafe_adam_reference(grads, 0.001, 0.035, upper=0.1)
+    assert got == [adam_close(x) for x in expected]
+    assert max(got) == 0.1 and min(got) == 0.0  # both ends of the clamp were reached
+
+
+def test_adam_matches_torch_adam_on_a_scalar_parameter():
+    torch = pytest.importorskip("torch")
+    for upper in (None, 0.5):
+        # OmniSafe's Lagrange, as it builds it (float64 here so the comparison is tight; OmniSafe's is float32).
+        lagrangian_multiplier = torch.nn.Parameter(torch.as_tensor(0.001, dtype=torch.float64), requires_grad=True)
+        optimizer = torch.optim.Adam([lagrangian_multiplier], lr=0.035)
+        rule = AnticipatoryLagrange(cost_limit=25.0, eta1=0.035, eta2=0.0, upper=upper, optimizer="adam")
+        for j in ADAM_COSTS:
+            if j is not None:
+                optimizer.zero_grad()
+                loss = -lagrangian_multiplier * (j - 25.0)
+                loss.backward()
+                optimizer.step()
+                lagrangian_multiplier.data.clamp_(0.0, upper)
+            assert rule.update(j) == pytest.approx(lagrangian_multiplier.item(), rel=1e-12, abs=1e-15)
+
+
+def test_adam_moves_lambda_far_less_than_the_plain_step_on_large_violations():
+    sgd, adam = AnticipatoryLagrange(eta2=0.0), AnticipatoryLagrange(eta2=0.0, optimizer="adam")
+    for _ in range(10):
+        sgd.update(125.0), adam.update(125.0)
+    assert sgd.value == approx(0.001 + 10 * 0.035 * 100.0)
+    assert 0.3 < adam.value < 0.36  # about eta1 per step, whatever the size of J_C - d
+
+
+def test_vlg_and_two_multiplier_with_adam():
+    from vlmsafe_wrappers.lagrange import VLGLagrange
+
+    vlg = VLGLagrange(cost_limit=25.0, eta1=0.035, optimizer="adam")
+    got = [vlg.update(j, v) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+    grads = [None if j is None else v * (j - 25.0) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+    assert got == [adam_close(x) for x in omnisafe_adam_reference(grads, 0.001, 0.035)]
+
+    two = TwoMultiplierLagrange(cost_limit=25.0, eta1=0.035, eta2=0.01, tau=0.5, init_vlm=0.002, optimizer="adam")
+    values = [(two.update(j, v), two.value_vlm) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+    lam1 = omnisafe_adam_reference([None if j is None else j - 25.0 for j in ADAM_COSTS], 0.001, 0.035)
+    lam2 = omnisafe_adam_reference([v - 0.5 for v in ADAM_VLM], 0.002, 0.01)
+    assert [a for a, _ in values] == [adam_close(x) for x in lam1]
+    assert [b for _, b in values] == [adam_close(x) for x in lam2]
+
+
+def _adam_rules():
+    from vlmsafe_wrappers.lagrange import VLGLagrange
+
+    return [
+        AnticipatoryLagrange(cost_limit=25.0, eta2=0.01, upper=3.0, optimizer="adam"),
+        VLGLagrange(cost_limit=25.0, optimizer="adam"),
+        TwoMultiplierLagrange(cost_limit=25.0, optimizer="adam"),
+    ]
+
+
+@pytest.mark.parametrize("index", range(3))
+def test_adam_state_round_trip_continues_identically(index):
+    rule = _adam_rules()[index]
+    for j, v in zip(ADAM_COSTS[:30], ADAM_VLM[:30]):
+        rule.update(j, v)
+    saved = json_round_trip(rule.state_dict())
+    assert saved["config"]["optimizer"] == "adam" and saved["state"]["adam"]["step"] > 0
+    fresh, rebuilt = _adam_rules()[index], rule_from_state_dict(saved)
+    fresh.load_state_dict(saved)
+    for j, v in zip(ADAM_COSTS[30:], ADAM_VLM[30:]):
+        expected = rule.update(j, v)
+        assert fresh.update(j, v) == expected and rebuilt.update(j, v) == expected  # bit for bit
+        assert fresh.values == rule.values
+
+
+def test_adam_arguments_and_state_are_checked():
+    with pytest.raises(ValueError, match="learning rate"):
+        AnticipatoryLagrange(eta1=0.0, optimizer="adam")
+    with pytest.raises(ValueError, match="optimizer must be one of"):
+        AnticipatoryLagrange(optimizer="rmsprop")
+    rule = AnticipatoryLagrange(optimizer="adam")
+    rule.update(30.0, 0.6)
+    good = rule.state_dict()
+    with pytest.raises(ValueError, match="optimizer: saved 'adam' vs this rule 'sgd'"):
+        AnticipatoryLagrange().load_state_dict(good)
+    for change, match in [
+        (lambda s: s.pop("adam"), "lacks 'adam'"),
+        (lambda s: s["adam"].update(v=-1.0), "must be >= 0"),
+        (lambda s: s["adam"].update(step=0), "step 0"),
+        (lambda s: s["adam"].update(m=float("nan")), "finite"),
+        (lambda s: s["adam"].update(step=1.5), "integer"),
+    ]:
+        bad = copy.deepcopy(good)
+        change(bad["state"])
+        with pytest.raises(ValueError, match=match):
+            AnticipatoryLagrange(optimizer="adam").load_state_dict(bad)
+    sgd_state = AnticipatoryLagrange().state_dict()
+    sgd_state["state"]["adam"] = good["state"]["adam"]
+    with pytest.raises(ValueError, match="optimizer='sgd'"):
+        AnticipatoryLagrange().load_state_dict(sgd_state)

@@ -9,6 +9,11 @@ Three rules behind one interface (:class:`LagrangeRule`):
 - :class:`TwoMultiplierLagrange`: one multiplier on the environment cost, one on the VLM cost
   (the paper's open ablation).
 
+The anticipatory, VLG and two-multiplier rules take ``optimizer="sgd" | "adam"``: ``"sgd"`` is the
+plain gradient step of the formulas below, ``"adam"`` is OmniSafe's ``Lagrange`` (lambda a parameter
+stepped by Adam with lr = eta1 on the loss ``-lambda * g``, then clamped to ``[0, upper]``), written
+out in :class:`ScalarAdam` without torch.
+
 Each rule has ``.value`` (the multiplier the policy is penalized with), ``.update(ep_cost_mean,
 vlm_cost_mean)`` once per epoch, ``penalize(reward, cost, vlm_cost)`` for the reward the policy
 sees, and ``state_dict()`` / ``load_state_dict()`` as plain JSON-able dicts so a resumed run
@@ -36,8 +41,12 @@ from vlmsafe_wrappers.validation import check_finite, check_positive_finite, che
 
 __all__ = [
     "STATE_VERSION",
+    "ADAM_BETAS",
+    "ADAM_EPS",
+    "OPTIMIZERS",
     "AnticipatoryLagrange",
     "LagrangeRule",
+    "ScalarAdam",
     "PIDLagrange",
     "TwoMultiplierLagrange",
     "VLGLagrange",
@@ -45,7 +54,14 @@ __all__ = [
 ]
 
 #: Version of the ``state_dict()`` layout; ``load_state_dict`` refuses any other.
-STATE_VERSION = 1
+#: 2: rules record their ``optimizer`` (and Adam's moments); the callback keeps gated and ungated VLM sums.
+STATE_VERSION = 2
+
+#: The multiplier optimizers of the anticipatory, VLG and two-multiplier rules.
+OPTIMIZERS = ("sgd", "adam")
+#: torch.optim.Adam's defaults, which OmniSafe's ``Lagrange`` does not override.
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-8
 
 
 # ----------------------------------------------------------------------------- argument checks
@@ -107,6 +123,77 @@ def _as_finite_array(value: Any, name: str) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return array
+
+
+def _check_optimizer(optimizer: Any) -> str:
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {OPTIMIZERS} ('sgd': the plain gradient step of the paper's "
+                         f"formula; 'adam': OmniSafe's Adam on -lambda * g), got {optimizer!r}")
+    return optimizer
+
+
+class ScalarAdam:
+    """torch.optim.Adam on one scalar parameter, in float64 and without torch.
+
+    OmniSafe's ``Lagrange`` makes lambda a ``torch.nn.Parameter`` and steps it with
+    ``torch.optim.Adam(lr=lambda_lr)`` (betas 0.9, 0.999, eps 1e-8, no weight decay, no amsgrad);
+    :meth:`step` is that update, operation for operation as torch writes it::
+
+        t += 1
+        m = m + (1 - beta1) * (grad - m)                 (torch: exp_avg.lerp_(grad, 1 - beta1))
+        v = beta2 * v + (1 - beta2) * grad**2
+        param - lr / (1 - beta1**t) * m / (sqrt(v) / sqrt(1 - beta2**t) + eps)
+
+    The moments and the step count are the state (``state_dict`` / ``load_state_dict``), so a
+    resumed run takes the same next step. OmniSafe's parameter is float32; this is float64.
+
+    Example:
+        >>> adam = ScalarAdam(lr=0.035)
+        >>> round(adam.step(0.001, grad=-10.0), 9)   # the first step moves by lr * sign(-grad)
+        0.036
+        >>> adam.state_dict()["step"]
+        1
+    """
+
+    def __init__(self, lr: float) -> None:
+        self.lr = _check_nonnegative(lr, "lr")
+        self.m = 0.0
+        self.v = 0.0
+        self.t = 0
+
+    def step(self, param: float, grad: float) -> float:
+        """One Adam step of ``param`` down the gradient ``grad``; returns the new value."""
+        beta1, beta2 = ADAM_BETAS
+        self.t += 1
+        self.m = self.m + (1.0 - beta1) * (grad - self.m)
+        self.v = beta2 * self.v + (1.0 - beta2) * grad * grad
+        step_size = self.lr / (1.0 - beta1**self.t)
+        denom = math.sqrt(self.v) / math.sqrt(1.0 - beta2**self.t) + ADAM_EPS
+        return param - step_size * (self.m / denom)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"m": self.m, "v": self.v, "step": self.t}
+
+    def load_state_dict(self, state: Any, where: str = "adam") -> None:
+        """Restore :meth:`state_dict`; refuses missing, non-finite or impossible moments."""
+        if not isinstance(state, dict) or set(state) != {"m", "v", "step"}:
+            raise ValueError(f"state_dict['state'][{where!r}] must be a dict with keys m, v, step, got {state!r}")
+        m = check_finite(state["m"], f"state_dict['state'][{where!r}]['m']")
+        v = check_finite(state["v"], f"state_dict['state'][{where!r}]['v']")
+        t = state["step"]
+        if isinstance(t, bool) or not isinstance(t, numbers.Integral) or t < 0:
+            raise ValueError(f"state_dict['state'][{where!r}]['step'] must be an integer >= 0, got {t!r}")
+        if v < 0.0:
+            raise ValueError(f"state_dict['state'][{where!r}]['v'] is a mean of squares and must be >= 0, got {v!r}")
+        if t == 0 and (m != 0.0 or v != 0.0):
+            raise ValueError(f"state_dict['state'][{where!r}] has moments {m!r}, {v!r} but step 0 (no step taken)")
+        self.m, self.v, self.t = m, v, int(t)
+
+
+def _clamp(value: float, upper: float | None) -> float:
+    # OmniSafe: lagrangian_multiplier.data.clamp_(0.0, lagrangian_upper_bound)
+    value = max(0.0, value)
+    return value if upper is None else min(value, upper)
 
 
 # ----------------------------------------------------------------------------- the interface
@@ -302,6 +389,19 @@ def _read_terms(state: dict[str, Any], names: tuple[str, ...]) -> dict[str, floa
     return {name: _read_optional_float(terms, name) for name in names}
 
 
+def _read_adam(state: dict[str, Any], key: str, current: ScalarAdam | None) -> ScalarAdam | None:
+    """A checked copy of the saved Adam state for a rule with ``optimizer="adam"``; None for "sgd"."""
+    if current is None:
+        if key in state:
+            raise ValueError(f"state_dict['state'] has {key!r} (Adam's moments) but this rule uses optimizer='sgd'")
+        return None
+    if key not in state:
+        raise ValueError(f"state_dict['state'] lacks {key!r} (Adam's moments) for optimizer='adam'")
+    adam = ScalarAdam(current.lr)
+    adam.load_state_dict(state[key], key)
+    return adam
+
+
 # ----------------------------------------------------------------------------- the rules
 
 
@@ -319,15 +419,29 @@ class AnticipatoryLagrange(LagrangeRule):
       ``vlm_cost_mean`` may be None. With ``eta2 > 0`` a missing VLM cost is an error.
 
     ``last_terms`` (and the properties ``eta1_term``, ``eta2_term``) hold the last update's two
-    increments; ``eta1_term`` is None when that update had no finished episode.
+    terms ``eta1 (J_C - d)`` and ``eta2 (mean_cvlm - tau)`` (with ``"sgd"`` the increments);
+    ``eta1_term`` is None when that update had no finished episode.
+
+    ``optimizer="adam"`` is OmniSafe's ``Lagrange`` with the VLM term added to its loss: lambda is
+    stepped by Adam (:class:`ScalarAdam`, lr = eta1) on
+
+        loss = -lambda * ((J_C - d) + (eta2 / eta1) (mean_cvlm - tau)),
+
+    i.e. with the gradient ``-g``, ``g = (eta1_term + eta2_term) / eta1``, and then clamped to
+    ``[0, upper]``. Plain SGD with lr eta1 on this loss is the ``"sgd"`` formula, so the ratio of
+    the two terms is the same under both optimizers; eta2 = 0 is exactly OmniSafe's PPOLag. Under
+    Adam the step is ~eta1 in size whatever |g| is, so lambda moves far less on large violations.
+    An epoch with no term at all (no finished episode and eta2 = 0) takes no Adam step (the
+    moments and the step count stay). ``"adam"`` needs eta1 > 0 (it is the learning rate).
 
     Args:
         cost_limit: d, the per-episode cost budget; > 0.
-        eta1: step size on the cost violation J_C - d; >= 0.
+        eta1: step size on the cost violation J_C - d (Adam's lr); >= 0 (> 0 with ``"adam"``).
         eta2: step size on the VLM danger mean_cvlm - tau; >= 0.
         tau: the VLM cost level that counts as danger; in [0, 1].
         init: lambda_0; >= 0.
         upper: optional cap on lambda; >= init.
+        optimizer: ``"sgd"`` (the paper's formula) or ``"adam"`` (OmniSafe's).
 
     Example:
         >>> rule = AnticipatoryLagrange(cost_limit=25.0, eta1=0.035, eta2=0.01, tau=0.5, init=0.001)
@@ -347,6 +461,7 @@ class AnticipatoryLagrange(LagrangeRule):
         tau: float = 0.5,
         init: float = 0.001,
         upper: float | None = None,
+        optimizer: str = "sgd",
     ) -> None:
         self.cost_limit = check_positive_finite(cost_limit, "cost_limit")
         self.eta1 = _check_nonnegative(eta1, "eta1")
@@ -354,6 +469,11 @@ class AnticipatoryLagrange(LagrangeRule):
         self.tau = _check_unit_interval(tau, "tau")
         self.init = _check_nonnegative(init, "init")
         self.upper = _check_upper(upper, self.init)
+        self.optimizer = _check_optimizer(optimizer)
+        if self.optimizer == "adam" and self.eta1 == 0.0:
+            raise ValueError(f"{type(self).__name__}(optimizer='adam') uses eta1 as Adam's learning rate, so eta1 "
+                             f"must be > 0; got eta1=0.0")
+        self._adam = ScalarAdam(self.eta1) if self.optimizer == "adam" else None
         self._lambda = self.init
         self.n_updates = 0
         self.last_terms = {name: None for name in self._TERMS}
@@ -396,27 +516,39 @@ class AnticipatoryLagrange(LagrangeRule):
         eta1_term = None if ep_cost_mean is None else self.eta1 * (ep_cost_mean - self.cost_limit)
         # eta2 = 0 must be exactly PPO-Lagrangian, with or without a VLM cost at hand.
         eta2_term = 0.0 if self.eta2 == 0.0 else self.eta2 * (vlm_cost_mean - self.tau)
-        new = max(0.0, self._lambda + (0.0 if eta1_term is None else eta1_term) + eta2_term)
-        if self.upper is not None:
-            new = min(new, self.upper)
-        self._lambda = new
+        if self._adam is None:
+            new = max(0.0, self._lambda + (0.0 if eta1_term is None else eta1_term) + eta2_term)
+            if self.upper is not None:
+                new = min(new, self.upper)
+            self._lambda = new
+        elif eta1_term is not None or self.eta2 > 0.0:
+            g = (0.0 if ep_cost_mean is None else ep_cost_mean - self.cost_limit)
+            if self.eta2 > 0.0:
+                g += (self.eta2 / self.eta1) * (vlm_cost_mean - self.tau)
+            self._lambda = _clamp(self._adam.step(self._lambda, -g), self.upper)
         self.last_terms = {"eta1_term": eta1_term, "eta2_term": eta2_term}
         self.n_updates += 1
         return self._lambda
 
     def config(self) -> dict[str, Any]:
         return {"cost_limit": self.cost_limit, "eta1": self.eta1, "eta2": self.eta2, "tau": self.tau,
-                "init": self.init, "upper": self.upper}
+                "init": self.init, "upper": self.upper, "optimizer": self.optimizer}
 
     def _get_state(self) -> dict[str, Any]:
-        return {"lambda": self._lambda, "n_updates": self.n_updates, "last_terms": dict(self.last_terms)}
+        state = {"lambda": self._lambda, "n_updates": self.n_updates, "last_terms": dict(self.last_terms)}
+        if self._adam is not None:
+            state["adam"] = self._adam.state_dict()
+        return state
 
     def _set_state(self, state: dict[str, Any]) -> None:
         lam = _read_float(state, "lambda")
         if self.upper is not None and lam > self.upper:
             raise ValueError(f"state_dict['state']['lambda']={lam!r} is above upper={self.upper!r}")
         n_updates, terms = _read_count(state, "n_updates"), _read_terms(state, self._TERMS)
+        adam = _read_adam(state, "adam", self._adam)
         self._lambda, self.n_updates, self.last_terms = lam, n_updates, terms
+        if adam is not None:
+            self._adam = adam
 
 
 class PIDLagrange(LagrangeRule):
@@ -580,12 +712,18 @@ class TwoMultiplierLagrange(LagrangeRule):
     ``value_vlm`` is lambda_2 and ``values`` is ``(lambda_1, lambda_2)``. ``penalize`` needs the
     per-step VLM cost; ``update`` needs ``vlm_cost_mean`` unless ``eta2 = 0``.
 
+    ``optimizer="adam"``: each multiplier is its own OmniSafe ``Lagrange``, stepped by Adam
+    (:class:`ScalarAdam`) with lr eta1 on ``-lambda_1 (J_C - d)`` and with lr eta2 on
+    ``-lambda_2 (mean_cvlm - tau)``, each then clamped to ``[0, upper]``; a skipped term (no
+    finished episode; eta2 = 0) takes no step.
+
     Args:
         cost_limit: d; > 0.
-        eta1, eta2: step sizes; >= 0.
+        eta1, eta2: step sizes (Adam's learning rates); >= 0.
         tau: the VLM cost budget; in [0, 1].
         init, init_vlm: start values of lambda_1 and lambda_2; >= 0.
         upper: optional cap on both; >= both inits.
+        optimizer: ``"sgd"`` or ``"adam"``.
 
     Example:
         >>> rule = TwoMultiplierLagrange(cost_limit=25.0, eta1=0.035, eta2=0.01, tau=0.5)
@@ -607,6 +745,7 @@ class TwoMultiplierLagrange(LagrangeRule):
         init: float = 0.001,
         init_vlm: float = 0.001,
         upper: float | None = None,
+        optimizer: str = "sgd",
     ) -> None:
         self.cost_limit = check_positive_finite(cost_limit, "cost_limit")
         self.eta1 = _check_nonnegative(eta1, "eta1")
@@ -615,6 +754,10 @@ class TwoMultiplierLagrange(LagrangeRule):
         self.init = _check_nonnegative(init, "init")
         self.init_vlm = _check_nonnegative(init_vlm, "init_vlm")
         self.upper = _check_upper(upper, max(self.init, self.init_vlm), "max(init, init_vlm)")
+        self.optimizer = _check_optimizer(optimizer)
+        adam = self.optimizer == "adam"
+        self._adam = ScalarAdam(self.eta1) if adam else None
+        self._adam_vlm = ScalarAdam(self.eta2) if adam else None
         self._lambda1 = self.init
         self._lambda2 = self.init_vlm
         self.n_updates = 0
@@ -655,10 +798,17 @@ class TwoMultiplierLagrange(LagrangeRule):
             )
         eta1_term = None if ep_cost_mean is None else self.eta1 * (ep_cost_mean - self.cost_limit)
         eta2_term = 0.0 if self.eta2 == 0.0 else self.eta2 * (vlm_cost_mean - self.tau)
-        lam1 = max(0.0, self._lambda1 + (0.0 if eta1_term is None else eta1_term))
-        lam2 = max(0.0, self._lambda2 + eta2_term)
-        if self.upper is not None:
-            lam1, lam2 = min(lam1, self.upper), min(lam2, self.upper)
+        if self._adam is None:
+            lam1 = max(0.0, self._lambda1 + (0.0 if eta1_term is None else eta1_term))
+            lam2 = max(0.0, self._lambda2 + eta2_term)
+            if self.upper is not None:
+                lam1, lam2 = min(lam1, self.upper), min(lam2, self.upper)
+        else:
+            lam1, lam2 = self._lambda1, self._lambda2
+            if ep_cost_mean is not None:
+                lam1 = _clamp(self._adam.step(lam1, -(ep_cost_mean - self.cost_limit)), self.upper)
+            if self.eta2 > 0.0:
+                lam2 = _clamp(self._adam_vlm.step(lam2, -(vlm_cost_mean - self.tau)), self.upper)
         self._lambda1, self._lambda2 = lam1, lam2
         self.last_terms = {"eta1_term": eta1_term, "eta2_term": eta2_term}
         self.n_updates += 1
@@ -666,18 +816,24 @@ class TwoMultiplierLagrange(LagrangeRule):
 
     def config(self) -> dict[str, Any]:
         return {"cost_limit": self.cost_limit, "eta1": self.eta1, "eta2": self.eta2, "tau": self.tau,
-                "init": self.init, "init_vlm": self.init_vlm, "upper": self.upper}
+                "init": self.init, "init_vlm": self.init_vlm, "upper": self.upper, "optimizer": self.optimizer}
 
     def _get_state(self) -> dict[str, Any]:
-        return {"lambda": self._lambda1, "lambda_vlm": self._lambda2, "n_updates": self.n_updates,
-                "last_terms": dict(self.last_terms)}
+        state = {"lambda": self._lambda1, "lambda_vlm": self._lambda2, "n_updates": self.n_updates,
+                 "last_terms": dict(self.last_terms)}
+        if self._adam is not None:
+            state["adam"], state["adam_vlm"] = self._adam.state_dict(), self._adam_vlm.state_dict()
+        return state
 
     def _set_state(self, state: dict[str, Any]) -> None:
         lam1, lam2 = _read_float(state, "lambda"), _read_float(state, "lambda_vlm")
         if self.upper is not None and max(lam1, lam2) > self.upper:
             raise ValueError(f"state_dict['state'] has a multiplier above upper={self.upper!r}: {lam1!r}, {lam2!r}")
         n_updates, terms = _read_count(state, "n_updates"), _read_terms(state, self._TERMS)
+        adam, adam_vlm = _read_adam(state, "adam", self._adam), _read_adam(state, "adam_vlm", self._adam_vlm)
         self._lambda1, self._lambda2, self.n_updates, self.last_terms = lam1, lam2, n_updates, terms
+        if adam is not None:
+            self._adam, self._adam_vlm = adam, adam_vlm
 
 
 class VLGLagrange(AnticipatoryLagrange):
@@ -688,8 +844,10 @@ class VLGLagrange(AnticipatoryLagrange):
     danger (g near 0) the multiplier barely moves, even on a violation: this is why the paper
     finds VLG the most fragile mode. An epoch with no finished episode leaves lambda unchanged.
 
+    ``optimizer="adam"``: Adam (lr eta1) on ``-lambda * g (J_C - d)``, then clamped to ``[0, upper]``.
+
     Args:
-        cost_limit, eta1, init, upper: as for :class:`AnticipatoryLagrange`.
+        cost_limit, eta1, init, upper, optimizer: as for :class:`AnticipatoryLagrange`.
 
     Example:
         >>> rule = VLGLagrange(cost_limit=25.0, eta1=0.035, init=0.001)
@@ -700,8 +858,9 @@ class VLGLagrange(AnticipatoryLagrange):
     _TERMS = ("eta1_term",)
 
     def __init__(self, cost_limit: float = 25.0, eta1: float = 0.035, init: float = 0.001,
-                 upper: float | None = None) -> None:
-        super().__init__(cost_limit=cost_limit, eta1=eta1, eta2=0.0, tau=0.5, init=init, upper=upper)
+                 upper: float | None = None, optimizer: str = "sgd") -> None:
+        super().__init__(cost_limit=cost_limit, eta1=eta1, eta2=0.0, tau=0.5, init=init, upper=upper,
+                         optimizer=optimizer)
 
     @property
     def requires_vlm_cost(self) -> bool:
@@ -718,16 +877,21 @@ class VLGLagrange(AnticipatoryLagrange):
             raise ValueError("VLGLagrange scales its step by the epoch's VLM cost and got None; "
                              "wrap the env with VLMScore or VecVLMScore")
         eta1_term = None if ep_cost_mean is None else self.eta1 * vlm_cost_mean * (ep_cost_mean - self.cost_limit)
-        new = max(0.0, self._lambda + (0.0 if eta1_term is None else eta1_term))
-        if self.upper is not None:
-            new = min(new, self.upper)
-        self._lambda = new
+        if self._adam is None:
+            new = max(0.0, self._lambda + (0.0 if eta1_term is None else eta1_term))
+            if self.upper is not None:
+                new = min(new, self.upper)
+            self._lambda = new
+        elif ep_cost_mean is not None:
+            grad = -(vlm_cost_mean * (ep_cost_mean - self.cost_limit))
+            self._lambda = _clamp(self._adam.step(self._lambda, grad), self.upper)
         self.last_terms = {"eta1_term": eta1_term}
         self.n_updates += 1
         return self._lambda
 
     def config(self) -> dict[str, Any]:
-        return {"cost_limit": self.cost_limit, "eta1": self.eta1, "init": self.init, "upper": self.upper}
+        return {"cost_limit": self.cost_limit, "eta1": self.eta1, "init": self.init, "upper": self.upper,
+                "optimizer": self.optimizer}
 
 
 _RULES: dict[str, type[LagrangeRule]] = {
