@@ -1,3 +1,5 @@
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -65,3 +67,43 @@ def test_cartpole_episodes_repeat_with_the_pool():
 def test_bad_pools_raise(seeds, error, match):
     with pytest.raises(error, match=match):
         SeedSchedule(ScriptedCostEnv(), seeds=seeds)
+
+
+def test_every_step_info_names_the_episodes_reset_seed():
+    env = SeedSchedule(ScriptedCostEnv([0.0], episode_len=3), seeds=[11, 12])
+    env.reset()
+    seen = [env.step(0)[4]["reset_seed"] for _ in range(3)]
+    env.reset()
+    assert seen == [11, 11, 11] and env.step(0)[4]["reset_seed"] == 12
+
+
+def test_schedule_state_resumes_without_replaying_the_pool():
+    pool = [7, 42, 3, 9]
+    uninterrupted = SeedSchedule(ModuloScenarioEnv(num_scenarios=1000), seeds=pool)
+    order = [uninterrupted.reset()[1]["reset_seed"] for _ in range(7)]
+    assert order == [7, 42, 3, 9, 7, 42, 3]
+
+    first = SeedSchedule(ModuloScenarioEnv(num_scenarios=1000), seeds=pool)
+    for _ in range(3):
+        first.reset()  # the third episode (seed 3) is in progress when the run stops
+    state = json.loads(json.dumps(first.get_schedule_state()))  # it goes through a JSON file
+    resumed = SeedSchedule(ModuloScenarioEnv(num_scenarios=1000), seeds=pool)
+    resumed.set_schedule_state(state)
+    # The unfinished episode starts again from its seed, then the pool goes on (and cycles) as before.
+    assert [resumed.reset()[1]["reset_seed"] for _ in range(5)] == order[2:]
+
+    skipping = SeedSchedule(ModuloScenarioEnv(num_scenarios=1000), seeds=pool)
+    skipping.set_schedule_state(state, restart_episode=False)
+    assert skipping.reset()[1]["reset_seed"] == 9
+
+
+def test_schedule_state_of_another_pool_is_refused():
+    a = SeedSchedule(ScriptedCostEnv(), seeds=[0, 2, 4])
+    a.reset()
+    b = SeedSchedule(ScriptedCostEnv(), seeds=[1, 3, 5])
+    with pytest.raises(ValueError, match="pool of 3 seeds from 0 to 4"):
+        b.set_schedule_state(a.get_schedule_state())
+    with pytest.raises(ValueError, match="position must be an integer"):
+        a.set_schedule_state({**a.get_schedule_state(), "position": 9})
+    with pytest.raises(ValueError, match="lacks"):
+        a.set_schedule_state({"position": 0})
