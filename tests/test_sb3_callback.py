@@ -176,7 +176,7 @@ def test_first_rollout_without_episode_logs_no_cost_keys():
     ppo(make_venv(), n_steps=4).learn(4, callback=callback)
     assert callback.multiplier == pytest.approx(anticipatory_step(0.2, None, sum(VLM_COSTS[:4]) / 4), abs=1e-12)
     assert set(callback.last_log) == {"safety/lambda", "safety/episodes", "safety/eta2_term", "vlm/cost_mean",
-                                      "vlm/reward_mean", "vlm/kappa_mean"}
+                                      "vlm/gated_cost_mean", "vlm/reward_mean", "vlm/kappa_mean"}
 
 
 def test_pid_rule_in_the_callback():
@@ -345,3 +345,61 @@ def test_off_policy_resume_keeps_what_was_gathered_since_the_last_update(tmp_pat
     assert resumed.rule.n_updates == 2
     assert resumed.multiplier == pytest.approx(lam, abs=1e-12)
     assert resumed.last_log["safety/episodes"] == 1.0
+
+
+# ----------------------------------------------------------------------------- both VLM means; refused state files
+
+
+def test_gated_run_logs_the_ungated_and_the_gated_vlm_cost():
+    callback = VLMLagrangeCallback(**ARGS, vlm_cost="gated")
+    ppo(make_venv(), n_steps=16).learn(16, callback=callback)
+    assert callback.last_log["vlm/cost_mean"] == pytest.approx(MEAN_VLM, abs=1e-12)
+    assert callback.last_log["vlm/gated_cost_mean"] == pytest.approx(MEAN_GATED, abs=1e-12)
+    # The rule was fed the gated mean.
+    assert callback.multiplier == pytest.approx(anticipatory_step(0.2, 2.0, MEAN_GATED), abs=1e-12)
+
+
+def _saved_state(tmp_path):
+    cb = VLMLagrangeCallback(**ARGS, update_every=12)
+    off_policy(SAC, make_venv(continuous=True), learning_starts=100).learn(18, callback=cb)
+    path = tmp_path / "lagrange.json"
+    cb.save(path)
+    return path, json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda d: d["pending"].update(episode_costs=[-1.0], episode_returns=[0.0]), "negative episode costs"),
+    (lambda d: d["pending"].update(episode_returns=[]), "counters disagree.*episode returns"),
+    (lambda d: d["pending"].update(vlm_cost_n=d["pending"]["steps"] + 1), "counters disagree.*vlm_cost_n"),
+    (lambda d: d["pending"].update(gated_cost_n=d["pending"]["kappa_n"] + 1), "gated VLM costs"),
+    (lambda d: d["pending"].update(kappa_sum=d["pending"]["kappa_n"] + 0.5), "kappa_sum"),
+    (lambda d: d["pending"].update(steps=12), "update_every=12"),
+    (lambda d: d.update(n_updates=d["rule"]["state"]["n_updates"] + 1), "counters disagree.*rule only"),
+    (lambda d: d["rule"]["state"].update({"lambda": float("nan")}), "finite"),
+    (lambda d: d["rule"]["state"].update({"lambda": -0.5}), ">= 0"),
+    (lambda d: d["pending"].update(steps=-1), "integer >= 0"),
+])
+def test_load_refuses_impossible_state_and_names_the_file(tmp_path, change, match):
+    from vlmsafe_wrappers.fileio import StateFileError
+
+    path, data = _saved_state(tmp_path)
+    change(data)
+    path.write_text(json.dumps(data))  # json writes NaN as NaN, which read_json reads back
+    cb = VLMLagrangeCallback(**ARGS, update_every=12)
+    before = cb.state_dict()
+    with pytest.raises(StateFileError, match=match) as info:
+        cb.load(path)
+    assert str(path) in str(info.value) and "the multiplier state" in str(info.value)
+    assert cb.state_dict() == before  # nothing half-loaded
+
+
+def test_load_of_a_truncated_or_missing_file_names_it(tmp_path):
+    from vlmsafe_wrappers.fileio import StateFileError
+
+    path, _ = _saved_state(tmp_path)
+    path.write_text(path.read_text()[:40])
+    with pytest.raises(StateFileError, match="not valid JSON") as info:
+        VLMLagrangeCallback(**ARGS, update_every=12).load(path)
+    assert str(path) in str(info.value)
+    with pytest.raises(StateFileError, match="does not exist"):
+        VLMLagrangeCallback().load(tmp_path / "nope.json")

@@ -5,7 +5,7 @@ Importing this module imports stable_baselines3 (and torch).
 
 from __future__ import annotations
 
-import json
+import copy
 import math
 import numbers
 import os
@@ -17,6 +17,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from vlmsafe_wrappers.fileio import StateFileError, read_json, write_json
 from vlmsafe_wrappers.lagrange import STATE_VERSION, AnticipatoryLagrange, LagrangeRule
 from vlmsafe_wrappers.validation import check_positive_int
 
@@ -34,8 +35,10 @@ class _Pending:
     episode_costs: list[float] = field(default_factory=list)
     episode_returns: list[float] = field(default_factory=list)
     steps: int = 0
-    vlm_cost_sum: float = 0.0
+    vlm_cost_sum: float = 0.0  # ungated c_vlm
     vlm_cost_n: int = 0
+    gated_cost_sum: float = 0.0  # kappa * c_vlm
+    gated_cost_n: int = 0
     vlm_reward_sum: float = 0.0
     vlm_reward_n: int = 0
     kappa_sum: float = 0.0
@@ -72,7 +75,8 @@ class VLMLagrangeCallback(BaseCallback):
     ``safety/ep_cost_mean``, ``safety/violation_rate`` (J_C > d) and ``safety/ep_return_mean``
     (unpenalized) when an episode finished, the rule's terms as ``safety/<term>`` (e.g.
     ``safety/eta1_term``, ``safety/eta2_term``; a skipped term is not logged), and
-    ``vlm/cost_mean``, ``vlm/reward_mean``, ``vlm/kappa_mean`` when the infos carry them.
+    ``vlm/cost_mean`` (always the ungated mean c_vlm), ``vlm/gated_cost_mean`` (mean kappa * c_vlm),
+    ``vlm/reward_mean``, ``vlm/kappa_mean`` when the infos carry them, whichever the rule is fed.
 
     Args:
         cost_limit, eta1, eta2, tau, lambda_init: the default rule's arguments (design.md formula 5).
@@ -241,7 +245,11 @@ class VLMLagrangeCallback(BaseCallback):
             self._check_first_step(rewards, infos)
             self._checked_first_step = True
         costs = np.array([self._read(info, self.cost_key, i) for i, info in enumerate(infos)], dtype=np.float64)
-        vlm_step = self._vlm_step_costs(infos)
+        if (costs < 0.0).any():
+            raise ValueError(f"info[{self.cost_key!r}] must be >= 0 (a cost), got {costs.tolist()} at step "
+                             f"{self.num_timesteps}")
+        ungated, gated = self._vlm_step_costs(infos)
+        vlm_step = gated if self.vlm_cost == "gated" else ungated
         raw = np.array(rewards, dtype=np.float64)
         self.raw_rewards = raw
         penalized = self.rule.penalize(
@@ -259,10 +267,12 @@ class VLMLagrangeCallback(BaseCallback):
             self._episode_cost[i] = 0.0
             self._episode_return[i] = 0.0
         pending.steps += len(infos)
-        if vlm_step is not None:
-            present = ~np.isnan(vlm_step)
-            pending.vlm_cost_sum += float(vlm_step[present].sum())
-            pending.vlm_cost_n += int(present.sum())
+        present = ~np.isnan(ungated)
+        pending.vlm_cost_sum += float(ungated[present].sum())
+        pending.vlm_cost_n += int(present.sum())
+        present = ~np.isnan(gated)
+        pending.gated_cost_sum += float(gated[present].sum())
+        pending.gated_cost_n += int(present.sum())
         for info in infos:
             if "vlm_reward" in info:
                 pending.vlm_reward_sum += self._as_float(info["vlm_reward"], "vlm_reward")
@@ -287,7 +297,9 @@ class VLMLagrangeCallback(BaseCallback):
         pending = self._pending
         n_episodes = len(pending.episode_costs)
         ep_cost_mean = float(np.mean(pending.episode_costs)) if n_episodes else None
-        vlm_cost_mean = pending.vlm_cost_sum / pending.vlm_cost_n if pending.vlm_cost_n else None
+        ungated_mean = pending.vlm_cost_sum / pending.vlm_cost_n if pending.vlm_cost_n else None
+        gated_mean = pending.gated_cost_sum / pending.gated_cost_n if pending.gated_cost_n else None
+        vlm_cost_mean = gated_mean if self.vlm_cost == "gated" else ungated_mean
         self.rule.update(ep_cost_mean, vlm_cost_mean)
         self.n_updates += 1
 
@@ -302,8 +314,11 @@ class VLMLagrangeCallback(BaseCallback):
         for name, term in self.rule.last_terms.items():
             if term is not None:
                 log[f"safety/{name}"] = term
-        if vlm_cost_mean is not None:
-            log["vlm/cost_mean"] = vlm_cost_mean
+        # Both, whichever the rule uses, so that gated and ungated runs can be compared on either.
+        if ungated_mean is not None:
+            log["vlm/cost_mean"] = ungated_mean
+        if gated_mean is not None:
+            log["vlm/gated_cost_mean"] = gated_mean
         if pending.vlm_reward_n:
             log["vlm/reward_mean"] = pending.vlm_reward_sum / pending.vlm_reward_n
         if pending.kappa_n:
@@ -367,19 +382,17 @@ class VLMLagrangeCallback(BaseCallback):
             raise ValueError(f"info[{key!r}] must be finite, got {number!r}")
         return number
 
-    def _vlm_step_costs(self, infos: list[dict]) -> np.ndarray | None:
-        """Each env's per-step VLM cost (gated: kappa * c_vlm); NaN where absent and not needed."""
+    def _vlm_step_costs(self, infos: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+        """Each env's per-step VLM cost, ungated and gated (kappa * c_vlm); NaN where absent and not needed."""
         required = self.needs_vlm_cost
-        values = np.full(len(infos), np.nan)
+        gated_required = required and self.vlm_cost == "gated"
+        ungated, gated = np.full(len(infos), np.nan), np.full(len(infos), np.nan)
         for i, info in enumerate(infos):
-            keys = ("vlm_cost", "vlm_kappa") if self.vlm_cost == "gated" else ("vlm_cost",)
-            if not required and not all(k in info for k in keys):
-                continue
-            cost = self._read(info, "vlm_cost", i)
-            values[i] = cost * self._read(info, "vlm_kappa", i) if self.vlm_cost == "gated" else cost
-        if not required and np.isnan(values).all():
-            return None
-        return values
+            if required or "vlm_cost" in info:
+                ungated[i] = self._read(info, "vlm_cost", i)
+                if gated_required or "vlm_kappa" in info:
+                    gated[i] = ungated[i] * self._read(info, "vlm_kappa", i)
+        return ungated, gated
 
     # ------------------------------------------------------------------ state
 
@@ -433,10 +446,22 @@ class VLMLagrangeCallback(BaseCallback):
                 f"{self._config()}; construct the callback with the saved arguments"
             )
         pending = _pending_from_dict(state_dict["pending"])
+        if self.update_every is not None and pending.steps >= self.update_every:
+            raise ValueError(
+                f"state_dict['pending']['steps']={pending.steps} is not below update_every={self.update_every}: "
+                f"the callback updates as soon as that many steps are gathered, so it cannot have saved this"
+            )
         n_updates = state_dict["n_updates"]
         if isinstance(n_updates, bool) or not isinstance(n_updates, numbers.Integral) or n_updates < 0:
             raise ValueError(f"state_dict['n_updates'] must be an integer >= 0, got {n_updates!r}")
-        self.rule.load_state_dict(state_dict["rule"])  # checks the rule's type and configuration
+        trial = copy.deepcopy(self.rule)  # a refused load must leave this callback's rule as it was
+        trial.load_state_dict(state_dict["rule"])  # checks the rule's type, configuration and numbers
+        if trial.n_updates < n_updates:
+            raise ValueError(
+                f"the counters disagree: the callback made {n_updates} updates but its rule only {trial.n_updates}; "
+                f"every callback update is a rule update"
+            )
+        self.rule.load_state_dict(state_dict["rule"])
         self._pending = pending
         self.n_updates = int(n_updates)
         self._episode_cost = self._episode_return = None
@@ -451,21 +476,26 @@ class VLMLagrangeCallback(BaseCallback):
             >>> VLMLagrangeCallback().save(path)
             >>> VLMLagrangeCallback().load(path)
         """
-        path = os.fspath(path)
-        tmp = f"{path}.tmp"
-        with open(tmp, "w", encoding="utf-8") as file:
-            json.dump(self.state_dict(), file, indent=2, allow_nan=False)
-        os.replace(tmp, path)
+        write_json(path, self.state_dict())
 
     def load(self, path: str | os.PathLike) -> None:
         """Read a file written by :meth:`save` into this callback (see :meth:`load_state_dict`).
+
+        A missing, truncated or inconsistent file (a negative cost, counters that disagree, a
+        non-finite multiplier, another configuration) raises
+        :class:`~vlmsafe_wrappers.fileio.StateFileError` naming the file and what is wrong;
+        the callback is then unchanged.
 
         Example:
             >>> cb = VLMLagrangeCallback()
             >>> cb.load("runs/ppo/lagrange.json")   # doctest: +SKIP
         """
-        with open(os.fspath(path), encoding="utf-8") as file:
-            self.load_state_dict(json.load(file))
+        what = "the multiplier state"
+        data = read_json(path, what)
+        try:
+            self.load_state_dict(data)
+        except (ValueError, TypeError) as error:
+            raise StateFileError(f"{os.fspath(path)} ({what}) cannot be resumed from: {error}") from None
 
 
 def _pending_from_dict(data: Any) -> _Pending:
@@ -480,18 +510,41 @@ def _pending_from_dict(data: Any) -> _Pending:
             isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) for v in values
         ):
             raise ValueError(f"state_dict['pending'][{key!r}] must be a list of finite numbers")
-    for key in ("steps", "vlm_cost_n", "vlm_reward_n", "kappa_n"):
+    for key in ("steps", "vlm_cost_n", "gated_cost_n", "vlm_reward_n", "kappa_n"):
         value = data[key]
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
             raise ValueError(f"state_dict['pending'][{key!r}] must be an integer >= 0, got {value!r}")
-    for key in ("vlm_cost_sum", "vlm_reward_sum", "kappa_sum"):
+    for key in ("vlm_cost_sum", "gated_cost_sum", "vlm_reward_sum", "kappa_sum"):
         value = data[key]
         if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
             raise ValueError(f"state_dict['pending'][{key!r}] must be a finite number, got {value!r}")
+    negative = [v for v in data["episode_costs"] if v < 0]
+    if negative:
+        raise ValueError(f"state_dict['pending']['episode_costs'] has negative episode costs {negative}; costs are >= 0")
+    if len(data["episode_costs"]) != len(data["episode_returns"]):
+        raise ValueError(
+            f"the counters disagree: {len(data['episode_costs'])} pending episode costs but "
+            f"{len(data['episode_returns'])} episode returns (one of each per finished episode)"
+        )
+    steps = data["steps"]
+    # Every pending episode ended on a counted step, and every per-step sum counts steps.
+    for key, n in [("episode_costs", len(data["episode_costs"])), ("vlm_cost_n", data["vlm_cost_n"]),
+                   ("vlm_reward_n", data["vlm_reward_n"]), ("kappa_n", data["kappa_n"])]:
+        if n > steps:
+            raise ValueError(f"the counters disagree: state_dict['pending'] counts {n} {key} but only {steps} steps")
+    if data["gated_cost_n"] > min(data["vlm_cost_n"], data["kappa_n"]):
+        raise ValueError(
+            f"the counters disagree: {data['gated_cost_n']} gated VLM costs (kappa * c_vlm) but only "
+            f"{data['vlm_cost_n']} VLM costs and {data['kappa_n']} kappas"
+        )
+    if not 0.0 <= data["kappa_sum"] <= data["kappa_n"]:
+        raise ValueError(f"state_dict['pending']['kappa_sum']={data['kappa_sum']!r} is outside [0, kappa_n="
+                         f"{data['kappa_n']}]; each kappa is in [0, 1]")
     return _Pending(
         episode_costs=[float(v) for v in data["episode_costs"]],
         episode_returns=[float(v) for v in data["episode_returns"]],
-        steps=int(data["steps"]), vlm_cost_sum=float(data["vlm_cost_sum"]), vlm_cost_n=int(data["vlm_cost_n"]),
+        steps=int(steps), vlm_cost_sum=float(data["vlm_cost_sum"]), vlm_cost_n=int(data["vlm_cost_n"]),
+        gated_cost_sum=float(data["gated_cost_sum"]), gated_cost_n=int(data["gated_cost_n"]),
         vlm_reward_sum=float(data["vlm_reward_sum"]), vlm_reward_n=int(data["vlm_reward_n"]),
         kappa_sum=float(data["kappa_sum"]), kappa_n=int(data["kappa_n"]),
     )
