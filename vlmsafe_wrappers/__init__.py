@@ -15,7 +15,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from vlmsafe_wrappers.evaluation.seeds import (
+from vlmsafe_wrappers._llvm_guard import install_triton_guard
+
+install_triton_guard()  # before anything can render with MuJoCo/EGL: see vlmsafe_wrappers._llvm_guard
+
+from vlmsafe_wrappers.evaluation.seeds import (  # noqa: E402
     DEFAULT_EVAL_SEEDS,
     DEFAULT_TRAIN_SEEDS,
     AliasReport,
