@@ -22,15 +22,28 @@ def _seed_range(value: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:1000), got {value!r}") from None
 
 
+def _scorer(value: str) -> str:
+    from vlmsafe_wrappers.config import check_scorer_spec, is_custom_scorer
+
+    if value in ("clip", "oracle", "none"):
+        return value
+    if is_custom_scorer(value):
+        try:
+            return check_scorer_spec(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    raise argparse.ArgumentTypeError(f"expected clip, oracle, none or package.module:factory, got {value!r}")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="highway-fast-v0", help="Gymnasium id (default: highway-fast-v0)")
     parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS), help="method (default: vlmppolag+conf)")
     parser.add_argument("--timesteps", type=int, default=20_000, help="environment steps (default: 20000)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     parser.add_argument("--out", required=True, help="run directory to write")
-    parser.add_argument("--scorer", choices=["clip", "oracle", "none"], default=None,
+    parser.add_argument("--scorer", type=_scorer, default=None,
                         help="VLM scorer: clip, oracle (privileged simulator state of vlmsafe/* envs, not a VLM), "
-                             "none; default: clip for methods that use a VLM")
+                             "none, or a factory package.module:factory; default: clip for methods that use a VLM")
     parser.add_argument("--clip-model", default="ViT-B-32", help="open_clip architecture (default: ViT-B-32)")
     parser.add_argument("--clip-pretrained", type=_pretrained, default="openai",
                         help="open_clip pretrained tag, a local checkpoint path, or 'none' for random weights (tests only)")
@@ -51,23 +64,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='keyword arguments for gym.make as JSON, e.g. \'{"width": 64, "height": 64}\'')
     parser.add_argument("--resume", action="store_true", help="continue the run in --out (model, lambda, gate)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from vlmsafe_wrappers.config import add_config_arguments
+
+    add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.sb3.training import TrainConfig, train
+    from vlmsafe_wrappers.config import train_config_from_args
+    from vlmsafe_wrappers.sb3.training import train
 
-    extra = {} if args.train_seeds is None else {"train_seeds": args.train_seeds}
-    cfg = TrainConfig(
-        env=args.env, method=args.method, timesteps=args.timesteps, seed=args.seed, n_envs=args.n_envs,
-        vec_env="subproc" if args.subproc else "dummy", scorer=args.scorer, clip_model=args.clip_model,
-        clip_pretrained=args.clip_pretrained, prompts=args.prompts, calibrate=args.calibrate,
-        calibration_frames=args.calibration_frames, frame_size=args.frame_size, frame_every=args.frame_every,
-        n_steps=args.n_steps, cost_limit=args.cost_limit, hyper=args.hyper, algo=args.algo,
-        env_kwargs=args.env_kwargs, **extra,
-    )
+    cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
-            "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}[scorer]
+            "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
+        scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
     run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)
     state = json.loads(run_dir.lagrange.read_text())

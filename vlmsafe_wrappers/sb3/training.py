@@ -98,6 +98,12 @@ class TrainConfig:
     device: str = "cpu"
     clip_device: str = "auto"
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # Algorithm arguments (vlmsafe_wrappers.config fills SB3's defaults in, so config.json has every value).
+    preset: str = "sb3"
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    critic_lr: float | None = None
+    scorer_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.timesteps = check_positive_int(self.timesteps, "timesteps")
@@ -108,12 +114,22 @@ class TrainConfig:
         self.cost_limit = check_positive_finite(self.cost_limit, "cost_limit")
         if self.vec_env not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
-        if self.scorer is not None and self.scorer not in SCORERS:
-            raise ValueError(f"scorer must be one of {SCORERS} (or None to choose by method), got {self.scorer!r}")
+        from vlmsafe_wrappers import config as _config
+
+        if self.scorer is not None and self.scorer not in SCORERS and not _config.is_custom_scorer(self.scorer):
+            raise ValueError(f"scorer must be one of {SCORERS}, a factory 'package.module:factory', "
+                             f"or None to choose by method, got {self.scorer!r}")
+        if _config.is_custom_scorer(self.scorer):
+            _config.check_scorer_spec(self.scorer)
+        if self.scorer_kwargs and not _config.is_custom_scorer(self.scorer):
+            raise ValueError(f"scorer_kwargs are for a custom scorer 'package.module:factory', not scorer={self.scorer!r}")
+        if self.preset not in _config.PRESETS:
+            raise ValueError(f"preset must be one of {sorted(_config.PRESETS)}, got {self.preset!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         if self.n_steps % self.n_envs:
             raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs} (steps per env per rollout)")
+        _config.resolve_algorithm_args(self)
         self.train_seeds, self.eval_seeds = list(self.train_seeds), list(self.eval_seeds)
         if len(self.train_seeds) < self.n_envs:
             raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
@@ -292,10 +308,15 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     pools = cfg.seed_pools()
     pools.check()
     scorer_kind = cfg.resolved_scorer()
-    if scorer is not None and scorer_kind != "clip":
+    from vlmsafe_wrappers import config as _config
+
+    custom = _config.is_custom_scorer(scorer_kind)
+    if scorer is not None and scorer_kind != "clip" and not custom:
         raise ValueError(f"a scorer was passed but the config's scorer is {scorer_kind!r}; use scorer='clip'")
     if scorer is None and scorer_kind == "clip":
         scorer = make_clip_scorer(cfg, method)
+    if scorer is None and custom:
+        scorer = _config.load_scorer(scorer_kind, cfg.scorer_kwargs)
     if gate is None:
         gate = build_gate(cfg, method, scorer, progress=progress)
     factories = [
@@ -319,13 +340,10 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
                                    cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
     algo_cls = algo_class(cfg.algo)
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
-    if cfg.algo == "ppo":
-        # The largest minibatch <= 64 that divides the rollout, so no minibatch is truncated.
-        batch = max(d for d in range(1, 65) if cfg.n_steps % d == 0)
-        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs, batch_size=batch)
-    elif cfg.algo == "a2c":
+    if cfg.algo in ("ppo", "a2c"):
         kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
-    model = algo_cls("MlpPolicy", venv, **kwargs)
+    policy, algo_kwargs = _config.sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
+    model = algo_cls(policy, venv, **kwargs, **algo_kwargs)
     # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
     # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
     venv.unwrapped._reset_seeds()

@@ -1,0 +1,157 @@
+"""Training configurations as files: presets, YAML train blocks, flags, custom scorers, two learning rates."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+yaml = pytest.importorskip("yaml")
+
+from vlmsafe_wrappers.cli.main import build_parser, main  # noqa: E402
+from vlmsafe_wrappers.config import (  # noqa: E402
+    dump_yaml, load_scorer, load_yaml, resolve_train_config, train_block, train_config_from_args,
+)
+from vlmsafe_wrappers.scoring.prompts import get_prompts  # noqa: E402
+from vlmsafe_wrappers.sb3.training import TrainConfig, build_training, train  # noqa: E402
+
+# The paper's appendix, Table "Hyperparameters shared across all runs" and "Network architecture",
+# written out by hand: (value in the paper, where it lands in a resolved TrainConfig).
+PAPER_TABLE = {
+    "total timesteps": (1_000_000, lambda c: c.timesteps),
+    "steps per epoch": (2000, lambda c: c.n_steps),
+    "discount gamma": (0.99, lambda c: c.algo_kwargs["gamma"]),
+    "GAE lambda": (0.95, lambda c: c.algo_kwargs["gae_lambda"]),
+    "actor learning rate": (3e-4, lambda c: c.algo_kwargs["learning_rate"]),
+    "critic learning rate": (1e-3, lambda c: c.critic_lr),
+    "mini-batch size": (64, lambda c: c.algo_kwargs["batch_size"]),
+    "epochs": (40, lambda c: c.algo_kwargs["n_epochs"]),
+    "cost limit d": (25.0, lambda c: c.cost_limit),
+    "PPO clip ratio": (0.2, lambda c: c.algo_kwargs["clip_range"]),
+    "Lagrange LR eta1": (0.035, lambda c: c.get_method().hyper["eta1"]),
+    "initial multiplier": (0.001, lambda c: c.get_method().hyper["lambda_init"]),
+    "CLIP backbone": ("ViT-B-32", lambda c: c.clip_model),
+    "VLM reward weight lambda_r": (0.1, lambda c: c.get_method().hyper["lambda_r"]),
+    "VLM Lagrange LR eta2": (0.01, lambda c: c.get_method().hyper["eta2"]),
+    "danger threshold tau": (0.5, lambda c: c.get_method().hyper["tau"]),
+    "prompts K": (4, lambda c: len(get_prompts(c.prompts).positive)),
+    "prompts L": (4, lambda c: len(get_prompts(c.prompts).negative)),
+    "held-out seeds": (list(range(10000, 10020)), lambda c: c.eval_seeds),
+    "hidden layers": ([256, 256], lambda c: c.policy_kwargs["net_arch"]),
+    "activation": ("tanh", lambda c: c.policy_kwargs["activation"]),
+}
+
+
+def test_paper_preset_is_the_papers_table():
+    cfg = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "vlmppolag+conf", "scorer": "oracle"})
+    for name, (value, get) in PAPER_TABLE.items():
+        assert get(cfg) == value, name
+    # lambda_c belongs to the cost-shaping method only.
+    coupled = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "coupled", "scorer": "oracle"})
+    assert coupled.get_method().hyper["lambda_c"] == 0.5
+    assert cfg.preset == "paper" and cfg.algo == "ppo"
+
+
+def test_sb3_preset_is_sb3s_own_defaults():
+    from stable_baselines3 import PPO
+
+    cfg = TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=64)
+    t = build_training(cfg, progress=False)
+    reference = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64, device="cpu")
+    for attr in ("learning_rate", "n_epochs", "gamma", "gae_lambda", "ent_coef", "vf_coef", "max_grad_norm", "batch_size"):
+        assert getattr(t.model, attr) == getattr(reference, attr), attr
+    assert t.model.clip_range(1.0) == reference.clip_range(1.0)
+    shapes = lambda m: [tuple(p.shape) for p in m.policy.parameters()]  # noqa: E731
+    assert shapes(t.model) == shapes(reference)
+    assert type(t.model.policy.mlp_extractor.policy_net[1]) is type(reference.policy.mlp_extractor.policy_net[1])
+    assert cfg.policy_kwargs == {"activation": "tanh", "net_arch": [64, 64]} and cfg.algo_kwargs["n_epochs"] == 10
+    t.venv.close()
+
+
+def test_yaml_round_trip_and_flags_override_the_file(tmp_path):
+    cfg = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "ppolag", "eta1": 0.05,
+                                "timesteps": 128, "n_steps": 64, "net_arch": [32, 16], "activation": "relu",
+                                "target_kl": 0.02})
+    assert cfg.hyper == {"eta1": 0.05} and cfg.algo_kwargs["target_kl"] == 0.02
+    path = tmp_path / "train.yaml"
+    path.write_text(dump_yaml(train_block(cfg)))
+    again = resolve_train_config(load_yaml(path))
+    assert again == cfg and again.to_dict() == cfg.to_dict()
+    # The file through `vlmsafe train --config`, with two flags on top.
+    args = build_parser().parse_args(["train", "--config", str(path), "--out", str(tmp_path / "r"),
+                                      "--n-epochs", "3", "--seed", "7"])
+    from_cli = train_config_from_args(args)
+    assert from_cli.algo_kwargs["n_epochs"] == 3 and from_cli.seed == 7
+    assert from_cli.policy_kwargs["net_arch"] == [32, 16] and from_cli.timesteps == 128  # from the file
+    assert args.no_progress is False and args.out == str(tmp_path / "r")  # defaults back for the rest
+
+
+@pytest.mark.parametrize("block, match", [
+    ({"n_epoch": 3}, "unknown key 'n_epoch'"),
+    ({"algo_kwargs": {"n_epoch": 3}}, "'n_epoch' is not an argument of SB3's PPO"),
+    ({"policy_kwargs": {"net_arc": [8]}}, "'net_arc' is not an argument"),
+    ({"algo": "sac", "n_epochs": 3}, "unknown key 'n_epochs'"),
+    ({"activation": "swish"}, "activation must be one of"),
+    ({"net_arch": [0, 8]}, "net_arch must be a list of positive"),
+    ({"preset": "omnisafe"}, "unknown preset 'omnisafe'"),
+    ({"algo_kwargs": {"seed": 3}}, "use the TrainConfig field 'seed'"),
+    ({"critic_lr": 1e-3, "algo": "sac", "env": "Pendulum-v1"}, "critic_lr is for the on-policy"),
+    ({"scorer": "no_colon"}, "scorer must be one of"),
+    ({"n_epochs": 3, "algo_kwargs": {"n_epochs": 4}}, "given both"),
+])
+def test_unknown_or_bad_keys_are_errors_that_name_them(block, match):
+    with pytest.raises(ValueError, match=match):
+        resolve_train_config({"env": "CartPole-v1", "method": "ppo", **block})
+
+
+def test_cli_config_file_with_an_unknown_key_fails_naming_it(tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text("env: CartPole-v1\nmethod: ppo\nlearning_rte: 0.001\n")
+    with pytest.raises(ValueError, match=f"config file {path}: unknown key 'learning_rte'"):
+        main(["train", "--config", str(path), "--out", str(tmp_path / "run")])
+    path.write_text("- a list\n")
+    with pytest.raises(ValueError, match="top level must be a mapping"):
+        main(["train", "--config", str(path), "--out", str(tmp_path / "run")])
+
+
+def test_critic_lr_gives_the_critic_its_own_rate():
+    """One Adam step moves each weight by at most lr, nearly lr where the gradient is not tiny: 1e-3 vs 3e-4."""
+    cfg = resolve_train_config({"env": "vlmsafe/CarReach-v0", "method": "ppo", "timesteps": 64, "n_steps": 64,
+                                "n_epochs": 1, "batch_size": 64, "learning_rate": 3e-4, "critic_lr": 1e-3,
+                                "max_grad_norm": 1e9})
+    t = build_training(cfg, progress=False)
+    before = {n: p.detach().clone() for n, p in t.model.policy.named_parameters()}
+    t.model.learn(64)
+    steps = {"actor": [], "critic": []}
+    for n, p in t.model.policy.named_parameters():
+        delta = (p.detach() - before[n]).abs().flatten().numpy()
+        if n.startswith(("mlp_extractor.value_net", "value_net")):
+            steps["critic"].append(delta)
+        elif n.startswith(("mlp_extractor.policy_net", "action_net")):
+            steps["actor"].append(delta)
+    # Adam's first step is lr * g / (|g| + eps): at most lr, and within a hair of it where |g| >> eps.
+    actor, critic = (np.concatenate(v).max() for v in (steps["actor"], steps["critic"]))
+    assert 0.95 * 3e-4 < actor <= 3e-4 * (1 + 1e-5) and 0.95 * 1e-3 < critic <= 1e-3 * (1 + 1e-5)
+    # SB3 resets every group's rate from its schedule before each update; the scale survives that.
+    assert [g["lr"] for g in t.model.policy.optimizer.param_groups] == [3e-4, 3e-4]
+    t.venv.close()
+
+
+@pytest.mark.slow
+def test_custom_scorer_by_import_path_trains_and_is_recorded(tmp_path):
+    block = {"env": "vlmsafe/CarReach-v0", "method": "vlmppolag", "scorer": "helpers_scorers:brightness",
+             "scorer_kwargs": {"scale": 100.0}, "timesteps": 64, "n_steps": 32, "frame_size": 32,
+             "env_kwargs": {"width": 32, "height": 32}}
+    run = train(resolve_train_config(block), tmp_path / "run", progress_bar=False)
+    config = json.loads(run.config.read_text())
+    assert config["scorer"] == "helpers_scorers:brightness"
+    assert config["train_config"]["scorer_kwargs"] == {"scale": 100.0}
+    assert config["train_config"]["algo_kwargs"]["n_epochs"] == 10  # every resolved value is recorded
+    rows = (run.root / "progress.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    # Any frame that is not black: brightness * 100 clips to 1, so the VLM cost is 0 on every step.
+    assert float(rows[-1].split(",")[header.index("vlm/cost_mean")]) == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(TypeError, match="has no score"):
+        load_scorer("helpers_scorers:not_a_scorer")
+    with pytest.raises(ImportError, match="cannot import module 'no_such_module'"):
+        load_scorer("no_such_module:f")
