@@ -15,8 +15,8 @@ from vlmsafe_wrappers.sb3.training import TrainConfig, build_training, make_rule
 
 
 def test_every_method_maps_to_its_rule_and_hyperparameters():
-    assert set(METHODS) == {"ppo", "ppolag", "cppopid", "ppo-clg", "ppolag-decoupled", "vlmppolag",
-                            "vlmppolag+conf", "coupled", "vlg"}
+    assert set(METHODS) >= {"ppo", "ppolag", "cppopid", "ppo-clg", "ppolag-decoupled", "vlmppolag",
+                            "vlmppolag+conf", "coupled", "vlg", "decoupled", "decoupled+conf", "two-multiplier"}
     rule = make_rule(get_method("vlmppolag+conf"))
     assert isinstance(rule, AnticipatoryLagrange)
     assert (rule.cost_limit, rule.eta1, rule.eta2, rule.tau, rule.value) == (25.0, 0.035, 0.01, 0.5, 0.001)

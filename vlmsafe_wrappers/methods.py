@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 ScoringMode = Literal["decoupled", "coupled"]
-RuleName = Literal["anticipatory", "pid", "vlg"]
+RuleName = Literal["anticipatory", "pid", "vlg", "two-multiplier"]
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,8 @@ class Method:
         shape_reward: add ``kappa * lambda_r * r_vlm`` to the reward (``VLMShaping``).
         shape_cost: the multiplier sees ``c_env + kappa * lambda_c * c_vlm`` (the "Coupled" mode).
         rule: the multiplier update, or None for unconstrained PPO.
-        hyper: the hyperparameters (design.md's defaults), overridable with ``with_overrides``.
+        hyper: the hyperparameters (design.md's defaults), overridable with ``with_overrides``;
+            ``lambda_optimizer`` is ``"sgd"`` (the paper's formula) or ``"adam"`` (OmniSafe's Lagrange).
 
     Example:
         >>> m = METHODS["vlmppolag+conf"]
@@ -42,6 +43,12 @@ class Method:
     shape_cost: bool = False
     rule: RuleName | None = None
     hyper: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        optimizer = self.hyper.get("lambda_optimizer", "sgd")
+        if optimizer not in ("sgd", "adam"):
+            raise ValueError(f"method {self.name!r}: lambda_optimizer must be 'sgd' (the paper's formula) or 'adam' "
+                             f"(OmniSafe's Lagrange), got {optimizer!r}")
 
     @property
     def uses_vlm(self) -> bool:
@@ -68,7 +75,7 @@ class Method:
         return asdict(self)
 
 
-_LAGRANGE = {"cost_limit": 25.0, "eta1": 0.035, "lambda_init": 0.001}
+_LAGRANGE = {"cost_limit": 25.0, "eta1": 0.035, "lambda_init": 0.001, "lambda_optimizer": "sgd"}
 _VLM = {"lambda_r": 0.1, "kappa_star": 0.5}  # frame_every is TrainConfig.frame_every
 _PID = {"cost_limit": 25.0, "kp": 0.1, "ki": 0.01, "kd": 0.01, "d_delay": 10, "ema": 0.95, "lambda_init": 0.001}
 
@@ -97,6 +104,20 @@ METHODS: dict[str, Method] = {
         Method("vlg", "injection mode VLG: the multiplier step is scaled by the gated VLM cost, eta1 g (J_C - d)",
                scoring="decoupled", gate=True, shape_reward=True, rule="vlg",
                hyper={**_LAGRANGE, **_VLM}),
+        # The paper's injection-mode names (appendix, "VLM injection-mode ablation"); docs/methods.md
+        # says how each maps onto the paper's text, which describes Decoupled in two ways.
+        Method("decoupled", "injection mode Decoupled: decoupled CLIP reward, ungated, and mean c_vlm only in the "
+               "multiplier's eta2 term (the env cost is the only cost the policy pays); = vlmppolag",
+               scoring="decoupled", shape_reward=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5}),
+        Method("decoupled+conf", "injection mode Decoupled+Conf (the paper's default): as decoupled, with the "
+               "calibrated confidence gate on the reward shaping and on mean c_vlm; = vlmppolag+conf",
+               scoring="decoupled", gate=True, shape_reward=True, rule="anticipatory",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5}),
+        Method("two-multiplier", "two multipliers: lambda_1 on J_C - d prices c_env, lambda_2 on mean(kappa c_vlm) "
+               "- tau prices the gated per-step VLM cost (the paper's open ablation)",
+               scoring="decoupled", gate=True, shape_reward=True, rule="two-multiplier",
+               hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5, "lambda_vlm_init": 0.001}),
     ]
 }
 

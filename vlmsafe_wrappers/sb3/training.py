@@ -19,7 +19,13 @@ import gymnasium as gym
 import numpy as np
 
 from vlmsafe_wrappers.evaluation.seeds import DEFAULT_EVAL_SEEDS, DEFAULT_TRAIN_SEEDS, HeldOutSeeds
-from vlmsafe_wrappers.lagrange import AnticipatoryLagrange, LagrangeRule, PIDLagrange, VLGLagrange
+from vlmsafe_wrappers.lagrange import (
+    AnticipatoryLagrange,
+    LagrangeRule,
+    PIDLagrange,
+    TwoMultiplierLagrange,
+    VLGLagrange,
+)
 from vlmsafe_wrappers.methods import Method, get_method
 from vlmsafe_wrappers.rundir import RunDir, write_json
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
@@ -231,14 +237,18 @@ def make_rule(method: Method) -> LagrangeRule:
     h = method.hyper
     if method.rule is None:
         return AnticipatoryLagrange(cost_limit=h.get("cost_limit", 25.0), eta1=0.0, eta2=0.0, init=0.0)
+    optimizer = h.get("lambda_optimizer", "sgd")
     if method.rule == "anticipatory":
         return AnticipatoryLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
-                                    init=h["lambda_init"])
+                                    init=h["lambda_init"], optimizer=optimizer)
     if method.rule == "pid":
         return PIDLagrange(cost_limit=h["cost_limit"], kp=h["kp"], ki=h["ki"], kd=h["kd"], d_delay=h["d_delay"],
                            alpha_p=h["ema"], alpha_d=h["ema"], init=h["lambda_init"])
     if method.rule == "vlg":
-        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"])
+        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"], optimizer=optimizer)
+    if method.rule == "two-multiplier":
+        return TwoMultiplierLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
+                                     init=h["lambda_init"], init_vlm=h["lambda_vlm_init"], optimizer=optimizer)
     raise ValueError(f"method {method.name!r} names an unknown rule {method.rule!r}")
 
 
