@@ -41,6 +41,9 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "vlmsafe/Highway-Easy-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "easy"}),
     "vlmsafe/Highway-Medium-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "medium"}),
     "vlmsafe/Highway-Hard-v0": ("vlmsafe_wrappers.envs.highway:make_highway_preset", {"preset": "hard"}),
+    "vlmsafe/MetaDrive-Easy-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "easy"}),
+    "vlmsafe/MetaDrive-Medium-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "medium"}),
+    "vlmsafe/MetaDrive-Hard-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "hard"}),
 }
 
 
@@ -69,6 +72,9 @@ _LAZY = {
     "make_highway_preset": "vlmsafe_wrappers.envs.highway",
     "HIGHWAY_PRESETS": "vlmsafe_wrappers.envs.highway",
     "BulletSafetyGymAdapter": "vlmsafe_wrappers.envs.bullet_safety_gym",
+    "MetaDrivePresetEnv": "vlmsafe_wrappers.envs.metadrive",
+    "make_metadrive_preset": "vlmsafe_wrappers.envs.metadrive",
+    "METADRIVE_PRESETS": "vlmsafe_wrappers.envs.metadrive",
 }
 
 __all__ = ["ENV_IDS", "ORACLE_INFO_KEY", "PrivilegedOracleScorer", "register_envs", "scores_from_danger", *_LAZY]
