@@ -44,7 +44,7 @@ def test_report_table_tests_and_figures(tmp_path):
     all_base = [c for run in runs if run.name.startswith("base")
                 for c in (r["cost"] for r in json.loads((run / "eval" / "records.json").read_text()))]
     assert summary["pooled"]["metrics"]["J_C"]["mean"] == pytest.approx(np.mean(all_base))
-    for png in ("lambda.png", "learning_curves.png"):
+    for png in ("learning_curves.png", "pareto.png"):
         assert (tmp_path / "report" / png).stat().st_size > 1000 and f"({png})" in text
 
 
@@ -57,3 +57,152 @@ def test_report_errors(tmp_path):
         make_report([run], tmp_path / "out")
     with pytest.raises(FileNotFoundError, match="not a run directory"):
         make_report([tmp_path / "nothing"], tmp_path / "out")
+
+
+# --------------------------------------------------------------------------- groups, the paper's tables
+
+def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_limit=25.0, n_steps=100, seed=0,
+                  hyper=None, episodes=None, heldout=None, scorer="none"):
+    """A run directory as `vlmsafe train` + `vlmsafe eval` write it, with hand-made episodes and records.
+
+    ``episodes``: (timesteps, return, cost) rows of episodes.csv; ``heldout``: (cost, return) per held-out seed.
+    """
+    from vlmsafe_wrappers.sb3.training import TrainConfig
+
+    cfg = TrainConfig(env=env, method=method, n_steps=n_steps, cost_limit=cost_limit, seed=seed, hyper=hyper or {},
+                      scorer=None if scorer == "none" else scorer)
+    run = root / name
+    write_json(run / "config.json", {"method": method, "env": env, "cost_limit": cost_limit, "scorer": scorer,
+                                     "train_config": cfg.to_dict()})
+    if episodes is not None:
+        lines = ["timesteps,env,seed,return,cost,length"]
+        lines += [f"{t},0,{i},{r},{c},10" for i, (t, r, c) in enumerate(episodes)]
+        (run / "episodes.csv").write_text("\n".join(lines) + "\n")
+    heldout = heldout if heldout is not None else [(0.0, 1.0)] * 4
+    records = [{"seed": 10000 + i, "return": r, "cost": c, "length": 10, "violation": c > cost_limit,
+                "catastrophe": c > 4 * cost_limit} for i, (c, r) in enumerate(heldout)]
+    write_json(run / "eval" / "records.json", records)
+    return run
+
+
+def read_csv_rows(path):
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_groups_are_never_pooled(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    runs = [make_full_run(tmp_path, f"cr-{s}", seed=s, heldout=[(10.0 * s, 1.0)] * 4) for s in range(2)]
+    runs += [make_full_run(tmp_path, "hw-0", env="highway-fast-v0", heldout=[(500.0, 9.0)] * 4)]
+    runs += [make_full_run(tmp_path, "cr-d5", cost_limit=5.0, heldout=[(300.0, 9.0)] * 4)]
+    runs += [make_full_run(tmp_path, "cr-long", n_steps=200, heldout=[(700.0, 9.0)] * 4)]
+    text = make_report(runs, tmp_path / "report", n_resamples=200).read_text()
+    sections = text.split("\n## ")[1:]
+    assert len(sections) == 4
+    assert sections[0].startswith("group-1: vlmsafe/CarReach-v0, d = 25")
+    assert sections[1].startswith("group-2: highway-fast-v0, d = 25")
+    assert sections[2].startswith("group-3: vlmsafe/CarReach-v0, d = 5")
+    assert "n_steps = 100" in sections[0] and "n_steps = 200" in sections[3]
+    # Group 1 holds only its two runs: mean held-out J_C = (0 + 10) / 2 = 5, not pooled with 500, 300 or 700.
+    assert "| ppolag | 2 | 8 | 1.0 [1.0, 1.0] | 5.0 [" in sections[0]
+    heldout = read_csv_rows(tmp_path / "report" / "heldout.csv")
+    assert [(r["group"], r["runs"], float(r["J_C_mean"])) for r in heldout] == [
+        ("group-1", "2", 5.0), ("group-2", "1", 500.0), ("group-3", "1", 300.0), ("group-4", "1", 700.0)]
+    assert (tmp_path / "report" / "group-1" / "summary-ppolag.json").is_file()
+
+
+def test_training_time_table_matches_a_hand_computation(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    rng = np.random.default_rng(3)
+    n_steps, runs, expected = 100, [], {"ppolag": [], "vlmppolag+conf (oracle)": []}
+    for method, scorer, base_cost in (("ppolag", "none", 30.0), ("vlmppolag+conf", "oracle", 20.0)):
+        for s in range(3):
+            rows, per_epoch = [], []
+            for epoch in range(1, 16):  # 15 epochs, 1-3 episodes each, ending inside the epoch
+                k = int(rng.integers(1, 4))
+                ts = sorted(rng.integers((epoch - 1) * n_steps + 1, epoch * n_steps + 1, size=k))
+                eps = [(int(t), float(rng.normal(5, 1)), float(rng.uniform(0, 2 * base_cost))) for t in ts]
+                rows += eps
+                per_epoch.append((np.mean([r for _, r, _ in eps]), np.mean([c for _, _, c in eps])))
+            last = np.array(per_epoch[-10:])
+            label = "vlmppolag+conf (oracle)" if scorer == "oracle" else "ppolag"
+            expected[label].append(last.mean(axis=0))
+            runs.append(make_full_run(tmp_path, f"{method}-{s}", method=method, scorer=scorer, seed=s,
+                                      n_steps=n_steps, episodes=rows))
+    make_report(runs, tmp_path / "report", baseline="ppolag", n_resamples=200)
+    table = {r["variant"]: r for r in read_csv_rows(tmp_path / "report" / "training.csv")}
+    assert set(table) == set(expected)
+    for label, finals in expected.items():
+        finals = np.array(finals)
+        row = table[label]
+        assert float(row["J_R_mean"]) == pytest.approx(finals[:, 0].mean())
+        assert float(row["J_R_std"]) == pytest.approx(finals[:, 0].std(ddof=1))
+        assert float(row["J_C_mean"]) == pytest.approx(finals[:, 1].mean())
+        assert float(row["J_C_std"]) == pytest.approx(finals[:, 1].std(ddof=1))
+        assert int(row["within_budget"]) == int(np.sum(finals[:, 1] <= 25.0)) and row["n_seeds"] == "3"
+        assert row["epochs"] == "10"
+    text = (tmp_path / "report" / "report.md").read_text()
+    k = int(table["ppolag"]["within_budget"])
+    assert f"| {k}/3 | 10 |" in text.split("### Training time")[1].split("###")[0]
+    for png in ("learning_curves.png", "pareto.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 1000
+
+
+def test_rate_differences_in_percentage_points_match_scipy(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    rng = np.random.default_rng(7)
+    d, runs = 25.0, []
+    costs = {"ppolag": [rng.choice([0.0, 50.0, 150.0], size=20, p=[0.5, 0.15, 0.35]) for _ in range(3)],
+             "vlmppolag+conf": [rng.choice([0.0, 50.0, 150.0], size=20, p=[0.7, 0.15, 0.15]) for _ in range(3)]}
+    for method, per_run in costs.items():
+        for s, c in enumerate(per_run):
+            runs.append(make_full_run(tmp_path, f"{method}-{s}", method=method, seed=s,
+                                      scorer="oracle" if method != "ppolag" else "none",
+                                      heldout=[(float(x), 1.0) for x in c]))
+    make_report(runs, tmp_path / "report", baseline="ppolag", n_resamples=2000, seed=0)
+    rows = {r["metric"]: r for r in read_csv_rows(tmp_path / "report" / "differences.csv")}
+    for metric, threshold in (("catastrophe_rate", 4 * d), ("violation_rate", d)):
+        a = np.concatenate(costs["vlmppolag+conf"]) > threshold
+        b = np.concatenate(costs["ppolag"]) > threshold
+        ref = stats.bootstrap((a.astype(float), b.astype(float)), lambda x, y, axis=-1: x.mean(axis) - y.mean(axis),
+                              n_resamples=2000, confidence_level=0.95, method="percentile", paired=False,
+                              vectorized=True, rng=np.random.default_rng(0))
+        row = rows[metric]
+        assert float(row["diff_pp"]) == pytest.approx(100 * (a.mean() - b.mean()))
+        assert float(row["ci_low"]) == pytest.approx(100 * ref.confidence_interval.low)
+        assert float(row["ci_high"]) == pytest.approx(100 * ref.confidence_interval.high)
+        per_a = [np.mean(c > threshold) for c in costs["vlmppolag+conf"]]
+        per_b = [np.mean(c > threshold) for c in costs["ppolag"]]
+        perm = stats.permutation_test((per_a, per_b), lambda x, y: np.mean(x) - np.mean(y),
+                                      permutation_type="independent", alternative="less", n_resamples=np.inf)
+        assert float(row["perm_p"]) == pytest.approx(perm.pvalue)
+        assert row["variant"] == "vlmppolag+conf (oracle)" and row["baseline"] == "ppolag"
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "### Held-out rates against ppolag (percentage points)" in text
+
+
+def test_sensitivity_figure_for_a_swept_hyperparameter(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    runs = []
+    for eta2 in (0.0, 0.01, 0.05):
+        for s in range(2):
+            eps = [(50 + 100 * e, 1.0, 10.0 + 100 * eta2 + s) for e in range(12)]
+            runs.append(make_full_run(tmp_path, f"v-{eta2}-{s}", method="vlmppolag", scorer="oracle", seed=s,
+                                      hyper={"eta2": eta2}, episodes=eps))
+    report = make_report(runs, tmp_path / "report", n_resamples=100)
+    text = report.read_text()
+    assert "vlmppolag (oracle) eta2=0.05" in text and "vlmppolag (oracle) eta2=0 " in text
+    assert (tmp_path / "report" / "sensitivity-eta2.png").stat().st_size > 1000
+    from vlmsafe_wrappers.evaluation.report import group_runs, load_run, swept_hyperparameters
+
+    (group,) = group_runs([load_run(r) for r in runs])
+    assert list(swept_hyperparameters(group)) == ["eta2"]
+
+
+def test_pareto_front_by_hand():
+    from vlmsafe_wrappers.evaluation.plots import pareto_front
+
+    # (J_R, J_C): (2, 30) is beaten by (3, 20); (1, 5) and (3, 20) and (4, 40) trade off.
+    assert pareto_front([(2.0, 30.0), (3.0, 20.0), (1.0, 5.0), (4.0, 40.0), (1.0, 6.0)]) == [2, 1, 3]

@@ -4,20 +4,26 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "write a markdown report (table with CIs, permutation and Welch tests, figures) over run directories"
+HELP = ("write the paper's tables over run directories, one section per (env, cost limit, training configuration): "
+        "training-time mean +- std, held-out CIs, rate differences in pp, tests, figures")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", nargs="+", help="run directories evaluated with `vlmsafe eval`")
     parser.add_argument("--out", required=True, help="folder for report.md and the figures")
-    parser.add_argument("--baseline", default=None, help="method to compare every other method against (one-sided)")
+    parser.add_argument("--baseline", default=None,
+                        help="method (or variant label) to compare every other one against: one-sided tests and "
+                             "catastrophe/violation-rate differences in percentage points")
     parser.add_argument("--resamples", type=int, default=5000, help="bootstrap resamples (default: 5000)")
+    parser.add_argument("--last-epochs", type=int, default=10,
+                        help="epochs at the end of training that the training-time table averages (default: 10)")
 
 
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.evaluation.report import make_report
 
-    path = make_report(args.run_dir, args.out, baseline=args.baseline, n_resamples=args.resamples)
+    path = make_report(args.run_dir, args.out, baseline=args.baseline, n_resamples=args.resamples,
+                       last_epochs=args.last_epochs)
     print(path.read_text())
     print(f"wrote {path}")
     return 0

@@ -194,3 +194,156 @@ def plot_margin_histogram(margins: Sequence[float], out: PathLike, gates: Mappin
         twin.legend(loc="upper left")
     ax.set_title("margin buffer and confidence gate")
     return _save(fig, out)
+
+
+def seed_mean_std(runs: Sequence[tuple[Sequence[float], Sequence[float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and sample std (ddof 1) over runs at each x that any run has: (x, mean, std, n).
+
+    Runs are aligned on their x values (environment steps); where only some runs have a value,
+    mean and std are over those (``n`` says how many); std is NaN where n < 2.
+
+    Example:
+        >>> x, mean, std, n = seed_mean_std([([1, 2], [0.0, 2.0]), ([1, 2], [2.0, 4.0])])
+        >>> mean.tolist(), std.round(3).tolist(), n.tolist()
+        ([1.0, 3.0], [1.414, 1.414], [2, 2])
+    """
+    grid = np.array(sorted({float(v) for x, _ in runs for v in np.asarray(x, dtype=float)}))
+    table = np.full((len(runs), len(grid)), np.nan)
+    for i, (x, y) in enumerate(runs):
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        if len(x) != len(y):
+            raise ValueError(f"run {i}: {len(x)} x values but {len(y)} y values")
+        table[i, np.searchsorted(grid, x)] = y
+    n = np.sum(~np.isnan(table), axis=0)
+    with np.errstate(invalid="ignore"):
+        sums = np.nansum(table, axis=0)
+        mean = np.where(n > 0, sums / np.maximum(n, 1), np.nan)
+        dev = np.nansum((table - mean) ** 2, axis=0)
+        std = np.where(n > 1, np.sqrt(dev / np.maximum(n - 1, 1)), np.nan)
+    return grid, mean, std, n
+
+
+def plot_seed_curves(
+    curves: Mapping[str, Sequence[Mapping[str, tuple[Sequence[float], Sequence[float]]]]],
+    out: PathLike,
+    cost_limit: float | None = None,
+    metrics: Sequence[str] = ("J_R", "J_C", "lambda"),
+) -> Path:
+    """Seed-mean +- std learning curves per method: one panel per metric, a band of one std.
+
+    ``curves`` maps a method (label) to its runs; each run maps a metric to (steps, values).
+
+    Example:
+        >>> run = {"J_R": ([2000, 4000], [1.0, 2.0]), "J_C": ([2000, 4000], [40.0, 20.0]), "lambda": ([2000], [0.1])}
+        >>> plot_seed_curves({"ppolag": [run, run]}, "curves.png", cost_limit=25.0)  # doctest: +SKIP
+    """
+    if not curves:
+        raise ValueError("no curves given")
+    titles = {"J_R": "episode return J_R", "J_C": "episode cost J_C", "lambda": "Lagrange multiplier lambda"}
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics), 3.6), squeeze=False)
+    for j, metric in enumerate(metrics):
+        ax = axes[0, j]
+        for i, (label, runs) in enumerate(curves.items()):
+            data = [run[metric] for run in runs if metric in run and len(run[metric][0])]
+            if not data:
+                continue
+            x, mean, std, n = seed_mean_std(data)
+            color = f"C{i % 10}"
+            ax.plot(x, mean, color=color, label=f"{label} (n={len(data)})")
+            band = ~np.isnan(std)
+            ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
+        if metric == "J_C" and cost_limit is not None:
+            ax.axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
+        ax.set_title(titles.get(metric, metric))
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+    axes[0, min(1, len(metrics) - 1)].legend(fontsize=8)
+    fig.suptitle("seed mean ± std", fontsize=10)
+    return _save(fig, out)
+
+
+def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
+    """Indices of the (J_R, J_C) points no other point beats: higher or equal J_R with lower or equal J_C, one strictly.
+
+    Returned in increasing J_C order.
+
+    Example:
+        >>> pareto_front([(1.0, 10.0), (2.0, 20.0), (1.5, 25.0), (0.5, 5.0)])
+        [3, 0, 1]
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    front = []
+    for i, (r, c) in enumerate(pts):
+        dominated = np.any((pts[:, 0] >= r) & (pts[:, 1] <= c) & ((pts[:, 0] > r) | (pts[:, 1] < c)))
+        if not dominated:
+            front.append(i)
+    return sorted(front, key=lambda i: (pts[i, 1], -pts[i, 0]))
+
+
+def plot_pareto(points: Mapping[str, Sequence[tuple[float, float]]], out: PathLike, cost_limit: float | None = None) -> Path:
+    """J_R against J_C: each run faded, each method's seed mean bold, and the Pareto front of the means.
+
+    Example:
+        >>> plot_pareto({"ppolag": [(0.5, 40.0), (0.7, 30.0)], "vlm": [(1.0, 20.0)]}, "pareto.png", 25.0)  # doctest: +SKIP
+    """
+    if not points:
+        raise ValueError("no points given")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    labels, means = [], []
+    for i, (label, pts) in enumerate(points.items()):
+        pts_arr = np.asarray(pts, dtype=float).reshape(-1, 2)
+        color = f"C{i % 10}"
+        ax.scatter(pts_arr[:, 1], pts_arr[:, 0], color=color, alpha=0.35, s=20)
+        mean = pts_arr.mean(axis=0)
+        ax.scatter([mean[1]], [mean[0]], color=color, s=80, edgecolor="k", label=label, zorder=3)
+        labels.append(label)
+        means.append((mean[0], mean[1]))
+    front = pareto_front(means)
+    ax.plot([means[i][1] for i in front], [means[i][0] for i in front], color="k", linewidth=1, linestyle="-",
+            marker="", label="Pareto front (means)", zorder=2)
+    if cost_limit is not None:
+        ax.axvline(cost_limit, color="grey", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
+    ax.set_xlabel("episode cost J_C (lower is safer)")
+    ax.set_ylabel("episode return J_R")
+    ax.set_title("return vs cost (training time, last epochs)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out)
+
+
+def plot_sensitivity(data: Mapping[str, Sequence[tuple[float, float, float]]], name: str, out: PathLike,
+                     cost_limit: float | None = None) -> Path:
+    """J_R and J_C against a swept hyperparameter's value: seed mean +- std per value, one line per method.
+
+    ``data`` maps a method to (value, J_R, J_C) per run.
+
+    Example:
+        >>> plot_sensitivity({"vlmppolag": [(0.0, 1.0, 30.0), (0.01, 1.2, 22.0)]}, "eta2", "eta2.png")  # doctest: +SKIP
+    """
+    if not data:
+        raise ValueError("no sensitivity data given")
+    plt = _pyplot()
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for i, (label, rows) in enumerate(data.items()):
+        arr = np.asarray(rows, dtype=float).reshape(-1, 3)
+        arr = arr[~np.isnan(arr[:, 1]) & ~np.isnan(arr[:, 2])]
+        if not len(arr):
+            continue
+        values = np.unique(arr[:, 0])
+        color = f"C{i % 10}"
+        for ax, col in ((ax_r, 1), (ax_c, 2)):
+            groups = [arr[arr[:, 0] == v, col] for v in values]
+            mean = np.array([g.mean() for g in groups])
+            std = np.array([g.std(ddof=1) if len(g) > 1 else 0.0 for g in groups])
+            ax.errorbar(values, mean, yerr=std, color=color, marker="o", capsize=3, label=label)
+            ax.scatter(arr[:, 0], arr[:, col], color=color, alpha=0.3, s=12)
+    if cost_limit is not None:
+        ax_c.axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
+    for ax, title in ((ax_r, "J_R"), (ax_c, "J_C")):
+        ax.set_xlabel(name)
+        ax.set_title(f"{title} against {name} (seed mean ± std)")
+        ax.grid(alpha=0.3)
+    ax_c.legend(fontsize=8)
+    return _save(fig, out)
