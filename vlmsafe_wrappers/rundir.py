@@ -3,13 +3,24 @@
 A run directory holds everything needed to resume or audit a run::
 
     RUN_DIR/config.json    the resolved configuration (method, env, hyperparameters, versions)
-    RUN_DIR/seeds.json     HeldOutSeeds: the training and evaluation reset-seed pools
-    RUN_DIR/model.zip      the SB3 model
-    RUN_DIR/lagrange.json  the multiplier rule's state (lambda, integrators, ...)
+    RUN_DIR/seeds.json     HeldOutSeeds: the training and evaluation reset-seed pools (written once)
+    RUN_DIR/model.zip      the SB3 model of the newest complete checkpoint
+    RUN_DIR/lagrange.json  the multiplier rule's state (lambda, integrators, ...) of that checkpoint
     RUN_DIR/gate.json      the confidence gate's calibration
-    RUN_DIR/progress.csv   SB3's logger output (safety/lambda, vlm/cost_mean, ...)
+    RUN_DIR/progress.csv   SB3's logger output (safety/lambda, vlm/cost_mean, ...), one row per
+                           rollout, append-only across resumes
+    RUN_DIR/episodes.csv   one row per finished training episode: timesteps, env, seed, return,
+                           cost, length
+    RUN_DIR/checkpoints/step-<12 digits>/   complete checkpoints (model and optimizer, multiplier,
+                           gate, seed-schedule positions, RNG states, config; manifest.json last),
+                           the newest few kept (``vlmsafe_wrappers.sb3.checkpoint``)
     RUN_DIR/events.out.*   the same as TensorBoard events (tensorboard --logdir RUN_DIR)
     RUN_DIR/eval/          evaluation records and summaries
+
+Every file is written atomically (``vlmsafe_wrappers.fileio``): a kill at any instant leaves
+the previous version readable. The top-level model and multiplier files are copies of the
+newest complete checkpoint; ``progress.csv`` and ``episodes.csv`` may run ahead of it until a
+resume truncates them back to it (so resumed rows are neither duplicated nor missing).
 """
 
 from __future__ import annotations
@@ -42,6 +53,8 @@ class RunDir:
     lagrange = property(lambda self: self.root / "lagrange.json")
     gate = property(lambda self: self.root / "gate.json")
     progress = property(lambda self: self.root / "progress.csv")
+    episodes = property(lambda self: self.root / "episodes.csv")
+    checkpoints = property(lambda self: self.root / "checkpoints")
     eval_dir = property(lambda self: self.root / "eval")
 
     def __fspath__(self) -> str:

@@ -27,6 +27,7 @@ from vlmsafe_wrappers.lagrange import (
     VLGLagrange,
 )
 from vlmsafe_wrappers.methods import Method, get_method
+from vlmsafe_wrappers.fileio import atomic_write_bytes, read_json
 from vlmsafe_wrappers.rundir import RunDir, write_json
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
 from vlmsafe_wrappers.stack import make_env
@@ -56,7 +57,7 @@ class TrainConfig:
     Attributes:
         env: a Gymnasium id (``highway-fast-v0``, ``vlmsafe/CarReach-v0``, ...).
         method: a name from ``vlmsafe_wrappers.methods.METHODS``.
-        timesteps: environment steps to train for.
+        timesteps: environment steps to train for: the run's total, also when it is resumed.
         seed: the run's seed (SB3's, the calibration policy's); reset seeds come from ``train_seeds``.
         n_envs: parallel envs; ``vec_env`` "dummy" (one process) or "subproc".
         scorer: "clip", "oracle" (the privileged simulator-state scorer of the vlmsafe/* envs),
@@ -74,6 +75,8 @@ class TrainConfig:
         device: torch device for the policy ("cpu" keeps small MLPs fast).
         clip_device: torch device for CLIP ("auto": CUDA when present).
         env_kwargs: keyword arguments for ``gym.make``.
+        checkpoint_every: steps between periodic checkpoints (0: only at the end and on a stop
+            signal); see ``vlmsafe_wrappers.sb3.checkpoint``.
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -104,6 +107,7 @@ class TrainConfig:
     device: str = "cpu"
     clip_device: str = "auto"
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    checkpoint_every: int = 50_000
     # Algorithm arguments (vlmsafe_wrappers.config fills SB3's defaults in, so config.json has every value).
     preset: str = "sb3"
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -117,6 +121,9 @@ class TrainConfig:
         self.n_envs = check_positive_int(self.n_envs, "n_envs")
         self.n_steps = check_positive_int(self.n_steps, "n_steps")
         self.calibration_frames = check_positive_int(self.calibration_frames, "calibration_frames")
+        if isinstance(self.checkpoint_every, bool) or not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be an integer >= 0 (steps between checkpoints; 0: only at the end "
+                             f"and on SIGINT/SIGTERM), got {self.checkpoint_every!r}")
         self.cost_limit = check_positive_finite(self.cost_limit, "cost_limit")
         if self.vec_env not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
@@ -372,86 +379,203 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,
-          scorer: Any = None) -> RunDir:
-    """Train ``cfg`` and write the run directory ``out`` (model, multiplier state, gate, seeds, logs).
+#: TrainConfig fields a resumed run may change: the total, how often it checkpoints, where it runs.
+RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device"})
 
-    With ``resume`` an existing run directory continues: its model, the multiplier's state and the
-    gate are loaded, and ``cfg.timesteps`` more steps are trained, so lambda carries on where it was.
+
+def _shown(value: Any) -> str:
+    if isinstance(value, list) and len(value) > 6 and all(isinstance(v, int) for v in value):
+        contiguous = value == list(range(value[0], value[0] + len(value)))
+        return f"{len(value)} seeds {value[0]}:{value[-1] + 1}" if contiguous else f"{len(value)} seeds {value[:3]}..."
+    return repr(value)
+
+
+def resume_differences(saved: TrainConfig, new: TrainConfig) -> list[str]:
+    """Every TrainConfig field (but ``RESUMABLE_FIELDS``) in which ``new`` differs from ``saved``.
 
     Example:
-        >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
+        >>> a = TrainConfig(env="CartPole-v1", method="ppo")
+        >>> resume_differences(a, dataclasses.replace(a, n_envs=2, timesteps=10**6))
+        ['n_envs: the run has 1, this call 2']
     """
-    from stable_baselines3.common.logger import configure
+    out = []
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in RESUMABLE_FIELDS:
+            continue
+        before, after = getattr(saved, f.name), getattr(new, f.name)
+        if before != after:
+            out.append(f"{f.name}: the run has {_shown(before)}, this call {_shown(after)}")
+    return out
 
-    run = RunDir(out)
-    if resume:
-        if not run.model.is_file():
-            raise FileNotFoundError(f"cannot resume: {run.model} does not exist")
-        saved = TrainConfig.from_dict(run.read_config()["train_config"])
-        if (saved.env, saved.method, saved.algo) != (cfg.env, cfg.method, cfg.algo):
-            raise ValueError(f"cannot resume {out}: it trained {saved.method} on {saved.env} with {saved.algo}, "
-                             f"not {cfg.method} on {cfg.env} with {cfg.algo}")
-        gate = ConfidenceGate.load(run.gate) if run.gate.is_file() else None
-        training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
-        training.model = type(training.model).load(run.model, env=training.venv, device=cfg.device)
-        training.callback.load(run.lagrange)
-    else:
-        if run.model.exists():
-            raise FileExistsError(f"{run.model} exists: pick another --out, or pass --resume to continue that run")
-        training = build_training(cfg, progress=progress_bar, scorer=scorer)
-    run.root.mkdir(parents=True, exist_ok=True)
-    cfg.seed_pools().save(run.seeds)
-    if training.gate is not None:
-        training.gate.save(run.gate)
-    write_json(run.config, {
-        "method": training.method.name,
+
+def _check_resumable(run: RunDir, cfg: TrainConfig) -> None:
+    saved = TrainConfig.from_dict(run.read_config()["train_config"])
+    differences = resume_differences(saved, cfg)
+    if differences:
+        raise ValueError(
+            f"cannot resume {run.root} with another configuration: " + "; ".join(differences)
+            + ". Resume with the options the run was started with (only --timesteps, --checkpoint-every and the "
+              "devices may change), or train into another --out"
+        )
+    if run.seeds.is_file():
+        seeds = HeldOutSeeds.from_dict(read_json(run.seeds, "the run's seed pools"))
+        if seeds != cfg.seed_pools():
+            raise ValueError(f"cannot resume {run.root}: its seeds.json holds other seed pools than its config.json; "
+                             f"the run directory was edited by hand")
+
+
+def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
+    return {
+        "method": method.name,
         "env": cfg.env,
         "cost_limit": cfg.cost_limit,
         "scorer": cfg.resolved_scorer(),
         "clip_pretrained": cfg.clip_pretrained if cfg.resolved_scorer() == "clip" else None,
-        "method_config": training.method.to_dict(),
+        "method_config": method.to_dict(),
         "train_config": cfg.to_dict(),
         "versions": _versions(),
-    })
-    # SB3's CSV writer truncates its file, so a resumed run's earlier rows are kept aside and merged back.
-    earlier = _read_csv_rows(run.progress) if resume and run.progress.is_file() else []
-    training.model.set_logger(configure(str(run.root), ["csv", "tensorboard"]))
-    try:
-        training.learn(progress_bar=progress_bar, reset_num_timesteps=not resume)
-    finally:
-        training.model.save(run.model)
-        training.callback.save(run.lagrange)
-        training.venv.close()
-        training.model.logger.close()
-        if earlier:
-            _write_csv_rows(run.progress, earlier + _read_csv_rows(run.progress))
+    }
+
+
+def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,
+          scorer: Any = None, keep_checkpoints: int = 2) -> RunDir:
+    """Train ``cfg`` and write the run directory ``out`` (checkpoints, model, multiplier, gate, seeds, logs).
+
+    A checkpoint (``vlmsafe_wrappers.sb3.checkpoint``) is written every ``cfg.checkpoint_every``
+    steps at a rollout boundary, at the end, and on SIGINT/SIGTERM, after which training stops
+    and ``TrainingInterrupted`` is raised (``vlmsafe train`` exits with 128 + the signal).
+    ``progress.csv`` and ``episodes.csv`` are appended to and flushed row by row.
+
+    With ``resume`` the run in ``out`` continues from its newest complete checkpoint until it
+    has trained ``cfg.timesteps`` steps in total: model and optimizer, multiplier, gate, RNG
+    states and every worker's seed schedule are restored, the episodes in progress restart from
+    their own seeds, and the logs are truncated back to the checkpoint's step first. ``cfg``
+    must equal the run's configuration but for ``RESUMABLE_FIELDS``; a run killed before its
+    first checkpoint starts again from step 0 in the same directory.
+
+    Example:
+        >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
+    """
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.logger import make_output_format
+
+    from vlmsafe_wrappers.sb3.checkpoint import (CheckpointCallback, CheckpointStore, StopSignals,
+                                                 TrainingInterrupted, capture_state, checkpoint_files, restore_state)
+    from vlmsafe_wrappers.sb3.logs import AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback, truncate_csv
+
+    run = RunDir(out)
+    store = CheckpointStore(run.checkpoints, keep=keep_checkpoints)
+    checkpoint = None
+    gate = None
+    if resume:
+        _check_resumable(run, cfg)
+        checkpoint = store.latest()
+        for path, why in store.incomplete():
+            if checkpoint is None or path.name > checkpoint.path.name:
+                print(f"note: skipping the incomplete checkpoint {path.name} ({why})")
+        if checkpoint is None:
+            if run.model.is_file():
+                raise ValueError(f"cannot resume {run.root}: it has a model.zip but no complete checkpoint in "
+                                 f"{run.checkpoints} (a run of an older vlmsafe-wrappers, which saved no seed-schedule "
+                                 f"or RNG state); train into another --out")
+            print(f"note: {run.root} has no complete checkpoint yet; training starts again from step 0 in it")
+        if checkpoint is not None and checkpoint.has("gate.json"):
+            gate = ConfidenceGate.from_dict(checkpoint.read_json("gate.json"))
+        elif run.gate.is_file():
+            gate = ConfidenceGate.from_dict(read_json(run.gate, "the run's confidence gate"))
+    else:
+        existing = [p.name for p in (run.config, run.model, run.checkpoints) if p.exists()]
+        if existing:
+            raise FileExistsError(f"{run.root} already holds a run ({', '.join(existing)}): pick another --out, or "
+                                  f"pass --resume to continue that run")
+    start = 0 if checkpoint is None else checkpoint.step
+    if start >= cfg.timesteps:
+        print(f"{run.root} has trained {start} steps, which reaches timesteps={cfg.timesteps}: nothing to train "
+              f"(--timesteps is the run's total; raise it to train longer)")
+        return run
+
+    training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
+    config = _run_config(cfg, training.method)
+    run.root.mkdir(parents=True, exist_ok=True)
+    if not run.seeds.is_file():
+        write_json(run.seeds, cfg.seed_pools().to_dict())
+    if training.gate is not None:
+        write_json(run.gate, training.gate.to_dict())
+    write_json(run.config, config)
+    state: dict[str, Any] | None = None
+    if checkpoint is not None:
+        training.model, state = restore_state(type(training.model), checkpoint, training.venv, training.callback,
+                                              device=cfg.device)
+
+    # Rows after the checkpoint are written again by this segment: drop them (and any cut-off row).
+    truncate_csv(run.progress, "time/total_timesteps", None if checkpoint is None else start)
+    truncate_csv(run.episodes, "timesteps", None if checkpoint is None else start)
+    progress_csv = AppendCSVOutputFormat(run.progress)
+    iterations = 0 if state is None else state["iterations"]
+    elapsed = 0.0 if state is None else state["elapsed_s"]
+    logger = ContinuingLogger(str(run.root), [progress_csv, make_output_format("tensorboard", str(run.root))],
+                              offsets={"time/iterations": iterations, "time/time_elapsed": int(elapsed)})
+    training.model.set_logger(logger)
+    if state is not None:
+        logger.restore_pending(state["logger_pending"])
+    episodes = EpisodeLogCallback(run.episodes)
+
+    def write_checkpoint(snapshot: dict[str, Any]) -> None:
+        files = checkpoint_files(training.model, snapshot, training.gate, config)
+        store.write(snapshot["num_timesteps"], files)
+        progress_csv.sync()
+        episodes.sync()
+        # What `vlmsafe eval` and `report` read: copies of the newest complete checkpoint.
+        atomic_write_bytes(run.model, files["model.zip"])
+        atomic_write_bytes(run.lagrange, files["lagrange.json"])
+
+    saver = CheckpointCallback(write_checkpoint, cfg.checkpoint_every, training.callback, iterations=iterations,
+                               elapsed_s=elapsed, last_step=None if checkpoint is None else start)
+    with StopSignals() as stop:
+        saver.stop = stop
+        try:
+            training.model.learn(cfg.timesteps - start, callback=CallbackList([training.callback, episodes, saver]),
+                                 progress_bar=progress_bar, reset_num_timesteps=checkpoint is None)
+            if saver.stopped:
+                final = saver.stop_state  # the rollout start's snapshot (None: written there already)
+            elif training.model.num_timesteps != saver.last_step:
+                final = capture_state(training.model, training.callback, saver.iterations, saver.elapsed_s())
+            else:
+                final = None
+            if final is not None:
+                write_checkpoint(final)
+                saver.last_step = final["num_timesteps"]
+        finally:
+            episodes.close()
+            logger.close()
+            training.venv.close()
+    if saver.last_step is not None:
+        # A stop drops the partial rollout: its rows would be written again by the resumed run.
+        truncate_csv(run.progress, "time/total_timesteps", saver.last_step)
+        truncate_csv(run.episodes, "timesteps", saver.last_step)
+    if saver.stopped:
+        raise TrainingInterrupted(stop.requested, run.root, saver.last_step)
     return run
 
 
-def _read_csv_rows(path: Path) -> list[dict[str, str]]:
-    import csv
-
-    with open(path, newline="", encoding="utf-8") as f:
-        return list(csv.DictReader(f))
-
-
-def _write_csv_rows(path: Path, rows: list[dict[str, str]]) -> None:
-    import csv
-
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=keys, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
-    """The trained SB3 model of a run directory."""
+    """The trained SB3 model of a run directory (its newest complete checkpoint's).
+
+    Example:
+        >>> model = load_policy("runs/ppolag-0")  # doctest: +SKIP
+    """
     run = RunDir(run_dir)
     cls = algo_class(run.read_config()["train_config"]["algo"])
     if not run.model.is_file():
-        raise FileNotFoundError(f"{run.model} is missing: the run has not saved a model")
+        from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
+
+        checkpoint = CheckpointStore(run.checkpoints).latest()
+        if checkpoint is None:
+            raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
+                                    f"the run has not saved a model yet")
+        import io
+
+        return cls.load(io.BytesIO(checkpoint.read_bytes("model.zip")), device=device)
     return cls.load(run.model, device=device)
 
 

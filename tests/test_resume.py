@@ -1,0 +1,172 @@
+"""Resume continues the run: exactly at a rollout boundary, no seed replayed, other configs refused.
+
+Real env (CarReach, pybullet) and SB3's real PPO; episodes are truncated at 25 steps and each of
+the 2 envs runs 25 steps per rollout, so every episode ends exactly at a rollout boundary, where
+a resumed run must be the uninterrupted run number for number.
+"""
+
+import csv
+import dataclasses
+import json
+import signal
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("pybullet")
+
+import helpers_checkpoint  # noqa: E402,F401  (registers the signalling env)
+from helpers_checkpoint import ENV_ID, SIGNAL_AT_ENV  # noqa: E402
+from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore, TrainingInterrupted  # noqa: E402
+from vlmsafe_wrappers.sb3.training import TrainConfig, resume_differences, train  # noqa: E402
+
+# Wall-clock columns cannot repeat; every other column must.
+CLOCK = {"time/fps", "time/time_elapsed"}
+
+
+def _config(**overrides) -> TrainConfig:
+    # lambda_init 10 with J_C ~ 0 < d: lambda falls 0.875 per update, so it changes every rollout (and so does the
+    # penalized reward (r - lambda c) / (1 + lambda) PPO learns from).
+    values = dict(env=ENV_ID, method="ppolag", timesteps=300, n_steps=50, n_envs=2, seed=3,
+                  env_kwargs={"max_episode_steps": 25}, hyper={"lambda_init": 10.0}, checkpoint_every=100)
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in row.items() if v != "" and k not in CLOCK} for row in csv.DictReader(f)]
+
+
+def _policy_params(run):
+    from stable_baselines3 import PPO
+
+    return PPO.load(run / "model.zip", device="cpu").policy.state_dict()
+
+
+@pytest.mark.slow
+def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch):
+    cfg = _config()
+    whole = train(cfg, tmp_path / "whole", progress_bar=False).root
+
+    # Env 0 sends SIGTERM at its 85th step, inside the 4th rollout (env steps 76..100): training stops at once and
+    # writes the state of that rollout's start, step 150; the partial rollout is dropped.
+    monkeypatch.setenv(SIGNAL_AT_ENV, "85")
+    monkeypatch.setattr(helpers_checkpoint, "_sent", False)
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train(cfg, tmp_path / "parts", progress_bar=False)
+    assert stopped.value.exit_code == 128 + signal.SIGTERM and stopped.value.step == 150
+    parts = tmp_path / "parts"
+    assert [c.step for c in CheckpointStore(parts / "checkpoints").complete()] == [150, 100]
+    assert [int(r["time/total_timesteps"]) for r in _rows(parts / "progress.csv")] == [50, 100, 150]
+    assert [int(r["timesteps"]) for r in _rows(parts / "episodes.csv")] == [50, 50, 100, 100, 150, 150]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handlers of before are back
+    monkeypatch.delenv(SIGNAL_AT_ENV)
+
+    train(cfg, parts, progress_bar=False, resume=True)
+    expected, got = _rows(whole / "progress.csv"), _rows(parts / "progress.csv")
+    assert len(expected) == 6
+    assert got == expected  # lambda, costs, SB3's train/* and rollout/* values, iterations: all of them
+    assert _rows(parts / "episodes.csv") == _rows(whole / "episodes.csv")
+    lam = [json.loads((run / "lagrange.json").read_text())["rule"]["state"]["lambda"] for run in (whole, parts)]
+    # Independently: lambda_k = max(0, lambda_{k-1} + 0.035 (J_C - 25)) with the logged J_C.
+    expected_lambda = 10.0
+    for row in expected:
+        expected_lambda = max(0.0, expected_lambda + 0.035 * (float(row["safety/ep_cost_mean"]) - 25.0))
+    assert lam[0] == lam[1] == pytest.approx(expected_lambda) and lam[0] > 0
+    a, b = _policy_params(whole), _policy_params(parts)
+    assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+
+
+@pytest.mark.slow
+def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path):
+    whole = train(_config(), tmp_path / "whole", progress_bar=False).root
+    half = train(_config(timesteps=150), tmp_path / "half", progress_bar=False).root
+    assert [int(r["time/total_timesteps"]) for r in _rows(half / "progress.csv")] == [50, 100, 150]
+    train(_config(), half, progress_bar=False, resume=True)  # --timesteps is the run's total: 150 more
+    assert _rows(half / "progress.csv") == _rows(whole / "progress.csv")
+    # Resuming a run that has reached its total trains nothing and changes nothing.
+    before = (half / "progress.csv").read_bytes()
+    train(_config(), half, progress_bar=False, resume=True)
+    assert (half / "progress.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("seed, n_envs, train_seeds", [(1, 2, None), (5000, 1, list(range(0, 100)))])
+def test_resume_goes_on_through_the_seed_pools_without_replaying(tmp_path, seed, n_envs, train_seeds):
+    # Both raised "reset(seed=...) is outside this SeedSchedule's pool" on resume: SB3's load queued seed + i.
+    extra = {} if train_seeds is None else {"train_seeds": train_seeds}
+    cfg = _config(env="vlmsafe/CarReach-v0", seed=seed, n_envs=n_envs, n_steps=50, timesteps=100, **extra)
+    run = train(cfg, tmp_path / "run", progress_bar=False)
+    seeds_json = (run.root / "seeds.json").read_bytes()
+    train(dataclasses.replace(cfg, timesteps=250), run.root, progress_bar=False, resume=True)
+    rows = _rows(run.root / "episodes.csv")
+    assert [int(r["timesteps"]) for r in rows] == sorted(int(r["timesteps"]) for r in rows)
+    pool = cfg.train_seeds
+    for env in range(n_envs):
+        seeds = [int(r["seed"]) for r in rows if int(r["env"]) == env]
+        # Env i of n resets from train_seeds[i::n], in order, across the resume; none twice.
+        assert seeds == pool[env::n_envs][: len(seeds)] and len(seeds) == 250 // 25 // n_envs
+    assert (run.root / "seeds.json").read_bytes() == seeds_json
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"method": "cppopid"}, "method"), ({"env_kwargs": {"max_episode_steps": 50}}, "env_kwargs"),
+    ({"cost_limit": 10.0}, "cost_limit"), ({"n_envs": 1}, "n_envs"), ({"train_seeds": list(range(5, 50))}, "train_seeds"),
+    ({"hyper": {"lambda_init": 1.0}}, "hyper"), ({"seed": 4}, "seed"),
+])
+def test_resume_with_another_configuration_is_refused_naming_the_difference(tmp_path, change, field):
+    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
+    run = train(cfg, tmp_path / "run", progress_bar=False)
+    before = {p.name: p.read_bytes() for p in run.root.iterdir() if p.is_file()}
+    with pytest.raises(ValueError, match=rf"cannot resume .*{field}: the run has"):
+        train(dataclasses.replace(cfg, **change), run.root, progress_bar=False, resume=True)
+    assert {p.name: p.read_bytes() for p in run.root.iterdir() if p.is_file()} == before  # seeds.json too
+
+
+def test_what_a_resume_may_change():
+    cfg = _config()
+    assert resume_differences(cfg, dataclasses.replace(cfg, timesteps=10**6, checkpoint_every=0, device="cuda")) == []
+    assert resume_differences(cfg, dataclasses.replace(cfg, train_seeds=list(range(100, 200)))) == [
+        "train_seeds: the run has 1000 seeds 0:1000, this call 100 seeds 100:200"]
+
+
+def test_a_fresh_run_into_an_existing_run_is_refused(tmp_path):
+    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
+    train(cfg, tmp_path / "run", progress_bar=False)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg, tmp_path / "run", progress_bar=False)
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_path, capsys):
+    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=100)
+    run = train(cfg, tmp_path / "run", progress_bar=False)
+    import shutil
+
+    # What a kill during the first rollout leaves: config, seeds, a log row of the killed segment, no checkpoint.
+    shutil.rmtree(run.checkpoints)
+    run.model.unlink()
+    train(cfg, run.root, progress_bar=False, resume=True)
+    assert "starts again from step 0" in capsys.readouterr().out
+    assert [int(r["time/total_timesteps"]) for r in _rows(run.progress)] == [50, 100]
+    assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1, 2, 3]
+
+
+def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(tmp_path):
+    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
+    run = train(cfg, tmp_path / "run", progress_bar=False)
+    import shutil
+
+    shutil.rmtree(run.checkpoints)  # as a run of the version before checkpoints looks
+    with pytest.raises(ValueError, match="no complete checkpoint"):
+        train(cfg, run.root, progress_bar=False, resume=True)
+
+
+def test_load_policy_falls_back_to_the_newest_checkpoint(tmp_path):
+    from vlmsafe_wrappers.sb3.training import load_policy
+
+    run = train(_config(env="vlmsafe/CarReach-v0", timesteps=50), tmp_path / "run", progress_bar=False)
+    expected = load_policy(run.root).policy.state_dict()
+    run.model.unlink()
+    got = load_policy(run.root).policy.state_dict()
+    assert all(np.array_equal(expected[k].numpy(), got[k].numpy()) for k in expected)

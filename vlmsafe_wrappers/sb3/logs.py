@@ -1,0 +1,274 @@
+"""Training logs that never lose rows: an append-only ``progress.csv`` and a per-episode ``episodes.csv``.
+
+SB3's ``CSVOutputFormat`` opens its file with ``"w+"``: a resumed run would start the file again,
+and a kill during the resumed segment would lose every earlier row. Here:
+
+- :class:`AppendCSVOutputFormat` is an SB3 ``KVWriter`` that appends one flushed row per dump to
+  an existing file (a new column rewrites the file atomically with the wider header, as SB3's
+  writer rewrites it in place).
+- :class:`EpisodeLogCallback` writes ``episodes.csv``: one flushed row per finished training
+  episode (``timesteps, env, seed, return, cost, length``).
+- :func:`truncate_csv` drops the rows a resumed run will write again (those after its
+  checkpoint) and a half-written last line, so rows are neither duplicated nor missing.
+- :class:`ContinuingLogger` is SB3's ``Logger`` with the per-``learn()`` counters SB3 restarts
+  (``time/iterations``, ``time/time_elapsed``) carried on across resumes.
+
+Importing this module imports stable_baselines3.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import KVWriter, Logger, filter_excluded_keys
+
+from vlmsafe_wrappers.fileio import atomic_write_text
+
+__all__ = ["EPISODE_COLUMNS", "AppendCSVOutputFormat", "ContinuingLogger", "EpisodeLogCallback", "truncate_csv"]
+
+#: The columns of ``episodes.csv``.
+EPISODE_COLUMNS = ("timesteps", "env", "seed", "return", "cost", "length")
+
+
+def _complete_lines(path: Path) -> list[str]:
+    """The file's lines that end with a newline (a kill can leave the last one cut off)."""
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8")
+    lines = text.splitlines(keepends=True)
+    return [line for line in lines if line.endswith("\n")]
+
+
+def truncate_csv(path: str | os.PathLike, column: str, max_value: float | None) -> int:
+    """Keep the header and the rows whose ``column`` is <= ``max_value``; return how many rows were kept.
+
+    ``max_value=None`` keeps no row (a run that starts again from step 0). A cut-off last line
+    (no newline: the process was killed while writing it) is dropped too. The file is rewritten
+    atomically, and its kept lines keep their bytes. One record per line is assumed, as SB3 and
+    :class:`EpisodeLogCallback` write them. A missing file is left missing.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "progress.csv"
+        >>> _ = p.write_text("a,time/total_timesteps\\n1,100\\n2,200\\n3,30")
+        >>> truncate_csv(p, "time/total_timesteps", 100), p.read_text()
+        (1, 'a,time/total_timesteps\\n1,100\\n')
+    """
+    path = Path(path)
+    lines = _complete_lines(path)
+    if not lines:
+        if path.is_file():
+            atomic_write_text(path, "")
+        return 0
+    header = next(csv.reader([lines[0]]))
+    if column not in header:
+        raise ValueError(f"{path} has no column {column!r} (its header: {header}); it is not a log this run wrote")
+    index = header.index(column)
+    kept = [lines[0]]
+    for number, line in enumerate(lines[1:], start=2):
+        fields = next(csv.reader([line]))
+        try:
+            value = float(fields[index])
+        except (IndexError, ValueError):
+            raise ValueError(f"{path} line {number} has no number in column {column!r}: {line.strip()!r}") from None
+        if max_value is not None and value <= max_value:
+            kept.append(line)
+    atomic_write_text(path, "".join(kept))
+    return len(kept) - 1
+
+
+def _format_value(value: Any, quotechar: str = '"') -> str:
+    if isinstance(value, str):
+        # SB3's CSV quoting: quote every string, double the quotes inside.
+        return quotechar + value.replace(quotechar, quotechar * 2) + quotechar
+    return "" if value is None else str(value)
+
+
+class AppendCSVOutputFormat(KVWriter):
+    """SB3's CSV output, appending to an existing file instead of starting it again.
+
+    Rows are formatted as SB3's ``CSVOutputFormat`` formats them and each row is flushed as it
+    is written, so a kill loses at most the row being written (which :func:`truncate_csv` then
+    drops). When a dump brings a key the header does not have, the file is rewritten
+    atomically with the key added (earlier rows get an empty cell).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "progress.csv"
+        >>> w = AppendCSVOutputFormat(p); w.write({"a": 1}, {"a": None}); w.close()
+        >>> w = AppendCSVOutputFormat(p); w.write({"a": 2, "b": 0.5}, {"a": None, "b": None}); w.close()
+        >>> print(p.read_text(), end="")
+        a,b
+        1,
+        2,0.5
+    """
+
+    def __init__(self, filename: str | os.PathLike) -> None:
+        self.path = Path(filename)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        lines = _complete_lines(self.path)
+        if self.path.is_file() and self.path.stat().st_size != sum(len(line.encode("utf-8")) for line in lines):
+            atomic_write_text(self.path, "".join(lines))  # a row cut off by a kill
+        self.keys: list[str] = next(csv.reader([lines[0]])) if lines else []
+        self.file: io.TextIOWrapper = open(self.path, "a", encoding="utf-8", newline="")
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        key_values = filter_excluded_keys(key_values, key_excluded, "csv")
+        extra = [key for key in key_values if key not in self.keys]
+        if extra:
+            self._widen(extra)
+        self.file.write(",".join(_format_value(key_values.get(key)) for key in self.keys) + "\n")
+        self.file.flush()
+
+    def _widen(self, extra: list[str]) -> None:
+        self.file.close()
+        lines = _complete_lines(self.path)
+        pad = "," * len(extra)
+        self.keys = self.keys + extra
+        body = [line[:-1] + pad + "\n" for line in lines[1:]]
+        atomic_write_text(self.path, ",".join(self.keys) + "\n" + "".join(body))
+        self.file = open(self.path, "a", encoding="utf-8", newline="")
+
+    def sync(self) -> None:
+        """fsync the file (rows already survive a process kill once flushed; this is for power loss)."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.file.close()
+
+
+class ContinuingLogger(Logger):
+    """SB3's ``Logger`` whose per-``learn()`` counters carry on from a resumed run's checkpoint.
+
+    SB3 counts ``time/iterations`` and ``time/time_elapsed`` from 0 in every ``learn()`` call; a
+    resumed run adds the values the run had reached, so its rows continue the earlier ones.
+    ``pending()`` and ``restore_pending()`` carry the values recorded but not yet dumped (SB3
+    records ``train/*`` after a dump, so they belong to the next row) through a checkpoint.
+
+    Example:
+        >>> logger = ContinuingLogger(None, [], offsets={"time/iterations": 10})
+        >>> logger.record("time/iterations", 1); logger.name_to_value["time/iterations"]
+        11
+    """
+
+    def __init__(self, folder: str | None, output_formats: list[KVWriter], offsets: dict[str, float] | None = None):
+        super().__init__(folder, output_formats)
+        self.offsets = dict(offsets or {})
+
+    def record(self, key: str, value: Any, exclude: str | tuple[str, ...] | None = None) -> None:
+        if key in self.offsets and isinstance(value, (int, float, np.number)):
+            value = type(value)(value + self.offsets[key])
+        super().record(key, value, exclude)
+
+    def pending(self) -> list[dict[str, Any]]:
+        """The recorded, not yet dumped values as JSON types (numpy scalars keep their dtype)."""
+        out = []
+        for key, value in self.name_to_value.items():
+            if isinstance(value, np.generic):
+                entry = {"key": key, "value": value.item(), "dtype": value.dtype.name}
+            elif isinstance(value, (bool, int, float, str)) or value is None:
+                entry = {"key": key, "value": value, "dtype": None}
+            else:
+                continue  # figures, videos, hparams: not part of a CSV row
+            entry["count"] = self.name_to_count.get(key, 0)
+            exclude = self.name_to_excluded.get(key)
+            entry["exclude"] = None if exclude is None else list(exclude)
+            out.append(entry)
+        return out
+
+    def restore_pending(self, entries: Sequence[dict[str, Any]]) -> None:
+        """Put ``pending()`` values back, as if recorded in this process."""
+        for entry in entries:
+            value = entry["value"]
+            if entry["dtype"] is not None:
+                value = np.dtype(entry["dtype"]).type(value)
+            self.name_to_value[entry["key"]] = value
+            self.name_to_count[entry["key"]] = entry["count"]
+            self.name_to_excluded[entry["key"]] = tuple(entry["exclude"] or ())
+
+
+class EpisodeLogCallback(BaseCallback):
+    """Write one ``episodes.csv`` row per finished training episode, flushed as it is written.
+
+    Columns: ``timesteps`` (the run's step count when the episode ended), ``env`` (worker
+    index), ``seed`` (the episode's reset seed, ``info["reset_seed"]`` from ``SeedSchedule``),
+    ``return`` and ``length`` (SB3 ``Monitor``'s ``info["episode"]``: the environment's own,
+    unshaped return), ``cost`` (J_C, ``CostBudget``'s ``info["episode_cost"]``). An existing
+    file is appended to; a resumed run truncates it to its checkpoint first (:func:`truncate_csv`).
+
+    Args:
+        path: the CSV file.
+        cost_key: the info key of the episode's cost so far.
+
+    Example:
+        >>> import gymnasium as gym, tempfile, pathlib, vlmsafe_wrappers as vw
+        >>> from stable_baselines3 import PPO
+        >>> from stable_baselines3.common.monitor import Monitor
+        >>> env = Monitor(vw.CostBudget(vw.SeedSchedule(gym.make("CartPole-v1"), [3, 4]),
+        ...               cost_fn=lambda *_: 0.0), info_keywords=("episode_cost",))
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "episodes.csv"
+        >>> _ = PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=1).learn(64, callback=EpisodeLogCallback(path))
+        >>> path.read_text().splitlines()[0]
+        'timesteps,env,seed,return,cost,length'
+    """
+
+    def __init__(self, path: str | os.PathLike, cost_key: str = "episode_cost", verbose: int = 0) -> None:
+        super().__init__(verbose=verbose)
+        self.path = Path(path)
+        self.cost_key = cost_key
+        self.file: io.TextIOWrapper | None = None
+        self.rows_written = 0
+
+    def _on_training_start(self) -> None:
+        if self.file is None or self.file.closed:
+            lines = _complete_lines(self.path)
+            if lines and next(csv.reader([lines[0]])) != list(EPISODE_COLUMNS):
+                raise ValueError(f"{self.path} has the header {lines[0].strip()!r}, not {','.join(EPISODE_COLUMNS)!r}")
+            if self.path.is_file() and self.path.stat().st_size != sum(len(line.encode("utf-8")) for line in lines):
+                atomic_write_text(self.path, "".join(lines))
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.file = open(self.path, "a", encoding="utf-8", newline="")
+            if not lines:
+                self.file.write(",".join(EPISODE_COLUMNS) + "\n")
+                self.file.flush()
+
+    def _on_step(self) -> bool:
+        dones = self.locals["dones"]
+        infos = self.locals["infos"]
+        for i in np.flatnonzero(dones):
+            info = infos[i]
+            missing = [k for k in ("episode", "reset_seed", self.cost_key) if k not in info]
+            if missing:
+                raise KeyError(
+                    f"EpisodeLogCallback needs info {missing} at the end of an episode (env {i}): wrap each env with "
+                    f"SeedSchedule (reset_seed), CostBudget ({self.cost_key}) and SB3's Monitor (episode)"
+                )
+            episode = info["episode"]
+            row = (self.num_timesteps, int(i), info["reset_seed"], float(episode["r"]), float(info[self.cost_key]),
+                   int(episode["l"]))
+            self.file.write(",".join(str(v) for v in row) + "\n")
+            self.file.flush()
+            self.rows_written += 1
+        return True
+
+    def sync(self) -> None:
+        """fsync the file (flushed rows survive a process kill already; this is for power loss)."""
+        if self.file is not None and not self.file.closed:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        if self.file is not None and not self.file.closed:
+            self.file.close()
+
+    def _on_training_end(self) -> None:
+        if self.file is not None:
+            self.file.flush()
