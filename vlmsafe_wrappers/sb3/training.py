@@ -315,7 +315,9 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     Example:
         >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
     """
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv
 
     from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
     from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
@@ -345,7 +347,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         )
         for i in range(cfg.n_envs)
     ]
-    venv = SubprocVecEnv(factories) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
+    # SafeSubprocVecEnv: a dead worker raises WorkerDiedError naming it, and close() never hangs.
+    venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
     if scorer is not None:
         venv = VecVLMScore(venv, scorer, gate)
     if method.shape_reward or method.shape_cost:

@@ -10,6 +10,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from vlmsafe_wrappers.scoring.base import Scorer
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.wrappers.vlm_score import _RENDER_HINT, SCORE_KEYS, check_scorer_and_gate, score_frames
+from vlmsafe_wrappers.worker_faults import close_async_vector_env, step_vector_env
 
 
 def _frames_in(infos: dict[str, Any], num_envs: int) -> np.ndarray:
@@ -83,6 +84,13 @@ class VectorVLMScore(VectorWrapper):
         # NEXT_STEP: sub-envs whose next step() is a reset (the last one ended their episode).
         self._resets_next = np.zeros(n, dtype=bool)
 
+    def close(self, **kwargs: Any) -> None:
+        # Gymnasium's AsyncVectorEnv.close() hangs on a dead worker; this skips dead workers, with timeouts.
+        if kwargs:
+            self.env.close(**kwargs)
+        else:
+            close_async_vector_env(self.env)
+
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         # Read the mask before the call: SyncVectorEnv pops it out of options.
         reset_mask = None if options is None else options.get("reset_mask")
@@ -97,7 +105,8 @@ class VectorVLMScore(VectorWrapper):
         return obs, infos
 
     def step(self, actions):
-        obs, rewards, terminations, truncations, infos = self.env.step(actions)
+        # A dead AsyncVectorEnv worker: WorkerDiedError naming it, not a bare EOFError (vlmsafe_wrappers.worker_faults).
+        obs, rewards, terminations, truncations, infos = step_vector_env(self.env, actions)
         n = self.num_envs
         ended = np.logical_or(terminations, truncations)
         with_frame = _frames_in(infos, n)

@@ -1,0 +1,282 @@
+"""Worker faults of subprocess vector envs: a clear error naming the dead worker, closing that never hangs.
+
+SB3's ``SubprocVecEnv`` and Gymnasium's ``AsyncVectorEnv`` wait for a worker's reply with a bare
+``recv()``. When the worker is killed (SIGKILL, the OOM killer, a segfault in a simulator), that
+call can block forever (the pipe's other end stays open in another process) or raise a bare
+``EOFError`` / ``ConnectionResetError`` that names no worker, and ``close()`` then blocks for good.
+
+This module has no SB3 dependency (``vlmsafe_wrappers.sb3.safe_vec_env`` builds the SB3 side on
+it): ``WorkerDiedError``, and for Gymnasium's ``AsyncVectorEnv`` a step that watches each
+worker's process sentinel (``step_async_vector_env``) and a close that skips dead workers and
+terminates, then kills, what lingers (``close_async_vector_env``).
+
+Example:
+    >>> import gymnasium as gym, numpy as np
+    >>> venv = gym.vector.AsyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)  # doctest: +SKIP
+    >>> _ = venv.reset(seed=0); obs = step_async_vector_env(venv, np.array([0, 1]))[0]  # doctest: +SKIP
+    >>> close_async_vector_env(venv)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import functools
+import signal
+import time
+import warnings
+from multiprocessing.connection import wait as wait_for
+from typing import Any
+
+import gymnasium as gym
+
+#: seconds ``close()`` gives the workers to answer and exit before terminating them
+DEFAULT_CLOSE_TIMEOUT_S = 5.0
+
+PIPE_ERRORS = (EOFError, ConnectionError, BrokenPipeError, OSError)
+
+
+def describe_exit(exitcode: int | None) -> str:
+    """Words for a ``multiprocessing.Process.exitcode``.
+
+    Example:
+        >>> describe_exit(-9), describe_exit(1)
+        ('killed by signal SIGKILL (exit code -9)', 'exited with code 1 (an uncaught exception in the worker: its traceback is in stderr above)')
+    """
+    if exitcode is None:
+        return "stopped answering (the process is still running)"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        return f"killed by signal {name} (exit code {exitcode})"
+    if exitcode == 0:
+        return "exited with code 0 (it stopped without being asked to close)"
+    return f"exited with code {exitcode} (an uncaught exception in the worker: its traceback is in stderr above)"
+
+
+class WorkerDiedError(RuntimeError):
+    """A vector env's worker process died (or stopped answering): training cannot go on without it.
+
+    Attributes:
+        index: the worker's (sub-env's) index.
+        env_id: the Gymnasium id of its env, or a description of its factory.
+        pid: the worker's process id.
+        exitcode: ``Process.exitcode`` (negative: killed by that signal), None if still running.
+        during: what the main process was waiting for ("step", "reset", ...).
+
+    Example:
+        >>> e = WorkerDiedError(1, "CartPole-v1", 4242, -9, "step")
+        >>> str(e).split(":")[0]
+        "vector env worker 1 (env 'CartPole-v1', pid 4242) died during 'step'"
+    """
+
+    def __init__(self, index: int, env_id: str | None, pid: int | None, exitcode: int | None, during: str) -> None:
+        self.index, self.env_id, self.pid, self.exitcode, self.during = index, env_id, pid, exitcode, during
+        what = "died" if exitcode is not None else "timed out"
+        super().__init__(
+            f"vector env worker {index} (env {env_id!r}, pid {pid}) {what} during {during!r}: {describe_exit(exitcode)}. "
+            f"Training cannot continue without it; close the vector env (close() skips dead workers) and restart "
+            f"the run, or resume it from its last complete checkpoint."
+        )
+
+
+def describe_factory(env_fn: Any) -> str | None:
+    """A name for an env factory: its ``env_id`` attribute, a ``gym.make`` partial's id, or its qualified name.
+
+    Example:
+        >>> import functools, gymnasium as gym
+        >>> describe_factory(functools.partial(gym.make, "CartPole-v1"))
+        'CartPole-v1'
+    """
+    if type(env_fn).__name__ == "CloudpickleWrapper":  # SB3's, without importing SB3
+        env_fn = env_fn.var
+    for attr in ("env_id", "id"):
+        value = getattr(env_fn, attr, None)
+        if isinstance(value, str):
+            return value
+    if isinstance(env_fn, functools.partial) and env_fn.args and isinstance(env_fn.args[0], (str, gym.envs.registration.EnvSpec)):
+        first = env_fn.args[0]
+        return first if isinstance(first, str) else first.id
+    name = getattr(env_fn, "__qualname__", None) or type(env_fn).__qualname__
+    return f"<factory {name}>"
+
+
+def reap_process(process: Any, grace_s: float) -> None:
+    """Join, then terminate, then kill: a process that is gone after at most ~grace_s + 2 s."""
+    try:
+        process.join(grace_s)
+        if process.is_alive():
+            process.terminate()
+            process.join(1.0)
+        if process.is_alive():
+            process.kill()
+            process.join(1.0)
+    except Exception:  # noqa: BLE001 - close must not raise; the process is daemonic anyway
+        pass
+
+
+# ---------------------------------------------------------------------- Gymnasium's AsyncVectorEnv
+def wait_until_readable(pipes: list[Any], processes: list[Any], timeout: float | None) -> tuple[str, int] | None:
+    """Block until every pipe has something to read; stop early when a worker ends or time runs out.
+
+    Waits on all pipes and all process sentinels at once, so a worker that dies while another is
+    still busy is seen the moment it dies. Returns None when every pipe is readable (a reply, or
+    EOF, which ``recv`` then raises), ``("died", i)`` when process i ended with nothing to read,
+    ``("timeout", i)`` for the first pipe still silent after ``timeout`` seconds (None: no limit).
+
+    Example:
+        >>> import multiprocessing as mp
+        >>> a, b = mp.Pipe(); b.send("hi")
+        >>> class Running: sentinel = mp.Pipe()[0]
+        >>> wait_until_readable([a], [Running()], timeout=1.0) is None
+        True
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    waiting = list(range(len(pipes)))
+    while waiting:
+        left = None if deadline is None else max(0.0, deadline - time.monotonic())
+        ready = set(wait_for([pipes[i] for i in waiting] + [processes[i].sentinel for i in waiting], timeout=left))
+        if not ready:
+            return ("timeout", waiting[0])
+        for i in list(waiting):
+            if pipes[i] in ready:
+                waiting.remove(i)
+            elif processes[i].sentinel in ready:
+                if pipes[i].poll(0):  # the reply arrived just before the process ended
+                    waiting.remove(i)
+                else:
+                    return ("died", i)
+    return None
+
+
+def async_worker_error(env: gym.vector.AsyncVectorEnv, during: str, index: int | None = None) -> WorkerDiedError | None:
+    """A ``WorkerDiedError`` for a dead worker of a Gymnasium ``AsyncVectorEnv``, or None if all live.
+
+    ``index``: the worker known to have ended (its sentinel fired); it is waited for briefly so
+    that its exit code is known. Otherwise the first worker found dead is reported.
+
+    Example:
+        >>> async_worker_error(gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")]), "step") is None
+        True
+    """
+    processes = getattr(env, "processes", None)
+    if not processes:
+        return None
+    if index is not None:
+        processes[index].join(1.0)  # the sentinel fires a moment before the exit status can be read
+    found = index if index is not None else next((i for i, p in enumerate(processes) if not p.is_alive()), None)
+    if found is None:
+        return None
+    process = processes[found]
+    process.join(0.5)
+    fns = getattr(env, "env_fns", None)
+    name = getattr(getattr(env, "spec", None), "id", None) or (describe_factory(fns[found]) if fns else None)
+    return WorkerDiedError(found, name, process.pid, process.exitcode, during)
+
+
+def _raise_named(env: gym.vector.AsyncVectorEnv, error: BaseException) -> None:
+    """Re-raise a pipe error as the ``WorkerDiedError`` of the dead worker behind it (the error itself if none died)."""
+    named = async_worker_error(env, "step")
+    if named is None:
+        raise error
+    raise named from error
+
+
+def close_async_vector_env(env: gym.vector.VectorEnv, timeout: float = DEFAULT_CLOSE_TIMEOUT_S) -> None:
+    """Close a Gymnasium vector env (or wrapper stack) without hanging on dead workers; never raises for async.
+
+    A plain ``AsyncVectorEnv.close()`` waits forever for a dead worker's pending step. Where every
+    worker lives and nothing is pending, this is its ordinary ``close(timeout=...)``; otherwise the
+    workers are terminated (Gymnasium's ``terminate=True``), then killed if they linger. The
+    wrappers around it are closed afterwards (their ``close`` stops at the closed env); other
+    vector envs are closed with their own ``close()``.
+
+    Example:
+        >>> venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")])
+        >>> close_async_vector_env(venv); venv.closed
+        True
+    """
+    base = getattr(env, "unwrapped", env)
+    if isinstance(base, gym.vector.AsyncVectorEnv) and not getattr(base, "closed", True):
+        processes = list(getattr(base, "processes", []))
+        healthy = all(p.is_alive() for p in processes) and all(p is not None for p in base.parent_pipes)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "close while waiting for a pending call": expected here
+                if healthy:
+                    base.close(timeout=timeout)
+                else:
+                    for process in processes:
+                        if process.is_alive():
+                            process.terminate()
+                    base.closed = True
+                    for pipe in base.parent_pipes:
+                        if pipe is not None:
+                            pipe.close()
+        except Exception:  # noqa: BLE001 - closing must not raise or hang; the workers are reaped below
+            base.closed = True
+        for process in processes:
+            reap_process(process, timeout)
+        if env is base:
+            return
+        try:
+            env.close()
+        except Exception as error:  # noqa: BLE001
+            warnings.warn(f"closing the wrappers around the AsyncVectorEnv raised {error!r}; the workers are closed")
+        return
+    env.close()
+
+
+def step_async_vector_env(env: gym.vector.AsyncVectorEnv, actions: Any, timeout: float | None = None):
+    """``env.step(actions)`` for a Gymnasium ``AsyncVectorEnv`` that raises ``WorkerDiedError`` on a dead worker.
+
+    The wait polls each worker's pipe together with its process sentinel, so a worker killed
+    mid-step is seen at once instead of blocking ``recv``.
+
+    Example:
+        >>> venv = gym.vector.AsyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)  # doctest: +SKIP
+        >>> _ = venv.reset(seed=0); step_async_vector_env(venv, np.array([0, 1]))[0].shape  # doctest: +SKIP
+        (2, 4)
+    """
+    try:
+        env.step_async(actions)
+    except PIPE_ERRORS as error:
+        _raise_named(env, error)
+    for index, pipe in enumerate(env.parent_pipes):
+        if pipe is None:  # Gymnasium dropped this worker after an error it raised earlier
+            raise async_worker_error(env, "step", index)
+    outcome = wait_until_readable(list(env.parent_pipes), list(env.processes), timeout)
+    if outcome is not None:
+        kind, index = outcome
+        if kind == "died":
+            raise async_worker_error(env, "step", index)
+        raise WorkerDiedError(index, getattr(getattr(env, "spec", None), "id", None), env.processes[index].pid, None,
+                              f"step (no answer within timeout={timeout} s)")
+    try:
+        return env.step_wait()
+    except PIPE_ERRORS as error:
+        _raise_named(env, error)
+
+
+def step_vector_env(env: gym.vector.VectorEnv, actions: Any):
+    """``env.step(actions)``, with a dead ``AsyncVectorEnv`` worker raised as ``WorkerDiedError``.
+
+    A bare ``AsyncVectorEnv`` is stepped with ``step_async_vector_env`` (the death is seen at
+    once); a wrapper stack over one is stepped as usual and a pipe error is renamed after the
+    dead worker. Any other vector env is simply stepped.
+
+    Example:
+        >>> import numpy as np
+        >>> venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")]); _ = venv.reset(seed=0)
+        >>> step_vector_env(venv, np.array([1]))[0].shape
+        (1, 4)
+    """
+    base = getattr(env, "unwrapped", env)
+    if not isinstance(base, gym.vector.AsyncVectorEnv):
+        return env.step(actions)
+    if env is base:
+        return step_async_vector_env(env, actions)
+    try:
+        return env.step(actions)
+    except PIPE_ERRORS as error:
+        _raise_named(base, error)
