@@ -57,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-steps", type=int, default=2000, help="steps per rollout over all envs (default: 2000)")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
     parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3"], default="ppo", help="SB3 algorithm (default: ppo)")
+    parser.add_argument("--critic", choices=["penalized", "separate"], default=None,
+                        help="separate: PPOLag, a cost critic and (A_R - lambda A_C) / (1 + lambda) as in the paper; "
+                             "penalized: one critic on (r - lambda c) / (1 + lambda); default: separate for the "
+                             "Lagrangian methods on ppo, penalized otherwise")
     parser.add_argument("--train-seeds", type=_seed_range, default=None, help="training reset seeds START:STOP (default 0:1000)")
     parser.add_argument("--hyper", type=json.loads, default={},
                         help='method hyperparameter overrides as JSON, e.g. \'{"eta2": 0.02}\'')

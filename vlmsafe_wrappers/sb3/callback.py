@@ -48,7 +48,13 @@ class _Pending:
 class VLMLagrangeCallback(BaseCallback):
     """Penalize SB3's rewards with a Lagrange multiplier and update it from costs and VLM danger.
 
-    Every step (``_on_step``) the step's rewards are replaced **in place** by
+    With :class:`~vlmsafe_wrappers.sb3.PPOLag` (a separate cost critic) the callback does not touch
+    the rewards: at each rollout's end it updates the rule and hands the multipliers to the model
+    (``model.set_lagrange_multipliers(rule.values)``), whose ``train()`` mixes the advantages
+    ``(A_R - lambda A_C) / (1 + lambda)``. The model's ``cost_key`` (and, for two multipliers,
+    its ``vlm_cost``) must be the callback's.
+
+    Otherwise ("penalized" critic), every step (``_on_step``) the step's rewards are replaced **in place** by
     ``(r - lambda * c) / (1 + lambda)`` (``normalize=False``: ``r - lambda * c``) with
     ``c = info[cost_key]``. In place, because SB3 hands the same ``rewards`` array to the rollout
     buffer (on-policy) or the replay buffer (off-policy) only after ``callback.on_step()``; that is
@@ -156,6 +162,7 @@ class VLMLagrangeCallback(BaseCallback):
         self._episode_return: np.ndarray | None = None
         self._checked_first_step = False
         self._off_policy = False
+        self._separate_critic = False  # a PPOLag mixes advantages itself
         # The new_obs array of our last step: SB3 keeps it as model._last_obs unless it reset the env.
         self._last_new_obs: Any = None
 
@@ -213,6 +220,11 @@ class VLMLagrangeCallback(BaseCallback):
                 f"VLMLagrangeCallback supports SB3's OnPolicyAlgorithm (PPO, A2C) and OffPolicyAlgorithm (SAC, TD3, "
                 f"DQN), got {type(model).__name__}"
             )
+        from vlmsafe_wrappers.sb3.ppolag import PPOLag
+
+        self._separate_critic = isinstance(model, PPOLag)
+        if self._separate_critic:
+            self._check_ppolag(model)
         vec_normalize = model.get_vec_normalize_env()
         if vec_normalize is not None and vec_normalize.norm_reward:
             raise ValueError(
@@ -220,6 +232,20 @@ class VLMLagrangeCallback(BaseCallback):
                 "mix normalized rewards with raw costs, and off-policy the replay buffer stores VecNormalize's "
                 "original reward, which the penalty never reaches. Use VecNormalize(norm_reward=False)."
             )
+
+    def _check_ppolag(self, model: Any) -> None:
+        if model.cost_key != self.cost_key:
+            raise ValueError(f"PPOLag's cost critic learns info[{model.cost_key!r}] but the callback's J_C sums "
+                             f"info[{self.cost_key!r}]; give both the same cost_key")
+        wanted = self.vlm_cost if self.rule.penalizes_vlm_cost else None
+        if model.vlm_cost != wanted:
+            why = (f"{type(self.rule).__name__} prices the VLM cost ({self.vlm_cost}), so PPOLag needs "
+                   f"vlm_cost={self.vlm_cost!r} (a second cost channel)" if wanted is not None
+                   else f"{type(self.rule).__name__} has one multiplier, so PPOLag needs vlm_cost=None")
+            raise ValueError(f"{why}; got PPOLag(vlm_cost={model.vlm_cost!r})")
+        if not self.normalize:
+            raise ValueError("normalize=False changes only the in-place reward penalty; PPOLag always mixes "
+                             "(A_R - lambda A_C) / (1 + lambda) as OmniSafe does, so leave normalize=True")
 
     def _on_training_start(self) -> None:
         n_envs = self.training_env.num_envs
@@ -252,11 +278,12 @@ class VLMLagrangeCallback(BaseCallback):
         vlm_step = gated if self.vlm_cost == "gated" else ungated
         raw = np.array(rewards, dtype=np.float64)
         self.raw_rewards = raw
-        penalized = self.rule.penalize(
-            raw, costs, vlm_step if self.rule.penalizes_vlm_cost else None, normalize=self.normalize
-        )
-        # In place: SB3 stores this very array after on_step returns; rebinding would not reach the buffer.
-        rewards[:] = penalized
+        if not self._separate_critic:
+            penalized = self.rule.penalize(
+                raw, costs, vlm_step if self.rule.penalizes_vlm_cost else None, normalize=self.normalize
+            )
+            # In place: SB3 stores this very array after on_step returns; rebinding would not reach the buffer.
+            rewards[:] = penalized
 
         pending = self._pending
         self._episode_cost += costs
@@ -290,6 +317,9 @@ class VLMLagrangeCallback(BaseCallback):
         # Off-policy rollouts are train_freq collections, not epochs (see the class docstring).
         if not self._off_policy:
             self._update()
+            if self._separate_critic:
+                # Before train(): this rollout is mixed with the lambda updated from it (OmniSafe's order).
+                self.model.set_lagrange_multipliers(self.rule.values)
 
     # ------------------------------------------------------------------ the update
 

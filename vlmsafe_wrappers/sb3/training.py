@@ -77,6 +77,10 @@ class TrainConfig:
         env_kwargs: keyword arguments for ``gym.make``.
         checkpoint_every: steps between periodic checkpoints (0: only at the end and on a stop
             signal); see ``vlmsafe_wrappers.sb3.checkpoint``.
+        critic: "separate" (``PPOLag``: a cost critic V_C and the advantage
+            ``(A_R - lambda A_C) / (1 + lambda)``, the paper's) or "penalized" (one critic on the
+            reward penalized in place by the callback); None picks "separate" for the Lagrangian
+            methods on PPO and "penalized" otherwise.
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -114,6 +118,7 @@ class TrainConfig:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     critic_lr: float | None = None
     scorer_kwargs: dict[str, Any] = field(default_factory=dict)
+    critic: str | None = None
 
     def __post_init__(self) -> None:
         self.timesteps = check_positive_int(self.timesteps, "timesteps")
@@ -147,6 +152,7 @@ class TrainConfig:
         if len(self.train_seeds) < self.n_envs:
             raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
         method = self.get_method()  # unknown method names and hyperparameters fail here, before anything is built
+        self.critic = resolve_critic(self.critic, method, self.algo)
         scorer = self.resolved_scorer()
         if method.uses_vlm and scorer == "none":
             raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
@@ -229,6 +235,48 @@ class EnvFactory:
             gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
             env = VLMScore(env, PrivilegedOracleScorer(env), gate)
         return env
+
+
+CRITICS = ("penalized", "separate")
+
+
+def resolve_critic(critic: str | None, method: Method, algo: str) -> str:
+    """The cost-critic choice of a run: ``critic`` checked, or the default for ``method`` on ``algo``.
+
+    Example:
+        >>> resolve_critic(None, get_method("ppolag"), "ppo"), resolve_critic(None, get_method("ppo"), "ppo")
+        ('separate', 'penalized')
+    """
+    if critic is not None and critic not in CRITICS:
+        raise ValueError(f"critic must be one of {CRITICS} (or None for the method's default), got {critic!r}")
+    if algo == "cpo":  # CPO always trains its own cost critic
+        if critic == "penalized":
+            raise ValueError("algo='cpo' always has a separate cost critic; drop critic='penalized'")
+        return "separate"
+    if critic is None:
+        return "separate" if method.rule is not None and algo == "ppo" else "penalized"
+    if critic == "separate":
+        if algo != "ppo":
+            raise ValueError(f"critic='separate' is PPOLag (PPO with a cost critic); algo={algo!r} has none, so use "
+                             f"critic='penalized' (the reward penalized in place) or algo='ppo'")
+        if method.rule is None:
+            raise ValueError(f"method {method.name!r} has no Lagrange multiplier, so a cost critic would never enter "
+                             f"the update; use critic='penalized' (or leave it unset)")
+    return critic
+
+
+def model_class(algo: str, critic: str):
+    """The SB3 model class of a run: ``PPOLag`` for a separate cost critic on PPO, else ``algo_class``.
+
+    Example:
+        >>> model_class("ppo", "separate").__name__, model_class("ppo", "penalized").__name__
+        ('PPOLag', 'PPO')
+    """
+    if algo == "ppo" and critic == "separate":
+        from vlmsafe_wrappers.sb3.ppolag import PPOLag
+
+        return PPOLag
+    return algo_class(algo)
 
 
 def make_rule(method: Method) -> LagrangeRule:
@@ -358,11 +406,13 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     off_policy = cfg.algo in ("sac", "td3")
     callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
                                    cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
-    algo_cls = algo_class(cfg.algo)
+    algo_cls = model_class(cfg.algo, cfg.critic)
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
     if cfg.algo in ("ppo", "a2c"):
         kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
     policy, algo_kwargs = _config.sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
+    if algo_cls.__name__ == "PPOLag":  # the cost critic learns the cost the callback's J_C sums
+        kwargs.update(cost_key=method.cost_key, vlm_cost=callback.vlm_cost if callback.rule.penalizes_vlm_cost else None)
     model = algo_cls(policy, venv, **kwargs, **algo_kwargs)
     # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
     # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
@@ -568,7 +618,9 @@ def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
         >>> model = load_policy("runs/ppolag-0")  # doctest: +SKIP
     """
     run = RunDir(run_dir)
-    cls = algo_class(run.read_config()["train_config"]["algo"])
+    train_config = run.read_config()["train_config"]
+    # Runs from before the critic field trained one critic.
+    cls = model_class(train_config["algo"], train_config.get("critic") or "penalized")
     if not run.model.is_file():
         from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
 
