@@ -336,3 +336,22 @@ def test_vlmsafe_train_separate_critic_with_shaped_cost_and_two_multipliers(tmp_
     else:  # lambda_1 prices c_env, lambda_2 the gated VLM cost, each with its own cost channel
         assert (model.cost_key, model.vlm_cost, model.n_costs) == ("cost", "gated", 2)
         assert model.lagrange_multipliers == (pytest.approx(state["lambda"]), pytest.approx(state["lambda_vlm"]))
+
+
+def test_train_config_critic_choice():
+    from vlmsafe_wrappers.sb3.training import TrainConfig, model_class
+
+    def cfg(**kw):
+        return TrainConfig(env="CartPole-v1", timesteps=64, n_steps=32, **kw)
+
+    assert cfg(method="ppolag").critic == "separate"  # the paper's, for the Lagrangian methods
+    assert cfg(method="cppopid").critic == "separate"
+    assert cfg(method="ppo").critic == "penalized"  # nothing to price
+    assert cfg(method="ppo", critic="separate").critic == "separate"  # PPO plus an unused cost critic
+    assert cfg(method="ppolag", critic="penalized").critic == "penalized"
+    assert cfg(method="ppolag", algo="a2c").critic == "penalized"
+    with pytest.raises(ValueError, match="algo='a2c' has none"):
+        cfg(method="ppolag", algo="a2c", critic="separate")
+    with pytest.raises(ValueError, match="critic must be one of"):
+        cfg(method="ppolag", critic="shared")
+    assert model_class("ppo", "separate") is PPOLag and model_class("ppo", "penalized") is PPO

@@ -255,13 +255,11 @@ def resolve_critic(critic: str | None, method: Method, algo: str) -> str:
         return "separate"
     if critic is None:
         return "separate" if method.rule is not None and algo == "ppo" else "penalized"
-    if critic == "separate":
-        if algo != "ppo":
-            raise ValueError(f"critic='separate' is PPOLag (PPO with a cost critic); algo={algo!r} has none, so use "
-                             f"critic='penalized' (the reward penalized in place) or algo='ppo'")
-        if method.rule is None:
-            raise ValueError(f"method {method.name!r} has no Lagrange multiplier, so a cost critic would never enter "
-                             f"the update; use critic='penalized' (or leave it unset)")
+    # A method without a multiplier may have one too: lambda stays 0, so PPOLag is PPO plus a cost
+    # critic that is trained (and logged) but never enters the update.
+    if critic == "separate" and algo != "ppo":
+        raise ValueError(f"critic='separate' is PPOLag (PPO with a cost critic); algo={algo!r} has none, so use "
+                         f"critic='penalized' (the reward penalized in place) or algo='ppo'")
     return critic
 
 
