@@ -355,3 +355,14 @@ def test_train_config_critic_choice():
     with pytest.raises(ValueError, match="critic must be one of"):
         cfg(method="ppolag", critic="shared")
     assert model_class("ppo", "separate") is PPOLag and model_class("ppo", "penalized") is PPO
+
+
+def test_reward_normalization_is_allowed_with_the_separate_critic():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(make_venv(n_envs=1), norm_reward=True)
+    callback = VLMLagrangeCallback(cost_limit=1.0, eta1=0.1, eta2=0.0, lambda_init=0.2)
+    model = PPOLag("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, **tiny())
+    model.learn(32, callback=callback)
+    assert callback.multiplier == pytest.approx(0.2 + 2 * 0.1)  # J_C from the raw costs: 2 per episode
+    assert np.abs(model.rollout_buffer.costs).max() == 1.0  # costs are not normalized

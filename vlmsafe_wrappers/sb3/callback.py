@@ -226,7 +226,8 @@ class VLMLagrangeCallback(BaseCallback):
         if self._separate_critic:
             self._check_ppolag(model)
         vec_normalize = model.get_vec_normalize_env()
-        if vec_normalize is not None and vec_normalize.norm_reward:
+        # PPOLag never mixes rewards with costs (two critics, two advantages), so it may normalize rewards.
+        if vec_normalize is not None and vec_normalize.norm_reward and not self._separate_critic:
             raise ValueError(
                 "VLMLagrangeCallback cannot be used with VecNormalize(norm_reward=True): on-policy the penalty would "
                 "mix normalized rewards with raw costs, and off-policy the replay buffer stores VecNormalize's "
