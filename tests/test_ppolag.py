@@ -277,7 +277,7 @@ def _train_args(run, method, timesteps):
             "--timesteps", str(timesteps), "--n-steps", "100", "--cost-limit", "0.5", "--frame-size", "64",
             "--hyper", json.dumps({"lambda_init": 0.5}),
             "--env-kwargs", json.dumps({"max_episode_steps": 40, "width": 64, "height": 64}),
-            "--checkpoint-every", "0", "--out", str(run), "--no-progress"]
+            "--out", str(run), "--no-progress"]
 
 
 @pytest.mark.slow
