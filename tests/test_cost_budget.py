@@ -133,3 +133,109 @@ def test_non_number_cost_limit_raises(bad):
 def test_non_callable_cost_fn_raises():
     with pytest.raises(TypeError, match="cost_fn must be callable"):
         CostBudget(ScriptedCostEnv(), cost_fn="crashed")
+
+
+# ---------------------------------------------------------------- Safety-Gymnasium 6-value steps
+class SixTupleEnv(gym.Env):
+    """A Safety-Gymnasium-style env of the suite's own: ``step`` returns (obs, reward, cost, terminated, truncated, info).
+
+    Safety-Gymnasium itself does not install beside Gymnasium 1.x and Python 3.11, so this stands in
+    for its step signature. Step t (1-based) costs ``costs[t - 1]`` and rewards ``t``; ``info_cost``
+    also writes a (wrong) ``info["cost"]`` to show which one wins.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, costs=(0.0, 1.5, 0.0, 2.0), info_cost=None, render_mode="rgb_array"):
+        self.costs, self.info_cost, self.render_mode = list(costs), info_cost, render_mode
+        self.observation_space = gym.spaces.Box(0.0, np.inf, shape=(1,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, dtype=np.float32), {"reset_seed_seen": seed}
+
+    def step(self, action):
+        self.t += 1
+        info = {} if self.info_cost is None else {"cost": self.info_cost}
+        terminated = self.t >= len(self.costs)
+        return np.array([self.t], dtype=np.float32), float(self.t), self.costs[self.t - 1], terminated, False, info
+
+    def render(self):
+        return np.full((32, 32, 3), 1 + self.t, dtype=np.uint8)
+
+
+def test_cost_budget_takes_the_cost_from_a_six_tuple_step():
+    costs = [0.0, 1.5, 0.0, 2.0]
+    env = CostBudget(SixTupleEnv(costs, info_cost=99.0), cost_limit=3.0)
+    env.reset(seed=0)
+    steps = [env.step(0) for _ in costs]
+    assert all(len(s) == 5 for s in steps)  # Gymnasium's 5-tuple comes out
+    infos = [s[4] for s in steps]
+    assert [s[1] for s in steps] == [1.0, 2.0, 3.0, 4.0]  # the reward is the 6-tuple's second value
+    assert [i["cost"] for i in infos] == costs  # the 6-tuple's cost, not the env's info["cost"] = 99
+    assert [i["episode_cost"] for i in infos] == list(np.cumsum(costs))
+    assert [s[2] for s in steps] == [False, False, False, True]
+    assert infos[-1]["violation"] is True and infos[-1]["catastrophe"] is False  # 3.5 > 3, not > 12
+    assert env.cost_source == "step()[2] (Safety-Gymnasium 6-tuple)"
+
+
+def test_cost_fn_still_wins_over_a_six_tuple_cost():
+    env = CostBudget(SixTupleEnv([5.0, 5.0]), cost_limit=3.0, cost_fn=lambda obs, *_: 0.5 * float(obs[0]))
+    env.reset(seed=0)
+    assert [env.step(0)[4]["cost"] for _ in range(2)] == [0.5, 1.0]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -1.0])
+def test_bad_six_tuple_cost_raises(bad):
+    env = CostBudget(SixTupleEnv([bad]), cost_limit=3.0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="Safety-Gymnasium 6-tuple"):
+        env.step(0)
+
+
+def test_step_results_of_other_lengths_raise():
+    from vlmsafe_wrappers.wrappers.cost_budget import SafetyGymnasiumStep
+
+    class FourTuple(SixTupleEnv):
+        def step(self, action):
+            return np.zeros(1, np.float32), 0.0, False, {}
+
+    for wrapper in (SafetyGymnasiumStep, lambda e: CostBudget(e, cost_limit=1.0)):
+        env = wrapper(FourTuple())
+        env.reset(seed=0)
+        with pytest.raises(TypeError, match="got 4 values"):
+            env.step(0)
+
+
+def test_safety_gymnasium_step_converts_six_and_passes_five_through():
+    from vlmsafe_wrappers.wrappers.cost_budget import SafetyGymnasiumStep
+
+    env = SafetyGymnasiumStep(SixTupleEnv([0.25]))
+    env.reset(seed=0)
+    assert env.step(0)[4] == {"cost": 0.25} and env.six_tuple is True
+    five = SafetyGymnasiumStep(ScriptedCostEnv([0.75]))
+    five.reset(seed=0)
+    direct = ScriptedCostEnv([0.75])
+    direct.reset(seed=0)
+    out, ref = five.step(0), direct.step(0)
+    assert five.six_tuple is False and len(out) == 5 and out[1:] == ref[1:] and np.array_equal(out[0], ref[0])
+
+
+def test_wrap_accepts_a_six_tuple_env_with_seeds_and_frames():
+    import vlmsafe_wrappers as vw
+    from gymnasium.utils.env_checker import check_env
+
+    env = vw.wrap(SixTupleEnv([0.0, 1.5, 0.0, 2.0]), cost_limit=3.0, seeds=[7, 8], frame_size=16)
+    _, info = env.reset()
+    assert info["reset_seed_seen"] == 7 and "frame" in info
+    total = 0.0
+    for expected in [0.0, 1.5, 0.0, 2.0]:
+        _, _, terminated, _, info = env.step(0)
+        total += expected
+        assert info["cost"] == expected and info["episode_cost"] == total
+    assert terminated and info["violation"] is True
+    # The whole stack is a valid Gymnasium env although the inner one returns 6 values.
+    check_env(vw.wrap(SixTupleEnv(), cost_limit=3.0, render=False), skip_render_check=True)

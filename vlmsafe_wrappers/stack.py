@@ -7,7 +7,7 @@ from typing import Any, Iterable
 
 import gymnasium as gym
 
-from vlmsafe_wrappers.wrappers.cost_budget import CostBudget, CostFn
+from vlmsafe_wrappers.wrappers.cost_budget import CostBudget, CostFn, SafetyGymnasiumStep
 from vlmsafe_wrappers.wrappers.render_frame import RenderFrame
 from vlmsafe_wrappers.wrappers.seed_schedule import SeedSchedule
 from vlmsafe_wrappers.wrappers.vlm_score import VLMScore
@@ -57,7 +57,10 @@ def wrap(
 ) -> gym.Env:
     """Compose the toolkit's wrappers around ``env`` in the order of the data flow.
 
-    ``SeedSchedule`` (when ``seeds`` is given) innermost, so every reset is reseeded;
+    ``SafetyGymnasiumStep`` innermost, so a Safety-Gymnasium env's native 6-value step
+    ``(obs, reward, cost, terminated, truncated, info)`` becomes Gymnasium's 5-tuple with the cost
+    in ``info["cost"]`` (a 5-tuple env passes through it unchanged); ``SeedSchedule`` (when
+    ``seeds`` is given), so every reset is reseeded;
     ``CostBudget``, so the cost is the environment's own; ``RenderFrame`` (when ``render``), so
     scorers see ``info["frame"]``; then, when a VLM is asked for (``scorer``, or ``prompts`` for a
     CLIP scorer built here), ``VLMScore`` with ``gate`` and, unless ``shaping=False``,
@@ -94,6 +97,7 @@ def wrap(
         raise ValueError("a VLM scorer needs frames: keep render=True (and make the env with render_mode='rgb_array')")
     if scorer is None and gate is not None:
         raise ValueError("gate= needs a scorer (scorer= or prompts=): the gate reads the scorer's margins")
+    env = SafetyGymnasiumStep(env)
     if seeds is not None:
         env = SeedSchedule(env, seeds, strict=strict_seeds)
     env = CostBudget(env, cost_limit=cost_limit, cost_fn=cost_fn)

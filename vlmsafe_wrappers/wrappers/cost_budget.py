@@ -1,4 +1,8 @@
-"""CostBudget: where a step's safety cost comes from, and the episode's cost against a budget."""
+"""CostBudget: where a step's safety cost comes from, and the episode's cost against a budget.
+
+Also ``SafetyGymnasiumStep``: Safety-Gymnasium's native 6-value step ``(obs, reward, cost,
+terminated, truncated, info)`` as Gymnasium's 5-tuple with the cost in ``info["cost"]``.
+"""
 
 from __future__ import annotations
 
@@ -11,12 +15,76 @@ from vlmsafe_wrappers.validation import check_positive_finite
 
 CostFn = Callable[[Any, Any, SupportsFloat, bool, bool, dict], SupportsFloat]
 
+#: ``CostBudget.cost_source`` when the cost came from a 6-value step.
+SIX_TUPLE_SOURCE = "step()[2] (Safety-Gymnasium 6-tuple)"
+
+
+def split_step(result: Any) -> tuple[tuple, float | None]:
+    """``(obs, reward, terminated, truncated, info), cost`` from a 5- or 6-value step result.
+
+    ``cost`` is the 6-tuple's third value (Safety-Gymnasium's ``(obs, reward, cost, terminated,
+    truncated, info)``), or None for a Gymnasium 5-tuple. Anything else raises TypeError.
+
+    Example:
+        >>> split_step((0, 1.0, 0.5, False, False, {}))
+        ((0, 1.0, False, False, {}), 0.5)
+        >>> split_step((0, 1.0, False, False, {}))
+        ((0, 1.0, False, False, {}), None)
+    """
+    if isinstance(result, tuple) and len(result) == 6:
+        obs, reward, cost, terminated, truncated, info = result
+        return (obs, reward, terminated, truncated, info), cost
+    if isinstance(result, tuple) and len(result) == 5:
+        return result, None
+    n = len(result) if isinstance(result, tuple) else None
+    raise TypeError(
+        f"env.step must return Gymnasium's 5 values (obs, reward, terminated, truncated, info) or Safety-Gymnasium's "
+        f"6 (obs, reward, cost, terminated, truncated, info), got {'a ' + type(result).__name__ if n is None else f'{n} values'}; "
+        f"convert an old 4-value (gym < 0.26) env with gymnasium.wrappers's compatibility layer first"
+    )
+
+
+class SafetyGymnasiumStep(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Turn a Safety-Gymnasium 6-value step into Gymnasium's 5-tuple, the cost moved to ``info["cost"]``.
+
+    Safety-Gymnasium's ``step`` returns ``(obs, reward, cost, terminated, truncated, info)``; its own
+    converter to Gymnasium writes the cost to ``info["cost"]``, which is the convention here. Each
+    step's length is checked, so a 5-tuple env passes through unchanged (``vw.wrap`` puts this layer
+    innermost for every env). The 6-tuple's cost replaces any ``info["cost"]`` the env also wrote.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> class Safe(gym.Env):
+        ...     observation_space = action_space = gym.spaces.Discrete(2)
+        ...     def reset(self, *, seed=None, options=None): return 0, {}
+        ...     def step(self, action): return 0, 1.0, 0.5, False, False, {}
+        >>> env = SafetyGymnasiumStep(Safe()); _ = env.reset()
+        >>> env.step(0)
+        (0, 1.0, False, False, {'cost': 0.5})
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        #: whether the last step came as a 6-tuple (None before the first step).
+        self.six_tuple: bool | None = None
+
+    def step(self, action):
+        (obs, reward, terminated, truncated, info), cost = split_step(self.env.step(action))
+        self.six_tuple = cost is not None
+        if cost is not None:
+            info = dict(info)
+            info["cost"] = cost
+        return obs, reward, terminated, truncated, info
+
 
 class CostBudget(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Write the step's safety cost and the episode's running cost against a budget into ``info``.
 
     The step's cost comes from, in this order: ``cost_fn(obs, action, reward, terminated,
-    truncated, info)`` when given; ``info["cost"]`` when the env writes it (the Safety-Gymnasium
+    truncated, info)`` when given; the cost of a Safety-Gymnasium 6-value step ``(obs, reward,
+    cost, terminated, truncated, info)`` (detected on each step; CostBudget itself returns
+    Gymnasium's 5-tuple); ``info["cost"]`` when the env writes it (the Safety-Gymnasium
     convention); highway-env's ``info["crashed"]`` (1.0 on a crash). With none of these the first
     step raises and says to pass ``cost_fn``.
 
@@ -52,7 +120,7 @@ class CostBudget(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.cost_fn = cost_fn
         self.episode_cost = 0.0
         self.episode_steps = 0
-        #: where the last step's cost came from: "cost_fn", "info['cost']" or "info['crashed']".
+        #: where the last step's cost came from: "cost_fn", SIX_TUPLE_SOURCE, "info['cost']" or "info['crashed']".
         self.cost_source: str | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -64,9 +132,12 @@ class CostBudget(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        (obs, reward, terminated, truncated, info), tuple_cost = split_step(self.env.step(action))
         self.episode_steps += 1
-        cost = self._step_cost(obs, action, reward, terminated, truncated, info)
+        if tuple_cost is not None:
+            info = dict(info)
+            info["cost"] = tuple_cost
+        cost = self._step_cost(obs, action, reward, terminated, truncated, info, tuple_cost is not None)
         self.episode_cost += cost
         info["cost"] = cost
         info["episode_cost"] = self.episode_cost
@@ -77,9 +148,11 @@ class CostBudget(gym.Wrapper, gym.utils.RecordConstructorArgs):
             info["catastrophe"] = self.episode_cost > 4.0 * self.cost_limit
         return obs, reward, terminated, truncated, info
 
-    def _step_cost(self, obs, action, reward, terminated, truncated, info: dict) -> float:
+    def _step_cost(self, obs, action, reward, terminated, truncated, info: dict, six_tuple: bool = False) -> float:
         if self.cost_fn is not None:
             raw, self.cost_source = self.cost_fn(obs, action, reward, terminated, truncated, info), "cost_fn"
+        elif six_tuple:
+            raw, self.cost_source = info["cost"], SIX_TUPLE_SOURCE
         elif "cost" in info:
             raw, self.cost_source = info["cost"], "info['cost']"
         elif "crashed" in info:
