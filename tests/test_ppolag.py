@@ -366,3 +366,48 @@ def test_reward_normalization_is_allowed_with_the_separate_critic():
     model.learn(32, callback=callback)
     assert callback.multiplier == pytest.approx(0.2 + 2 * 0.1)  # J_C from the raw costs: 2 per episode
     assert np.abs(model.rollout_buffer.costs).max() == 1.0  # costs are not normalized
+
+
+class _RecordVLMInfos(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[list[tuple[float, float, float]]] = []
+
+    def _on_step(self) -> bool:
+        row = []
+        for info in self.locals["infos"]:
+            bootstrap = np.zeros(2)
+            if info.get("TimeLimit.truncated", False):  # SB3's timeout bootstrap, applied to the costs too
+                with th.no_grad():
+                    obs = th.as_tensor(info["terminal_observation"][None])
+                    bootstrap = self.model.gamma * self.model.cost_critic(obs)[0].numpy()
+            row.append((info["cost"], info["vlm_cost"], info["vlm_kappa"], *bootstrap))
+        self.steps.append(row)
+        return True
+
+
+@pytest.mark.slow
+def test_ppolag_under_vec_vlm_score_with_clip_two_multipliers():
+    # The real CLIP model code (random weights: no hub here) scoring both envs' frames in one batch.
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from vlmsafe_wrappers.sb3 import VecVLMScore
+    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="two-multiplier", scorer="clip", clip_pretrained=None,
+                      timesteps=32, n_steps=32, n_envs=2, frame_size=64,
+                      env_kwargs={"width": 64, "height": 64, "max_episode_steps": 10})
+    with pytest.warns(UserWarning, match="random"):
+        t = build_training(cfg, progress=False)
+    assert isinstance(t.model, PPOLag) and isinstance(t.venv.venv, VecVLMScore)
+    assert (t.model.cost_key, t.model.vlm_cost) == ("cost", "gated")
+    record, capture = _RecordVLMInfos(), CaptureAtRolloutEnd()
+    t.model.learn(32, callback=CallbackList([t.callback, record, capture]), progress_bar=False)
+    infos = np.array(record.steps)  # (16 steps, 2 envs, (cost, vlm_cost, kappa, bootstrap 0, bootstrap 1))
+    assert (infos[:, :, 3] != 0).sum() == 2  # 10-step episodes: both envs were truncated once
+    costs = capture.captures[0]["costs"]
+    np.testing.assert_allclose(costs[:, :, 0], infos[:, :, 0] + infos[:, :, 3], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(costs[:, :, 1], infos[:, :, 1] * infos[:, :, 2] + infos[:, :, 4], rtol=1e-5,
+                               atol=1e-7)
+    assert t.model.lagrange_multipliers == t.callback.multipliers
+    t.venv.close()
