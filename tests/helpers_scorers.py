@@ -30,17 +30,31 @@ def brightness(scale: float = 1.0) -> BrightnessScorer:
     return BrightnessScorer(scale)
 
 
-def fail_once(marker: str) -> BrightnessScorer:
-    """A scorer factory that raises the first time it is called in a fresh folder (the marker is absent).
+class FailOnceScorer(BrightnessScorer):
+    """Raises on its ``after``-th ``score`` call unless the marker file exists (then writes it first).
 
-    The sweep test uses it as a trial that fails once and must be retried by Ray Tune.
+    The marker makes the failure happen once per test, across processes: the sweep test uses it
+    for a trial that dies mid-training (after its first checkpoint) and must be retried.
     """
-    path = Path(marker)
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(str(os.getpid()))
-        raise RuntimeError(f"fail_once: first call (marker {path} written); the retry succeeds")
-    return BrightnessScorer()
+
+    def __init__(self, marker: str, after: int) -> None:
+        super().__init__()
+        self.marker = Path(marker)
+        self.after = after
+        self.calls = 0
+
+    def score(self, frames: np.ndarray) -> Scores:
+        self.calls += 1
+        if self.calls >= self.after and not self.marker.exists():
+            self.marker.parent.mkdir(parents=True, exist_ok=True)
+            self.marker.write_text(str(os.getpid()))
+            raise RuntimeError(f"fail_once: call {self.calls} raised (marker {self.marker} written); the retry succeeds")
+        return super().score(frames)
+
+
+def fail_once(marker: str, after: int = 1) -> FailOnceScorer:
+    """A scorer whose ``after``-th call raises the first time (across processes, by a marker file)."""
+    return FailOnceScorer(marker, after)
 
 
 def not_a_scorer() -> object:

@@ -8,9 +8,10 @@ import sys
 import tempfile
 from typing import Sequence
 
-from vlmsafe_wrappers.cli import calibrate, demo, evaluate, report, train
+from vlmsafe_wrappers.cli import calibrate, demo, evaluate, report, sweep, train
 
-COMMANDS = {"demo": demo, "train": train, "eval": evaluate, "calibrate": calibrate, "report": report}
+COMMANDS = {"demo": demo, "train": train, "eval": evaluate, "calibrate": calibrate, "report": report,
+            "sweep": sweep}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,166 @@
+"""`vlmsafe sweep`: sweep files, and whole sweeps on Ray Tune in a subprocess (killed, resumed, a trial retried)."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from vlmsafe_wrappers.sweep import FINISHED_FILE, SweepConfig, _check_resume, parse_seeds  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CARREACH = {"width": 32, "height": 32, "max_episode_steps": 64}
+
+
+def test_trials_cross_envs_methods_grid_and_seeds():
+    sweep = SweepConfig.from_dict({
+        "envs": ["vlmsafe/CarReach-v0", "highway-fast-v0"], "methods": ["ppolag", "vlmppolag", "cppopid"],
+        "seeds": [0, 1], "scorer": "oracle", "timesteps": 512, "train": {"n_steps": 128, "preset": "paper"},
+        "grid": {"eta2": [0.0, 0.05], "kp": [0.1, 0.2], "n_epochs": [2, 4]},
+    })
+    trials = sweep.trials()
+    # eta2 varies vlmppolag only (a VLM term; ppolag has no VLM); kp only cppopid; n_epochs every method.
+    per_env_seed = {"ppolag": 2, "vlmppolag": 4, "cppopid": 4}
+    assert len(trials) == 2 * 2 * sum(per_env_seed.values())
+    names = [t.name for t in trials]
+    assert "vlmsafe-CarReach-v0__vlmppolag__eta2=0.05__n_epochs=4__seed1" in names
+    assert "highway-fast-v0__ppolag__n_epochs=2__seed0" in names
+    t = next(t for t in trials if t.name == "vlmsafe-CarReach-v0__vlmppolag__eta2=0.05__n_epochs=4__seed1")
+    cfg = t.train_config
+    assert (cfg["env"], cfg["method"], cfg["seed"], cfg["timesteps"], cfg["scorer"]) == (
+        "vlmsafe/CarReach-v0", "vlmppolag", 1, 512, "oracle")
+    assert cfg["hyper"] == {"eta2": 0.05} and cfg["algo_kwargs"]["n_epochs"] == 4 and cfg["critic_lr"] == 1e-3
+    assert cfg["eval_seeds"] == list(range(10000, 10020))
+    ppolag = next(t for t in trials if t.method == "ppolag")
+    assert ppolag.train_config["scorer"] == "none"  # the sweep's scorer is for the methods that use a VLM
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"methods": ["ppolag"]}, "'envs' is required"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grids": {}}, "unknown key 'grids'"),
+    ({"envs": ["CartPole-v1"], "methods": ["nope"]}, "unknown method"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grid": {"n_epoch": [1, 2]}}, "unknown key 'n_epoch'"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "train": {"lr": 1}}, "unknown key 'lr'"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "eval": {"seeds": "a:b"}}, "eval.seeds: expected START:STOP"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "resources": {"tpu": 1}}, "unknown key 'tpu'"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grid": {"seed": [1, 2]}}, "top-level key"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "seeds": [1, 1]}, "repeats seeds"),
+])
+def test_bad_sweep_files_are_errors_that_name_the_key(data, match):
+    with pytest.raises(ValueError, match=match):
+        SweepConfig.from_dict(data)
+
+
+def test_a_sweep_folder_is_resumed_only_with_the_same_file(tmp_path):
+    sweep = SweepConfig.from_dict({"envs": ["CartPole-v1"], "methods": ["ppolag"], "seeds": [0, 1]})
+    with pytest.raises(FileNotFoundError, match="no sweep was started"):
+        _check_resume(tmp_path / "s", sweep, resume=True)
+    _check_resume(tmp_path / "s", sweep, resume=False)
+    with pytest.raises(FileExistsError, match="pass --resume"):
+        _check_resume(tmp_path / "s", sweep, resume=False)
+    other = SweepConfig.from_dict({"envs": ["CartPole-v1"], "methods": ["ppolag"], "seeds": [0, 1, 2]})
+    with pytest.raises(ValueError, match=r"differs in \['seeds'\]"):
+        _check_resume(tmp_path / "s", other, resume=True)
+    _check_resume(tmp_path / "s", sweep, resume=True)
+    assert parse_seeds("3:5", "x") == [3, 4]
+
+
+def test_without_ray_the_command_says_how_to_install_it(monkeypatch, capsys, tmp_path):
+    from vlmsafe_wrappers.cli.main import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    assert main(["sweep", "--config", str(tmp_path / "x.yaml"), "--out", str(tmp_path / "o")]) == 2
+    assert "pip install 'vlmsafe-wrappers[sweep]'" in capsys.readouterr().out
+
+
+def _write_sweep(path: Path, marker: Path) -> None:
+    import yaml
+
+    path.write_text(yaml.safe_dump({
+        "envs": ["vlmsafe/CarReach-v0"], "methods": ["ppolag", "vlmppolag"], "seeds": [0, 1], "timesteps": 384,
+        # A custom scorer by import path. Its 200th call raises once (after the first checkpoint at step 128),
+        # so one trial dies mid-training and Ray Tune's retry resumes it from that checkpoint.
+        "scorer": "helpers_scorers:fail_once",
+        "train": {"n_steps": 128, "checkpoint_every": 128, "frame_size": 32, "env_kwargs": CARREACH,
+                  "scorer_kwargs": {"marker": str(marker), "after": 200}, "n_epochs": 2, "net_arch": [16]},
+        "eval": {"seeds": "10000:10002"}, "max_failures": 2, "report": {"baseline": "ppolag", "resamples": 200},
+    }))
+
+
+def _start(args, log):
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": str(ROOT / "tests"), "RAY_DEDUP_LOGS": "0"}
+    return subprocess.Popen([sys.executable, "-m", "vlmsafe_wrappers.cli.main", "sweep", *args], cwd=ROOT, env=env,
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _timesteps(run: Path) -> list[int]:
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [int(float(r["time/total_timesteps"])) for r in rows if r.get("time/total_timesteps")]
+
+
+@pytest.mark.slow
+def test_sweep_on_ray_killed_resumed_and_a_failed_trial_retried(tmp_path):
+    pytest.importorskip("ray")
+    config, out, marker = tmp_path / "sweep.yaml", tmp_path / "out", tmp_path / "scorer-failed-once"
+    _write_sweep(config, marker)
+    args = ["--config", str(config), "--out", str(out), "--num-cpus", "1", "--max-concurrent", "1"]
+    names = [f"vlmsafe-CarReach-v0__{m}__seed{s}" for m in ("ppolag", "vlmppolag") for s in (0, 1)]
+
+    # 1. Start the sweep; kill the whole process group once one trial has finished and another has
+    #    checkpointed (its progress.csv has a row), so the second one is interrupted mid-training.
+    with open(tmp_path / "first.log", "w") as log:
+        proc = _start(args, log)
+        deadline = time.monotonic() + 300
+        killed_in = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            done = [n for n in names if (out / n / FINISHED_FILE).is_file()]
+            running = [n for n in names if n not in done and (out / n / "checkpoints").is_dir()
+                       and (out / n / "progress.csv").is_file() and _timesteps(out / n)]
+            if done and running:
+                killed_in = running[0]
+                os.killpg(proc.pid, signal.SIGKILL)
+                break
+            time.sleep(0.2)
+        proc.wait(timeout=60)
+    assert killed_in is not None, (tmp_path / "first.log").read_text()[-3000:]
+    finished_first = {n: (out / n / FINISHED_FILE).read_bytes() for n in names if (out / n / FINISHED_FILE).is_file()}
+    assert killed_in not in finished_first and len(finished_first) < len(names)
+    stamps = {n: (out / n / FINISHED_FILE).stat().st_mtime_ns for n in finished_first}
+
+    # 2. Resume: finished trials are not run again; the killed one resumes from its checkpoint.
+    with open(tmp_path / "second.log", "w") as log:
+        proc = _start([*args, "--resume"], log)
+        rc = proc.wait(timeout=600)
+    text = (tmp_path / "second.log").read_text()
+    assert rc == 0, text[-4000:]
+    assert f"{len(finished_first)} already finished" in text
+    for n in names:
+        assert (out / n / FINISHED_FILE).is_file(), n
+        assert json.loads((out / n / "eval" / "records.json").read_text())[0]["seed"] == 10000
+    for n, content in finished_first.items():  # untouched
+        assert (out / n / FINISHED_FILE).read_bytes() == content
+        assert (out / n / FINISHED_FILE).stat().st_mtime_ns == stamps[n]
+    resumed = json.loads((out / killed_in / FINISHED_FILE).read_text())
+    assert resumed["resumed"] is True
+    steps = _timesteps(out / killed_in)
+    assert steps == [128, 256, 384]  # no duplicated and no missing epochs across the kill
+    # The failing scorer raised once mid-training; Ray Tune retried that trial and it resumed from its checkpoint.
+    assert marker.is_file()
+    log_text = (tmp_path / "first.log").read_text() + text
+    assert "fail_once: call 200 raised" in log_text
+    (failed,) = {line.split("[sweep] ")[1].split(":")[0] for line in log_text.splitlines() if "FAILED (attempt 1)" in line}
+    assert failed.startswith("vlmsafe-CarReach-v0__vlmppolag__")
+    assert json.loads((out / failed / FINISHED_FILE).read_text())["resumed"] is True
+    assert _timesteps(out / failed) == [128, 256, 384]
+    assert "[sweep] vlmsafe-CarReach-v0__vlmppolag__seed0: steps 128" in log_text  # progress while training
+    report = (out / "report" / "report.md").read_text()
+    assert "| ppolag | 2 | 4 |" in report and "| vlmppolag (helpers_scorers:fail_once) | 2 | 4 |" in report
+    assert "Held-out rates against ppolag" in report and "# Evaluation report" in text
