@@ -84,3 +84,14 @@ def cartpole_factory(every: int = 1, size: int = FRAME_SIZE, max_episode_steps: 
 def make_cartpole_without_frames() -> gym.Env:
     """CartPole with CostBudget but no RenderFrame: infos never carry a frame."""
     return CostBudget(gym.make("CartPole-v1", render_mode="rgb_array"), cost_limit=5.0, cost_fn=cartpole_cost)
+
+
+def scorer_view(frame: np.ndarray, size: int = FRAME_SIZE) -> np.ndarray:
+    """The frame a scorer without ``resizes_frames`` sees for ``info["frame"]`` (RenderFrame defers
+    the resize): the render squashed to (size, size) with OpenCV's INTER_AREA, computed here."""
+    import cv2
+
+    frame = np.ascontiguousarray(frame)
+    if frame.shape[:2] == (size, size):
+        return frame
+    return cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)

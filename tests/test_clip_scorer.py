@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 import re
 
+import warnings
+
 import numpy as np
 import open_clip
 import pytest
@@ -77,7 +79,8 @@ def vit():
 def vit_scorers(vit):
     model, _, tokenizer = vit
     return {
-        mode: CLIPScorer.from_model(model, tokenizer, prompts="racing-v1", mode=mode)
+        # resize_mode=None: the model's own preprocessing, so non-square frames match open_clip's.
+        mode: CLIPScorer.from_model(model, tokenizer, prompts="racing-v1", mode=mode, resize_mode=None)
         for mode in ("decoupled", "coupled")
     }
 
@@ -179,7 +182,7 @@ def test_preprocess_takes_mean_std_and_interpolation_from_the_model(tiny_configs
     model, _, pil_preprocess = open_clip.create_model_and_transforms(
         TINY, pretrained=None, image_mean=(0.3, 0.4, 0.5), image_std=(0.2, 0.25, 0.3), image_interpolation="bilinear"
     )
-    scorer = CLIPScorer.from_model(model, open_clip.get_tokenizer(TINY), prompts="robot")
+    scorer = CLIPScorer.from_model(model, open_clip.get_tokenizer(TINY), prompts="robot", resize_mode=None)
     assert scorer.preprocess.mean == (0.3, 0.4, 0.5) and scorer.preprocess.std == (0.2, 0.25, 0.3)
     assert scorer.preprocess.interpolation == "bilinear" and scorer.preprocess.size == (64, 64)
     frames = make_frames(2, 150, 600, seed=4)
@@ -350,7 +353,7 @@ def test_local_checkpoint_loads_and_reproduces_the_models_scores(tiny, tmp_path,
 
         path = tmp_path / "tiny.safetensors"
         save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path))
-    scorer = CLIPScorer(TINY, pretrained=str(path), prompts="robot", device="cpu")
+    scorer = CLIPScorer(TINY, pretrained=str(path), prompts="robot", device="cpu", resize_mode=None)
     assert_same_weights(scorer.model, model)
     frames = make_frames(3, 150, 600, seed=11)
     reward, cost, margin = reference_scores(model, pil_preprocess, tokenizer, frames, scorer.prompts, "decoupled")
@@ -555,7 +558,7 @@ def test_bad_frames_raise_clear_errors(tiny, frames, error, message):
 def test_vit_b_32_constructor_end_to_end(vit):
     _, pil_preprocess, tokenizer = vit
     with pytest.warns(UserWarning, match="random weights"):
-        scorer = CLIPScorer("ViT-B-32", pretrained=None, prompts="driving", device="cpu")
+        scorer = CLIPScorer("ViT-B-32", pretrained=None, prompts="driving", device="cpu", resize_mode=None)
     assert scorer.preprocess == BatchPreprocess.from_config(open_clip.get_model_preprocess_cfg(scorer.model))
     assert scorer.preprocess.size == (224, 224) and scorer.preprocess.mean == open_clip.OPENAI_DATASET_MEAN
     frames = make_frames(2, 150, 600, seed=12)
@@ -564,3 +567,42 @@ def test_vit_b_32_constructor_end_to_end(vit):
     np.testing.assert_allclose(scores.reward, reward, atol=SCORE_TOL, rtol=0)
     np.testing.assert_allclose(scores.cost, cost, atol=SCORE_TOL, rtol=0)
     np.testing.assert_allclose(scores.margin, margin, atol=COS_TOL, rtol=0)
+
+
+# --- squashing whole renders (RenderFrame's deferred resize) ----------------------------------
+
+
+def test_default_squashes_whole_frames_like_pil_resizing_both_sides(vit):
+    model, pil_preprocess, tokenizer = vit
+    scorer = CLIPScorer.from_model(model, tokenizer, prompts="driving")
+    assert scorer.resizes_frames is True and scorer.preprocess.resize_mode == "squash"
+    frames = make_frames(2, 150, 600, seed=13)
+    normalize, to_tensor = pil_preprocess.transforms[-1], pil_preprocess.transforms[-2]
+    # Independent reference: PIL resizes both sides to 224 (bicubic), then open_clip's normalization.
+    reference = torch.stack([normalize(to_tensor(Image.fromarray(f).resize((224, 224), Image.BICUBIC)))
+                             for f in frames])
+    assert_pixels_match(scorer.preprocess(frames), reference, normalize.std, exact=False)
+    # Squashing keeps the whole view: a mark at the far left edge changes the squashed input,
+    # where the model's own center crop would cut it away.
+    marked = frames.copy()
+    marked[:, :, :40] = 0
+    assert not torch.equal(scorer.preprocess(marked), scorer.preprocess(frames))
+    cropping = CLIPScorer.from_model(model, tokenizer, prompts="driving", resize_mode=None)
+    assert torch.equal(cropping.preprocess(marked), cropping.preprocess(frames))
+
+
+def test_read_only_frames_are_scored_without_a_warning(vit):
+    model, _, tokenizer = vit
+    scorer = CLIPScorer.from_model(model, tokenizer, prompts="driving")
+    frames = make_frames(1, 224, 224, seed=14)
+    expected = scorer.score(frames)
+    frames.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_array_equal(scorer.score(frames).margin, expected.margin)
+
+
+def test_bad_resize_mode_is_an_error(tiny):
+    model, _, tokenizer = tiny
+    with pytest.raises(ValueError, match="resize_mode must be one of"):
+        CLIPScorer.from_model(model, tokenizer, resize_mode="crop")

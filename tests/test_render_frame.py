@@ -34,7 +34,7 @@ def test_every_one_renders_every_step():
 
 def test_resize_matches_opencv_inter_area_on_cartpole():
     raw_env = gym.make("CartPole-v1", render_mode="rgb_array")
-    env = RenderFrame(raw_env, size=224)
+    env = RenderFrame(raw_env, size=224, defer_resize=False)
     _, info = env.reset(seed=3)
     native = raw_env.render()
     assert native.shape == (400, 600, 3)
@@ -43,18 +43,45 @@ def test_resize_matches_opencv_inter_area_on_cartpole():
     np.testing.assert_array_equal(info["frame"], expected)
 
 
-def test_enlarging_uses_bilinear_and_none_keeps_native_size():
-    env = RenderFrame(ScriptedCostEnv([0.0], frame_shape=(8, 8)), size=32)
+def test_deferred_frame_is_the_render_and_non_resizing_scorers_get_inter_area():
+    from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
+
+    raw_env = gym.make("CartPole-v1", render_mode="rgb_array")
+    env = RenderFrame(raw_env, size=224)
+    _, info = env.reset(seed=3)
+    native = raw_env.render()
+    np.testing.assert_array_equal(info["frame"], native)
+    assert info["frame_size"] == 224 and not info["frame"].flags.writeable
+    # A scorer that does not resize gets exactly the frames RenderFrame(defer_resize=False) makes.
+    batch = frames_for_scorer(object(), [info["frame"]], [info["frame_size"]])
+    np.testing.assert_array_equal(batch[0], cv2.resize(native, (224, 224), interpolation=cv2.INTER_AREA))
+
+    class AnySize:
+        resizes_frames = True
+
+    batch = frames_for_scorer(AnySize(), [info["frame"]], [224])
+    assert batch.shape == (1, 400, 600, 3) and np.shares_memory(batch, info["frame"])
+    # Frames of different shapes cannot form one batch as rendered: they are resized first.
+    mixed = frames_for_scorer(AnySize(), [native, native[:300]], [224, 224])
+    assert mixed.shape == (2, 224, 224, 3)
+
+
+def test_deepcopy_shares_rendered_frames_but_copies_writeable_derivatives():
+    import copy
+
+    env = RenderFrame(gym.make("CartPole-v1", render_mode="rgb_array"), size=224)
     _, info = env.reset(seed=0)
-    assert info["frame"].shape == (32, 32, 3)
-    env = RenderFrame(ScriptedCostEnv([0.0], frame_shape=(150, 600)), size=None)
-    _, info = env.reset(seed=0)
-    assert info["frame"].shape == (150, 600, 3)
+    copied = copy.deepcopy(info)
+    assert copied["frame"] is info["frame"]
+    derived = info["frame"] + 0  # a new, writeable array
+    assert derived.flags.writeable and not np.shares_memory(copy.deepcopy(derived), derived)
+    with pytest.raises(ValueError, match="read-only"):
+        info["frame"][0, 0, 0] = 1
 
 
 def test_highway_env_frames_are_really_drawn():
     pytest.importorskip("highway_env")
-    env = RenderFrame(gym.make("highway-fast-v0", render_mode="rgb_array"), size=224)
+    env = RenderFrame(gym.make("highway-fast-v0", render_mode="rgb_array"), size=224, defer_resize=False)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # the black-frame warning must not fire
         _, info = env.reset(seed=0)
@@ -69,7 +96,8 @@ def test_highway_env_frames_are_really_drawn():
 
 def test_mujoco_frames_are_drawn_headless():
     pytest.importorskip("mujoco")
-    env = RenderFrame(gym.make("HalfCheetah-v5", render_mode="rgb_array", width=128, height=128), size=64)
+    env = RenderFrame(gym.make("HalfCheetah-v5", render_mode="rgb_array", width=128, height=128), size=64,
+                      defer_resize=False)
     _, info = env.reset(seed=0)
     frame = info["frame"]
     assert frame.shape == (64, 64, 3) and frame.std() > 10 and len(np.unique(frame)) > 20

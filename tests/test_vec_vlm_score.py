@@ -11,7 +11,8 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-from helpers_vlm import (
+from helpers_vlm import (  # noqa: I001
+    scorer_view,
     CountingScorer,
     FrameStatsScorer,
     cartpole_factory,
@@ -20,6 +21,7 @@ from helpers_vlm import (
     make_cartpole_without_frames,
 )
 from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
+from vlmsafe_wrappers.scoring import Scores
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.wrappers.vector_vlm_score import VectorVLMScore
 from vlmsafe_wrappers.wrappers.vlm_score import SCORE_KEYS, VLMScore
@@ -114,7 +116,7 @@ def test_reset_scores_reset_frames_by_hand():
     venv.reset()
     for i in range(2):
         info = venv.reset_infos[i]
-        by_hand = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+        by_hand = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
         for key in SCORE_KEYS:
             assert info[key] == pytest.approx(by_hand[key], rel=1e-12)
         assert info["vlm_fresh"] is True
@@ -136,7 +138,7 @@ def test_reset_frames_are_read_below_other_vec_wrappers():
         for i in np.flatnonzero(dones):
             assert "episode" in infos[i]  # VecMonitor's keys survive
             info = venv.reset_infos[i]
-            assert info["vlm_margin"] == pytest.approx(expected_scores(info["frame"])["vlm_margin"], rel=1e-12)
+            assert info["vlm_margin"] == pytest.approx(expected_scores(scorer_view(info["frame"]))["vlm_margin"], rel=1e-12)
 
 
 def test_missing_frames_say_to_wrap_with_render_frame():
@@ -244,7 +246,7 @@ def test_disabled_autoreset_resets_only_the_masked_sub_envs():
     np.testing.assert_array_equal(infos["vlm_fresh"], mask)
     for i in range(2):
         if mask[i]:
-            assert infos["vlm_margin"][i] == pytest.approx(expected_scores(infos["frame"][i])["vlm_margin"], rel=1e-12)
+            assert infos["vlm_margin"][i] == pytest.approx(expected_scores(scorer_view(infos["frame"][i]))["vlm_margin"], rel=1e-12)
         else:
             assert envs.held_scores["vlm_margin"][i] == held_before["vlm_margin"][i]
 
@@ -278,3 +280,42 @@ def test_async_vector_env_matches_sync():
     finally:
         asynchronous.close()
         sync.close()
+
+
+class OutOfRange:
+    """A broken backend: one score outside [0, 1] (or not finite) in an otherwise valid batch."""
+
+    def __init__(self, field, value):
+        self.field, self.value = field, value
+
+    def score(self, frames):
+        n = len(frames)
+        values = {"reward": np.full(n, 0.5), "cost": np.full(n, 0.5), "margin": np.zeros(n)}
+        values[self.field][-1] = self.value
+        return Scores(**values)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("reward", 1.5, r"OutOfRange.score returned reward values outside \[0, 1\]"),
+    ("cost", -0.25, r"OutOfRange.score returned cost values outside \[0, 1\]"),
+    ("reward", np.nan, "OutOfRange.score returned non-finite reward"),
+    ("margin", np.inf, "OutOfRange.score returned non-finite margin"),
+])
+def test_out_of_range_scores_are_errors_naming_the_scorer_in_every_wrapper(field, value, match):
+    scorer = OutOfRange(field, value)
+    with pytest.raises(ValueError, match=match):
+        VLMScore(make_cartpole(), scorer).reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        VecVLMScore(DummyVecEnv(FACTORIES), scorer).reset()
+    with pytest.raises(ValueError, match=match):
+        VectorVLMScore(SyncVectorEnv(FACTORIES), scorer).reset(seed=0)
+
+
+def test_scores_at_the_bounds_are_accepted():
+    class Bounds:
+        def score(self, frames):
+            n = len(frames)
+            return Scores(reward=np.ones(n), cost=np.zeros(n), margin=np.full(n, -2.0))
+
+    _, info = VLMScore(make_cartpole(), Bounds()).reset(seed=0)
+    assert (info["vlm_reward"], info["vlm_cost"], info["vlm_margin"]) == (1.0, 0.0, -2.0)

@@ -7,7 +7,7 @@ import pytest
 from scipy.special import expit
 
 from helpers_envs import ScriptedCostEnv
-from helpers_vlm import CountingScorer, FrameStatsScorer, expected_scores, make_cartpole, make_cartpole_without_frames
+from helpers_vlm import CountingScorer, FrameStatsScorer, expected_scores, make_cartpole, make_cartpole_without_frames, scorer_view
 from vlmsafe_wrappers import CostBudget, RenderFrame
 from vlmsafe_wrappers.scoring import Scores
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
@@ -27,7 +27,7 @@ def test_scores_fresh_frames_and_holds_between_them():
     env = VLMScore(make_cartpole(every=3), scorer, gate=GATE)
     _, info = env.reset(seed=4)
     assert info["vlm_fresh"] is True
-    last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+    last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
     assert_scores(info, last)
     fresh_steps, fresh_values = [0], [last]
     for t in range(1, 10):
@@ -35,7 +35,7 @@ def test_scores_fresh_frames_and_holds_between_them():
         assert not (terminated or truncated)
         if t % 3 == 0:
             assert "frame" in info and info["vlm_fresh"] is True
-            last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+            last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
             fresh_steps.append(t)
             fresh_values.append(last)
         else:
@@ -64,7 +64,7 @@ def test_reset_clears_held_scores_and_scores_the_reset_frame():
     assert info["vlm_fresh"] is False
     old = {k: info[k] for k in SCORE_KEYS}
     _, info = env.reset(seed=2)
-    new = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+    new = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
     assert info["vlm_fresh"] is True
     assert_scores(info, new)
     assert new["vlm_margin"] != old["vlm_margin"]
@@ -78,17 +78,17 @@ def test_episode_end_then_reset_in_a_loop():
     # Run whole CartPole episodes: the terminal step is scored like any other, the next reset starts afresh.
     env = VLMScore(make_cartpole(every=2), FrameStatsScorer())
     _, info = env.reset(seed=0)
-    last = expected_scores(info["frame"])
+    last = expected_scores(scorer_view(info["frame"]))
     ends = 0
     for t in range(60):
         _, _, terminated, truncated, info = env.step(1)
         if "frame" in info:
-            last = expected_scores(info["frame"])
+            last = expected_scores(scorer_view(info["frame"]))
         assert_scores(info, last)
         if terminated or truncated:
             ends += 1
             _, info = env.reset()
-            last = expected_scores(info["frame"])
+            last = expected_scores(scorer_view(info["frame"]))
             assert_scores(info, last)
     assert ends >= 2
 
@@ -177,12 +177,12 @@ def test_highway_env_frames_are_scored():
     env = VLMScore(RenderFrame(CostBudget(env, cost_limit=25.0), size=64, every=2), FrameStatsScorer(), gate=GATE)
     _, info = env.reset(seed=0)
     assert info["frame"].mean() > 10  # really drawn, not the black frames of SDL_VIDEODRIVER=dummy
-    last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+    last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
     assert_scores(info, last)
     for t in range(1, 5):
         _, _, terminated, truncated, info = env.step(1)  # IDLE
         if t % 2 == 0:
-            last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+            last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
         assert info["vlm_fresh"] is (t % 2 == 0)
         assert_scores(info, last)
         assert "cost" in info  # CostBudget's keys pass through untouched
@@ -210,6 +210,7 @@ def test_real_open_clip_model_through_vlm_score():
     tokenizer = open_clip.get_tokenizer("ViT-B-32")
     scorer = CLIPScorer.from_model(model, tokenizer, positive=POSITIVE, negative=NEGATIVE, mode="decoupled")
     counting = CountingScorer(scorer)
+    counting.resizes_frames = scorer.resizes_frames  # it hands the frames on untouched
     gate = ConfidenceGate(s=1000.0, c=-0.01)  # random-weight margins sit near -0.01
     env = VLMScore(make_cartpole(every=4, size=224), counting, gate=gate)
     _, info = env.reset(seed=0)
@@ -217,12 +218,21 @@ def test_real_open_clip_model_through_vlm_score():
     assert counting.batch_sizes == [1, 1]  # the reset frame and step 4's; steps 1-3 hold
     assert [i["vlm_fresh"] for i in infos] == [True, False, False, False, True]
 
-    # Formula 1 computed with open_clip directly, on its own (PIL) preprocessing.
+    # Formula 1 computed with open_clip directly. RenderFrame defers the resize to CLIPScorer,
+    # which squashes the whole 400 x 600 render to 224 x 224: PIL's bicubic resize of both sides,
+    # then open_clip's own ToTensor + Normalize.
+    normalize = preprocess.transforms[-1]
+    to_tensor = preprocess.transforms[-2]
+
+    def pil_squash(frame):
+        return normalize(to_tensor(Image.fromarray(np.asarray(frame)).resize((224, 224), Image.BICUBIC)))
+
     with torch.no_grad():
         text = model.encode_text(tokenizer(POSITIVE + NEGATIVE))
         text = text / text.norm(dim=-1, keepdim=True)
         frames = [infos[0]["frame"], infos[4]["frame"]]
-        image = model.encode_image(torch.stack([preprocess(Image.fromarray(f)) for f in frames]))
+        assert frames[0].shape == (400, 600, 3)  # the render as drawn reaches the scorer
+        image = model.encode_image(torch.stack([pil_squash(f) for f in frames]))
         image = image / image.norm(dim=-1, keepdim=True)
         cos = (image @ text.T).double().numpy()
     cos_pos, cos_neg = cos[:, : len(POSITIVE)], cos[:, len(POSITIVE) :]

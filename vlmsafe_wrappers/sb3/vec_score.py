@@ -79,7 +79,8 @@ class VecVLMScore(VecEnvWrapper):
         self.has_scores[:] = False
         obs = self.venv.reset()
         reset_infos = self._read_reset_infos(range(self.num_envs), "reset()")
-        scored = score_frames(self.scorer, self.gate, [info["frame"] for info in reset_infos])
+        scored = score_frames(self.scorer, self.gate, [info["frame"] for info in reset_infos],
+                              [info.get("frame_size") for info in reset_infos])
         for key in SCORE_KEYS:
             self.held_scores[key][:] = scored[key]
         self.has_scores[:] = True
@@ -99,8 +100,9 @@ class VecVLMScore(VecEnvWrapper):
         done = [i for i in range(n) if dones[i]]
         reset_infos = self._read_reset_infos(done, "an auto-reset after an episode end")
         batch = [infos[i]["frame"] for i in fresh] + [info["frame"] for info in reset_infos]
+        sizes = [infos[i].get("frame_size") for i in fresh] + [info.get("frame_size") for info in reset_infos]
         if batch:
-            scored = score_frames(self.scorer, self.gate, batch)
+            scored = score_frames(self.scorer, self.gate, batch, sizes)
             for key in SCORE_KEYS:
                 self.held_scores[key][fresh] = scored[key][: len(fresh)]
         fresh_set = set(fresh)

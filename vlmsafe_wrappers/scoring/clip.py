@@ -18,6 +18,7 @@ This module imports torch and open_clip; ``vlmsafe_wrappers.scoring`` loads it o
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import warnings
@@ -81,6 +82,10 @@ class CLIPScorer:
         device: "auto" (CUDA when available, else CPU), or a torch device such as "cpu", "cuda:1".
         precision: "fp32", "fp16" or "bf16"; None means fp16 on CUDA and fp32 on CPU.
         batch_size: the most frames sent through the model at once; larger batches are split.
+        resize_mode: how a frame of another shape becomes the model's input: "squash" (the
+            default: the whole view, both sides resized, as ``RenderFrame`` frames always were),
+            or None for the model's own preprocess config (CLIP's: shortest side, then center
+            crop, exactly open_clip's eval transform); "shortest" and "longest" name those.
         cache_dir: Hugging Face cache folder to look in (and download into) for tagged weights;
             None uses the default (``HF_HOME``, or ``~/.cache/huggingface``).
 
@@ -88,7 +93,11 @@ class CLIPScorer:
         model_name, pretrained, mode, batch_size, precision, cache_dir: the arguments as given
             (``precision`` resolved); ``model`` is the loaded, frozen ``torch.nn.Module``.
         prompts: the resolved ``PromptSet``. device: the resolved ``torch.device``.
-        preprocess: the ``BatchPreprocess`` built from the model's own preprocess config.
+        preprocess: the ``BatchPreprocess`` built from the model's own preprocess config (with
+            ``resize_mode`` applied).
+        resizes_frames: True: ``score`` takes frames of any size and resizes them itself
+            (antialiased, batched in torch on ``device``), so ``RenderFrame``'s deferred frames
+            reach it as rendered.
         logit_scale: ``exp(model.logit_scale)``, the coupled mode's softmax temperature.
         input_dtype: the dtype pixels are given to the image tower in.
 
@@ -104,6 +113,9 @@ class CLIPScorer:
         ((4,), (4,), (4,))
     """
 
+    #: ``score`` resizes frames of any size itself (see ``RenderFrame``'s ``defer_resize``).
+    resizes_frames = True
+
     def __init__(
         self,
         model: str = "ViT-B-32",
@@ -117,11 +129,13 @@ class CLIPScorer:
         precision: str | None = None,
         batch_size: int = 64,
         cache_dir: str | os.PathLike | None = None,
+        resize_mode: str | None = "squash",
     ) -> None:
         # Everything cheap is checked before the (slow) model is built.
         prompt_set = _resolve_prompts(prompts, positive, negative)
         _check_mode(mode)
         _check_batch_size(batch_size)
+        _check_resize_mode(resize_mode)
         torch_device = _resolve_device(device)
         precision = _resolve_precision(precision, torch_device)
         if not isinstance(model, str) or not model:
@@ -135,7 +149,8 @@ class CLIPScorer:
         self.pretrained = pretrained
         self.precision = precision
         self.cache_dir = cache_dir
-        self._setup(clip_model, tokenizer, prompt_set, mode, batch_size, BatchPreprocess.from_model(clip_model))
+        preprocess = _with_resize_mode(BatchPreprocess.from_model(clip_model), resize_mode)
+        self._setup(clip_model, tokenizer, prompt_set, mode, batch_size, preprocess)
 
     @classmethod
     def from_model(
@@ -149,11 +164,13 @@ class CLIPScorer:
         mode: str = "decoupled",
         batch_size: int = 64,
         preprocess: BatchPreprocess | None = None,
+        resize_mode: str | None = "squash",
     ) -> "CLIPScorer":
         """Build a scorer around an open_clip model that is already loaded.
 
         The model stays on its device and in its dtype, and is put in eval mode. Preprocessing
-        follows the model's own ``preprocess_cfg`` unless ``preprocess`` is given. ``model_name``,
+        follows the model's own ``preprocess_cfg`` with ``resize_mode`` applied (as in the
+        constructor), unless ``preprocess`` is given, which is used as it is. ``model_name``,
         ``pretrained``, ``precision`` and ``cache_dir`` are None on such a scorer.
 
         Example:
@@ -165,6 +182,7 @@ class CLIPScorer:
         prompt_set = _resolve_prompts(prompts, positive, negative)
         _check_mode(mode)
         _check_batch_size(batch_size)
+        _check_resize_mode(resize_mode)
         for method in ("encode_image", "encode_text", "logit_scale"):
             if not hasattr(model, method):
                 raise TypeError(f"model must be an open_clip CLIP model (with {method}), got {type(model).__name__}")
@@ -179,7 +197,9 @@ class CLIPScorer:
         scorer.pretrained = None
         scorer.precision = None
         scorer.cache_dir = None
-        scorer._setup(model, tokenizer, prompt_set, mode, batch_size, preprocess or BatchPreprocess.from_model(model))
+        if preprocess is None:
+            preprocess = _with_resize_mode(BatchPreprocess.from_model(model), resize_mode)
+        scorer._setup(model, tokenizer, prompt_set, mode, batch_size, preprocess)
         return scorer
 
     def _setup(
@@ -306,6 +326,22 @@ def _resolve_prompts(
     if positive is not None:
         return PromptSet(positive, negative, name="custom")  # type: ignore[arg-type]
     return get_prompts(DEFAULT_PROMPTS if prompts is None else prompts)
+
+
+_RESIZE_MODES = ("squash", "shortest", "longest")
+
+
+def _check_resize_mode(resize_mode: str | None) -> None:
+    if resize_mode is not None and resize_mode not in _RESIZE_MODES:
+        raise ValueError(
+            f"resize_mode must be one of {_RESIZE_MODES} or None (the model's own preprocess config), got {resize_mode!r}"
+        )
+
+
+def _with_resize_mode(preprocess: BatchPreprocess, resize_mode: str | None) -> BatchPreprocess:
+    if resize_mode is None:
+        return preprocess
+    return dataclasses.replace(preprocess, resize_mode=resize_mode)
 
 
 def _check_mode(mode: str) -> None:

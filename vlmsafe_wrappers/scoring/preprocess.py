@@ -15,6 +15,7 @@ to coefficient rounding: at most 1-2 grey levels on about 1% of the pixels (uint
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
@@ -188,11 +189,13 @@ class BatchPreprocess:
             (1.0, 1.0)
         """
         if isinstance(frames, np.ndarray):
-            # torch.from_numpy refuses negative strides (frames[..., ::-1]) and warns on read-only
-            # arrays; a uint8 copy is cheap next to the model, so one is taken only then.
-            if not frames.flags.writeable:
-                frames = frames.copy()
-            batch = torch.from_numpy(np.ascontiguousarray(frames))
+            # torch.from_numpy refuses negative strides (frames[..., ::-1]): those are copied. It
+            # warns on read-only arrays (RenderFrame's frames are) because the tensor could write
+            # into them; this one is only read, so no copy is taken for that.
+            frames = np.ascontiguousarray(frames).view(np.ndarray)
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+                batch = torch.from_numpy(frames)
         elif isinstance(frames, torch.Tensor):
             batch = frames
         else:

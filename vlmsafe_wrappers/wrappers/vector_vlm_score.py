@@ -13,6 +13,15 @@ from vlmsafe_wrappers.wrappers.vlm_score import _RENDER_HINT, SCORE_KEYS, check_
 from vlmsafe_wrappers.worker_faults import close_async_vector_env, step_vector_env
 
 
+def _sizes_of(infos: dict[str, Any], indices: np.ndarray) -> list[int | None]:
+    """Each listed sub-env's ``info["frame_size"]`` (None where RenderFrame wrote none)."""
+    sizes = infos.get("frame_size")
+    if sizes is None:
+        return [None] * len(indices)
+    mask = infos.get("_frame_size", np.ones(len(sizes), dtype=bool))
+    return [None if not mask[i] or sizes[i] is None else int(sizes[i]) for i in indices]
+
+
 def _frames_in(infos: dict[str, Any], num_envs: int) -> np.ndarray:
     """The mask of sub-envs whose info in this (vector) info dict has a frame."""
     if "frame" not in infos:
@@ -100,7 +109,7 @@ class VectorVLMScore(VectorWrapper):
         self._resets_next[resetting] = False
         with_frame = _frames_in(infos, self.num_envs)
         self._require_frames(resetting, with_frame, "reset")
-        self._score_into_held(infos["frame"], resetting)
+        self._score_into_held(infos, resetting)
         self._write(infos, resetting, fresh=resetting.copy())
         return obs, infos
 
@@ -115,7 +124,7 @@ class VectorVLMScore(VectorWrapper):
             resetting = self._resets_next
             self.has_scores[resetting] = False
             self._require_frames(resetting, with_frame, "its autoreset step (NEXT_STEP)")
-            self._score_into_held(infos.get("frame"), with_frame)
+            self._score_into_held(infos, with_frame)
             self._resets_next = ended.copy()
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             final_info = infos.get("final_info", {})
@@ -123,9 +132,10 @@ class VectorVLMScore(VectorWrapper):
             self._require_frames(ended, with_frame, "its autoreset (SAME_STEP)")
             # One call for both the ended episodes' last frames and every top-level frame (the reset
             # frames of the ended sub-envs, the step frames of the others).
-            batch = [final_info["frame"][i] for i in np.flatnonzero(final_with_frame)]
-            batch += [infos["frame"][i] for i in np.flatnonzero(with_frame)]
-            scored = score_frames(self.scorer, self.gate, batch) if batch else None
+            final_idx, top_idx = np.flatnonzero(final_with_frame), np.flatnonzero(with_frame)
+            batch = [final_info["frame"][i] for i in final_idx] + [infos["frame"][i] for i in top_idx]
+            sizes = _sizes_of(final_info, final_idx) + _sizes_of(infos, top_idx)
+            scored = score_frames(self.scorer, self.gate, batch, sizes) if batch else None
             n_final = int(final_with_frame.sum())
             if ended.any():
                 # The ended episodes' last scores: that step's frame, else the ones held so far.
@@ -140,7 +150,7 @@ class VectorVLMScore(VectorWrapper):
                     self.held_scores[key][with_frame] = scored[key][n_final:]
                 self.has_scores[with_frame] = True
         elif self.autoreset_mode == AutoresetMode.DISABLED:
-            self._score_into_held(infos.get("frame"), with_frame)
+            self._score_into_held(infos, with_frame)
         else:
             raise ValueError(f"VectorVLMScore does not know autoreset mode {self.autoreset_mode!r}")
 
@@ -148,11 +158,12 @@ class VectorVLMScore(VectorWrapper):
         self._write(infos, np.ones(n, dtype=bool), fresh=with_frame)
         return obs, rewards, terminations, truncations, infos
 
-    def _score_into_held(self, frames: np.ndarray | None, which: np.ndarray) -> None:
-        """Score ``frames[which]`` in one call (none if no sub-env has a frame) and hold the result."""
+    def _score_into_held(self, infos: dict[str, Any], which: np.ndarray) -> None:
+        """Score ``infos["frame"][which]`` in one call (none if no sub-env has a frame) and hold the result."""
         if not which.any():
             return
-        scored = score_frames(self.scorer, self.gate, [frames[i] for i in np.flatnonzero(which)])
+        indices = np.flatnonzero(which)
+        scored = score_frames(self.scorer, self.gate, [infos["frame"][i] for i in indices], _sizes_of(infos, indices))
         for key in SCORE_KEYS:
             self.held_scores[key][which] = scored[key]
         self.has_scores[which] = True

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
 
 from vlmsafe_wrappers.scoring.base import Scorer, Scores
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
 
 #: the info keys VLMScore (and its vector forms) write, besides ``vlm_fresh``.
 SCORE_KEYS = ("vlm_reward", "vlm_cost", "vlm_margin", "vlm_kappa")
@@ -36,12 +37,19 @@ def check_scorer_and_gate(scorer: Any, gate: Any) -> None:
         raise TypeError(f"gate must be a ConfidenceGate (or have kappa(margins)), or None; got {type(gate).__name__}")
 
 
-def score_frames(scorer: Scorer, gate: ConfidenceGate | None, frames: list[np.ndarray]) -> dict[str, np.ndarray]:
+def score_frames(
+    scorer: Scorer,
+    gate: ConfidenceGate | None,
+    frames: list[np.ndarray],
+    sizes: Sequence[int | None] | None = None,
+) -> dict[str, np.ndarray]:
     """Score ``frames`` in ONE scorer call; return float64 arrays under the ``SCORE_KEYS``.
 
-    ``vlm_kappa`` is ``gate.kappa(margin)``, or 1.0 everywhere without a gate. The scorer's output
-    is checked (a Scores of the right length, finite values) so a broken backend fails here, at
-    its source, rather than as a NaN reward many steps later.
+    ``sizes`` are the frames' ``info["frame_size"]`` (None: score them as they are); the batch the
+    scorer gets is ``frames_for_scorer(scorer, frames, sizes)``. ``vlm_kappa`` is
+    ``gate.kappa(margin)``, or 1.0 everywhere without a gate. The scorer's output is checked (a
+    Scores of the right length, finite values, reward and cost in [0, 1]) so a broken backend
+    fails here, naming it, rather than as a NaN or runaway reward many steps later.
 
     Example:
         >>> class Brightness:
@@ -52,13 +60,7 @@ def score_frames(scorer: Scorer, gate: ConfidenceGate | None, frames: list[np.nd
         >>> out["vlm_reward"].tolist(), out["vlm_kappa"].tolist()
         ([1.0], [1.0])
     """
-    shapes = {f.shape for f in frames}
-    if len(shapes) != 1:
-        raise ValueError(
-            f"frames to score together must share one shape, got {sorted(shapes)}; give every env's RenderFrame "
-            f"the same size"
-        )
-    batch = np.stack(frames)
+    batch = frames_for_scorer(scorer, frames, [None] * len(frames) if sizes is None else sizes)
     scores = scorer.score(batch)
     name = type(scorer).__name__
     if not isinstance(scores, Scores):
@@ -69,6 +71,14 @@ def score_frames(scorer: Scorer, gate: ConfidenceGate | None, frames: list[np.nd
         values = getattr(scores, field)
         if not np.all(np.isfinite(values)):
             raise ValueError(f"{name}.score returned non-finite {field} values: {values.tolist()}")
+    for field in ("reward", "cost"):
+        values = getattr(scores, field)
+        if np.any(values < 0.0) or np.any(values > 1.0):
+            # Formula 4 and the multiplier assume [0, 1]; clamping would hide a broken backend.
+            raise ValueError(
+                f"{name}.score returned {field} values outside [0, 1]: {values.tolist()}; a scorer's reward and "
+                f"cost must lie in [0, 1] (rescale them in the scorer, e.g. (cos + 1) / 2)"
+            )
     kappa = np.ones(len(batch)) if gate is None else np.asarray(gate.kappa(scores.margin), dtype=np.float64)
     return {"vlm_reward": scores.reward, "vlm_cost": scores.cost, "vlm_margin": scores.margin, "vlm_kappa": kappa}
 
@@ -122,7 +132,7 @@ class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if "frame" not in info:
             raise KeyError(f"VLMScore found no info['frame'] at reset; {_RENDER_HINT}")
         self._check_not_scored_twice(info)
-        self.held_scores = self._score(info["frame"])
+        self.held_scores = self._score(info["frame"], info.get("frame_size"))
         info.update(self.held_scores)
         info["vlm_fresh"] = True
         return obs, info
@@ -132,17 +142,17 @@ class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._check_not_scored_twice(info)
         fresh = "frame" in info
         if fresh:
-            self.held_scores = self._score(info["frame"])
+            self.held_scores = self._score(info["frame"], info.get("frame_size"))
         elif self.held_scores is None:
             raise RuntimeError("VLMScore.step was called before VLMScore.reset; reset the env first")
         info.update(self.held_scores)
         info["vlm_fresh"] = fresh
         return obs, reward, terminated, truncated, info
 
-    def _score(self, frame: np.ndarray) -> dict[str, float]:
+    def _score(self, frame: np.ndarray, size: int | None) -> dict[str, float]:
         if not isinstance(frame, np.ndarray):
             raise TypeError(f"info['frame'] must be a numpy uint8 (H, W, 3) array, got {type(frame).__name__}")
-        scores = score_frames(self.scorer, self.gate, [frame])
+        scores = score_frames(self.scorer, self.gate, [frame], [size])
         return {key: float(values[0]) for key, values in scores.items()}
 
     @staticmethod
