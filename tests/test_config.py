@@ -50,6 +50,15 @@ def test_paper_preset_is_the_papers_table():
     coupled = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "coupled", "scorer": "oracle"})
     assert coupled.get_method().hyper["lambda_c"] == 0.5
     assert cfg.preset == "paper" and cfg.algo == "ppo"
+    # Two value heads V^R and V^C (the appendix's architecture): PPOLag's separate cost critic.
+    assert cfg.critic == "separate"
+    # CPO takes the same table through its own arguments: a trust-region actor step, critics at 1e-3.
+    cpo = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "cpo", "algo": "cpo"})
+    assert (cpo.algo_kwargs["learning_rate"], cpo.algo_kwargs["cost_learning_rate"], cpo.algo_kwargs["batch_size"],
+            cpo.algo_kwargs["n_critic_updates"], cpo.algo_kwargs["gamma"], cpo.algo_kwargs["gae_lambda"],
+            cpo.policy_kwargs["net_arch"], cpo.timesteps) == (1e-3, 1e-3, 64, 40, 0.99, 0.95, [256, 256], 1_000_000)
+    with pytest.raises(ValueError, match="the paper preset is the paper's PPO and CPO"):
+        resolve_train_config({"preset": "paper", "env": "Pendulum-v1", "method": "ppolag", "algo": "sac"})
 
 
 def test_sb3_preset_is_sb3s_own_defaults():

@@ -39,7 +39,7 @@ _ACTIVATION_CLASSES = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu
                        "silu": "SiLU", "sigmoid": "Sigmoid"}
 
 #: SB3's own default policy networks (its docs; ``net_arch=None`` in the policy means these).
-_SB3_NET_ARCH = {"ppo": [64, 64], "a2c": [64, 64], "sac": [256, 256], "td3": [400, 300]}
+_SB3_NET_ARCH = {"ppo": [64, 64], "a2c": [64, 64], "sac": [256, 256], "td3": [400, 300], "cpo": [64, 64]}
 
 # Constructor arguments that the toolkit sets itself (from TrainConfig fields or the built env).
 _MANAGED_ALGO_ARGS = {"self", "policy", "env", "n_steps", "seed", "device", "verbose", "tensorboard_log",
@@ -56,37 +56,44 @@ PAPER_PRESET: dict[str, Any] = {
     "n_steps": 2000,                 # steps per epoch
     "gamma": 0.99,
     "gae_lambda": 0.95,
-    "learning_rate": 3e-4,           # actor
-    "critic_lr": 1e-3,               # critic
-    "batch_size": 64,                # minibatch
-    "n_epochs": 40,
     "cost_limit": 25.0,
-    "clip_range": 0.2,
     "clip_model": "ViT-B-32",
     "prompts": "driving",            # K = L = 4 prompts per polarity
     "eval_seeds": list(DEFAULT_EVAL_SEEDS),  # 10000..10019
     "net_arch": [256, 256],          # 2-layer MLPs, hidden 256, for actor and critic
     "activation": "tanh",
-    "algo": "ppo",
+}
+
+#: The optimisation rows of the table, as each algorithm takes them. PPO: actor / critic learning
+#: rates 3e-4 / 1e-3, minibatch 64, 40 epochs, clip ratio 0.2. CPO (a trust-region step, no actor
+#: learning rate): its critics learn at 1e-3 in minibatches of 64 for 40 updates per epoch.
+PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
+    "ppo": {"learning_rate": 3e-4, "critic_lr": 1e-3, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2},
+    "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 64, "n_critic_updates": 40},
 }
 
 #: Named starting points for a train block. ``sb3`` is empty: every value is SB3's own default.
 PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_PRESET}
 
 
-def preset_values(name: str) -> dict[str, Any]:
-    """The values a preset sets, with the cost critic of the paper where the toolkit has one.
+def preset_values(name: str, algo: str = "ppo") -> dict[str, Any]:
+    """The values a preset sets for ``algo``, with the paper's cost critic where the toolkit has one.
 
     Example:
-        >>> preset_values("paper")["n_epochs"]
-        40
+        >>> preset_values("paper")["n_epochs"], preset_values("paper", "cpo")["n_critic_updates"]
+        (40, 40)
     """
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
     values = dict(PRESETS[name])
-    if name == "paper" and "critic" in _train_config_fields():
-        # The paper trains two value heads, V^R and V^C (its appendix "Network architecture").
-        values["critic"] = "separate"
+    if name == "paper":
+        if algo not in PAPER_ALGO_ARGS:
+            raise ValueError(f"the paper preset is the paper's PPO and CPO settings; algo={algo!r} is neither "
+                             f"(use preset sb3, or algo {sorted(PAPER_ALGO_ARGS)})")
+        values.update(PAPER_ALGO_ARGS[algo])
+        if algo == "ppo" and "critic" in _train_config_fields():
+            # The paper trains two value heads, V^R and V^C (its appendix "Network architecture").
+            values["critic"] = "separate"
     return values
 
 
@@ -176,7 +183,7 @@ def resolve_algorithm_args(cfg: Any) -> None:
     for key, param in allowed.items():
         if key in kwargs or param.default is inspect.Parameter.empty:
             continue
-        if key == "batch_size" and algo == "ppo":
+        if key == "batch_size" and algo in ("ppo", "cpo"):  # CPO: the critics' minibatch
             kwargs[key] = max(d for d in range(1, 65) if (cfg.n_steps // cfg.n_envs * cfg.n_envs) % d == 0)
         elif _jsonable(param.default):
             kwargs[key] = list(param.default) if isinstance(param.default, tuple) else param.default
@@ -423,10 +430,10 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
     values = dict(values)
     overrides = dict(overrides or {})
     preset = overrides.get("preset", values.get("preset", "sb3"))
-    layers = [preset_values(preset), values, overrides]
-    # The method and algorithm decide which flat keys are theirs, so find them before splitting.
-    method = next((layer["method"] for layer in reversed(layers) if "method" in layer), None)
-    algo = next((layer["algo"] for layer in reversed(layers) if "algo" in layer), None)
+    # The method and algorithm decide which flat keys are theirs (and the preset's), so find them first.
+    method = next((layer["method"] for layer in (overrides, values) if "method" in layer), None)
+    algo = next((layer["algo"] for layer in (overrides, values) if "algo" in layer), None)
+    layers = [preset_values(preset, algo or "ppo"), values, overrides]
     merged: dict[str, Any] = {"preset": preset}
     for i, layer in enumerate(layers):
         context = {k: v for k, v in (("method", method), ("algo", algo)) if v is not None}
