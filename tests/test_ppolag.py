@@ -320,8 +320,8 @@ def test_vlmsafe_train_separate_critic_on_carreach_and_resume(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["coupled", "two-multiplier"])
-def test_vlmsafe_train_separate_critic_with_shaped_cost_and_two_multipliers(tmp_path, method):
+@pytest.mark.parametrize("method", ["decoupled", "coupled", "vlg", "two-multiplier"])
+def test_each_paper_mode_trains_with_the_separate_critic_and_resumes(tmp_path, method):
     import json
 
     from vlmsafe_wrappers.cli.main import main
@@ -329,13 +329,18 @@ def test_vlmsafe_train_separate_critic_with_shaped_cost_and_two_multipliers(tmp_
 
     run = tmp_path / method
     assert main(_train_args(run, method, 100)) == 0
+    assert main(_train_args(run, method, 200) + ["--resume"]) == 0
     model = load_policy(run)
     state = json.loads((run / "lagrange.json").read_text())["rule"]["state"]
+    assert model.num_timesteps == 200 and state["n_updates"] == 2  # one update per 100-step rollout, resumed
     if method == "coupled":  # the cost critic learns c_env + kappa lambda_c c_vlm (VecVLMShaping's shaped_cost)
         assert (model.cost_key, model.n_costs) == ("shaped_cost", 1)
-    else:  # lambda_1 prices c_env, lambda_2 the gated VLM cost, each with its own cost channel
+    elif method == "two-multiplier":  # lambda_1 prices c_env, lambda_2 the gated VLM cost: two cost channels
         assert (model.cost_key, model.vlm_cost, model.n_costs) == ("cost", "gated", 2)
         assert model.lagrange_multipliers == (pytest.approx(state["lambda"]), pytest.approx(state["lambda_vlm"]))
+    else:
+        assert (model.cost_key, model.n_costs) == ("cost", 1)
+    assert model.lagrange_multipliers[0] == pytest.approx(state["lambda"])
 
 
 def test_train_config_critic_choice():
