@@ -416,3 +416,16 @@ def test_ppolag_under_vec_vlm_score_with_clip_two_multipliers():
                                atol=1e-7)
     assert t.model.lagrange_multipliers == t.callback.multipliers
     t.venv.close()
+
+
+@pytest.mark.slow
+def test_vlmsafe_train_penalized_critic_is_plain_ppo(tmp_path):
+    import json
+
+    from vlmsafe_wrappers.cli.main import main
+    from vlmsafe_wrappers.sb3.training import load_policy
+
+    run = tmp_path / "penalized"
+    assert main(_train_args(run, "decoupled+conf", 100) + ["--critic", "penalized"]) == 0  # the last flag wins
+    assert json.loads((run / "config.json").read_text())["train_config"]["critic"] == "penalized"
+    assert type(load_policy(run)) is PPO
