@@ -28,8 +28,8 @@ CLOCK = {"time/fps", "time/time_elapsed"}
 def _config(**overrides) -> TrainConfig:
     # lambda_init 10 with J_C ~ 0 < d: lambda falls 0.875 per update, so it changes every rollout (and so does the
     # penalized reward (r - lambda c) / (1 + lambda) PPO learns from).
-    values = dict(env=ENV_ID, method="ppolag", timesteps=300, n_steps=50, n_envs=2, seed=3,
-                  env_kwargs={"max_episode_steps": 25}, hyper={"lambda_init": 10.0}, checkpoint_every=100)
+    values = dict(env=ENV_ID, method="ppolag", timesteps=200, n_steps=50, n_envs=2, seed=3,
+                  env_kwargs={"max_episode_steps": 25}, hyper={"lambda_init": 10.0}, checkpoint_every=50)
     values.update(overrides)
     return TrainConfig(**values)
 
@@ -40,40 +40,46 @@ def _rows(path):
 
 
 def _policy_params(run):
-    from stable_baselines3 import PPO
+    from vlmsafe_wrappers.sb3.training import load_policy
 
-    return PPO.load(run / "model.zip", device="cpu").policy.state_dict()
+    return load_policy(run).policy.state_dict()
 
 
 @pytest.mark.slow
-def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch):
-    cfg = _config()
+@pytest.mark.parametrize("method", ["ppolag", "ppolag-rnd"])  # ppolag-rnd: VecRNDCost's network is state too
+def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch, method):
+    cfg = _config(method=method)
     whole = train(cfg, tmp_path / "whole", progress_bar=False).root
 
-    # Env 0 sends SIGTERM at its 85th step, inside the 4th rollout (env steps 76..100): training stops at once and
-    # writes the state of that rollout's start, step 150; the partial rollout is dropped.
-    monkeypatch.setenv(SIGNAL_AT_ENV, "85")
+    # Env 0 sends SIGTERM at its 60th step, inside the 3rd rollout (env steps 51..75): training stops at once and
+    # writes the state of that rollout's start, step 100; the partial rollout is dropped.
+    monkeypatch.setenv(SIGNAL_AT_ENV, "60")
     monkeypatch.setattr(helpers_checkpoint, "_sent", False)
     with pytest.raises(TrainingInterrupted) as stopped:
         train(cfg, tmp_path / "parts", progress_bar=False)
-    assert stopped.value.exit_code == 128 + signal.SIGTERM and stopped.value.step == 150
+    assert stopped.value.exit_code == 128 + signal.SIGTERM and stopped.value.step == 100
     parts = tmp_path / "parts"
-    assert [c.step for c in CheckpointStore(parts / "checkpoints").complete()] == [150, 100]
-    assert [int(r["time/total_timesteps"]) for r in _rows(parts / "progress.csv")] == [50, 100, 150]
-    assert [int(r["timesteps"]) for r in _rows(parts / "episodes.csv")] == [50, 50, 100, 100, 150, 150]
+    assert [c.step for c in CheckpointStore(parts / "checkpoints").complete()] == [100, 50]
+    assert [int(r["time/total_timesteps"]) for r in _rows(parts / "progress.csv")] == [50, 100]
+    assert [int(r["timesteps"]) for r in _rows(parts / "episodes.csv")] == [50, 50, 100, 100]
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handlers of before are back
     monkeypatch.delenv(SIGNAL_AT_ENV)
 
     train(cfg, parts, progress_bar=False, resume=True)
     expected, got = _rows(whole / "progress.csv"), _rows(parts / "progress.csv")
-    assert len(expected) == 6
+    assert len(expected) == 4
     assert got == expected  # lambda, costs, SB3's train/* and rollout/* values, iterations: all of them
     assert _rows(parts / "episodes.csv") == _rows(whole / "episodes.csv")
     lam = [json.loads((run / "lagrange.json").read_text())["rule"]["state"]["lambda"] for run in (whole, parts)]
-    # Independently: lambda_k = max(0, lambda_{k-1} + 0.035 (J_C - 25)) with the logged J_C.
+    # Independently: lambda_k = max(0, lambda_{k-1} + eta1 (J_C - 25) + eta2 (mean c_vlm - tau)) with the logged
+    # J_C and mean c_vlm (ppolag-rnd's novelty; eta2 = 0 for ppolag).
+    hyper = cfg.get_method().hyper
     expected_lambda = 10.0
     for row in expected:
-        expected_lambda = max(0.0, expected_lambda + 0.035 * (float(row["safety/ep_cost_mean"]) - 25.0))
+        step = hyper["eta1"] * (float(row["safety/ep_cost_mean"]) - 25.0)
+        if hyper.get("eta2"):
+            step += hyper["eta2"] * (float(row["vlm/cost_mean"]) - hyper["tau"])
+        expected_lambda = max(0.0, expected_lambda + step)
     assert lam[0] == lam[1] == pytest.approx(expected_lambda) and lam[0] > 0
     a, b = _policy_params(whole), _policy_params(parts)
     assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
@@ -82,9 +88,9 @@ def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(t
 @pytest.mark.slow
 def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path):
     whole = train(_config(), tmp_path / "whole", progress_bar=False).root
-    half = train(_config(timesteps=150), tmp_path / "half", progress_bar=False).root
-    assert [int(r["time/total_timesteps"]) for r in _rows(half / "progress.csv")] == [50, 100, 150]
-    train(_config(), half, progress_bar=False, resume=True)  # --timesteps is the run's total: 150 more
+    half = train(_config(timesteps=100), tmp_path / "half", progress_bar=False).root
+    assert [int(r["time/total_timesteps"]) for r in _rows(half / "progress.csv")] == [50, 100]
+    train(_config(), half, progress_bar=False, resume=True)  # --timesteps is the run's total: 100 more
     assert _rows(half / "progress.csv") == _rows(whole / "progress.csv")
     # Resuming a run that has reached its total trains nothing and changes nothing.
     before = (half / "progress.csv").read_bytes()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from vlmsafe_wrappers.methods import METHODS
 
@@ -38,7 +39,8 @@ def _scorer(value: str) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="highway-fast-v0", help="Gymnasium id (default: highway-fast-v0)")
     parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS), help="method (default: vlmppolag+conf)")
-    parser.add_argument("--timesteps", type=int, default=20_000, help="environment steps (default: 20000)")
+    parser.add_argument("--timesteps", type=int, default=20_000,
+                        help="environment steps of the whole run; a --resume trains up to this total (default: 20000)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     parser.add_argument("--out", required=True, help="run directory to write")
     parser.add_argument("--scorer", type=_scorer, default=None,
@@ -66,7 +68,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='method hyperparameter overrides as JSON, e.g. \'{"eta2": 0.02}\'')
     parser.add_argument("--env-kwargs", type=json.loads, default={},
                         help='keyword arguments for gym.make as JSON, e.g. \'{"width": 64, "height": 64}\'')
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out (model, lambda, gate)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its newest complete checkpoint, up to --timesteps in total; "
+                             "give the options the run was started with (a different env, method, seeds, budget, "
+                             "n_envs or hyperparameter is refused)")
+    parser.add_argument("--checkpoint-every", type=int, default=50_000,
+                        help="steps between checkpoints, written at a rollout boundary (0: only at the end and on "
+                             "SIGINT/SIGTERM, which always write one; default: 50000)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     from vlmsafe_wrappers.config import add_config_arguments
 
@@ -83,7 +91,13 @@ def run(args: argparse.Namespace) -> int:
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
         scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
-    run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)
+    from vlmsafe_wrappers.sb3.checkpoint import TrainingInterrupted
+
+    try:
+        run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)
+    except TrainingInterrupted as stopped:
+        print(f"stopped: {stopped}", file=sys.stderr)
+        return stopped.exit_code
     state = json.loads(run_dir.lagrange.read_text())
     print(f"done: lambda = {state['rule']['state'].get('lambda', float('nan')):.4g}; wrote {run_dir.root}")
     return 0

@@ -11,6 +11,8 @@ A checkpoint is one folder ``RUN/checkpoints/step-000000012345/`` holding:
 ``state.json``     the step count, RNG states (Python, numpy, torch, the action space's),
                    every worker's ``SeedSchedule`` position, SB3's episode buffers and
                    counters, the logger's values not yet written, the iteration count
+``venv-*.bin``     the state of every VecEnv wrapper with ``state_bytes()`` / ``load_bytes()``
+                   (e.g. ``VecRNDCost``'s novelty network)
 ``manifest.json``  written last: every file's size and sha256
 ================== =======================================================================
 
@@ -302,11 +304,25 @@ def _schedule_states(venv: Any) -> list[dict[str, Any]]:
         ) from None
 
 
+def _stateful_wrappers(venv: Any) -> dict[str, Any]:
+    """The VecEnv wrappers that carry state of their own (``state_bytes`` / ``load_bytes``), by file name."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    out, depth = {}, 0
+    while venv is not None:
+        if callable(getattr(venv, "state_bytes", None)) and callable(getattr(type(venv), "load_bytes", None)):
+            out[f"venv-{depth}-{type(venv).__name__}.bin"] = venv
+        venv = venv.venv if isinstance(venv, VecEnvWrapper) else None
+        depth += 1
+    return out
+
+
 def capture_state(model: BaseAlgorithm, lagrange: Any, iterations: int, elapsed_s: float) -> dict[str, Any]:
-    """Everything of a running training that ``model.save`` does not hold, as JSON types.
+    """Everything of a running training that ``model.save`` does not hold (JSON types but ``wrapper_files``).
 
     ``lagrange`` is the ``VLMLagrangeCallback`` (its ``state_dict()`` is taken), ``iterations``
     the rollouts done, ``elapsed_s`` the training time so far over every segment of the run.
+    ``wrapper_files`` holds the bytes of the stateful VecEnv wrappers.
     """
     logger = model.logger
     pending = logger.pending() if hasattr(logger, "pending") else []
@@ -327,6 +343,7 @@ def capture_state(model: BaseAlgorithm, lagrange: Any, iterations: int, elapsed_
             "ep_success_buffer": [bool(s) for s in (model.ep_success_buffer or [])],
         },
         "logger_pending": pending,
+        "wrapper_files": {name: w.state_bytes() for name, w in _stateful_wrappers(model.get_env()).items()},
     }
 
 
@@ -343,7 +360,10 @@ def checkpoint_files(model: BaseAlgorithm, state: dict[str, Any], gate: Any, con
     if gate is not None:
         files["gate.json"] = _json_bytes(gate.to_dict())
     files["config.json"] = _json_bytes(config)
-    files["state.json"] = _json_bytes({k: v for k, v in state.items() if k != "lagrange"})
+    files.update(state["wrapper_files"])
+    saved = {k: v for k, v in state.items() if k not in ("lagrange", "wrapper_files")}
+    saved["wrapper_files"] = sorted(state["wrapper_files"])
+    files["state.json"] = _json_bytes(saved)
     return files
 
 
@@ -366,8 +386,14 @@ def restore_state(model_cls: type[BaseAlgorithm], checkpoint: Checkpoint, venv: 
     if checkpoint.has("replay.pkl"):
         model.load_replay_buffer(io.BytesIO(checkpoint.read_bytes("replay.pkl")))
     lagrange.load_state_dict(checkpoint.read_json("lagrange.json"))
-    schedules = state["seed_schedules"]
     env = model.get_env()
+    wrappers = _stateful_wrappers(env)
+    if sorted(wrappers) != state["wrapper_files"]:
+        raise StateFileError(f"{checkpoint.path} holds the VecEnv wrapper states {state['wrapper_files']}, the run's "
+                             f"VecEnv has {sorted(wrappers)}")
+    for name, wrapper in wrappers.items():
+        wrapper.load_bytes(checkpoint.read_bytes(name), name=str(checkpoint.path / name))
+    schedules = state["seed_schedules"]
     if len(schedules) != env.num_envs:
         raise StateFileError(f"{checkpoint.path} has seed schedules of {len(schedules)} envs, the run has {env.num_envs}")
     for i, schedule in enumerate(schedules):
