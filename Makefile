@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet "torch==2.14.1" "torchvision==0.29.1"
 	$(BIN)/pip install --quiet -e ".[all,test]"
+	# rl-baselines3-zoo (docs/zoo.md) without its hub extra's moviepy, which would downgrade pillow.
+	$(BIN)/pip install --quiet "optuna>=3,<6" "pytablewriter>=1,<2" "shimmy>=1,<3" "wasabi>=1,<2"
+	$(BIN)/pip install --quiet --no-deps "rl_zoo3>=2.4,<3" "sb3-team-hf-integration>=3,<4"
 	touch $(STAMP)
 
 install: $(STAMP)
