@@ -82,7 +82,8 @@ def test_train_eval_report_and_resume_through_the_cli(tmp_path, capsys):
 
     with pytest.raises(FileExistsError, match="--resume"):
         main(args)
-    assert main(args + ["--resume"]) == 0  # 64 more steps from the saved lambda
+    # --timesteps is the run's total: resuming with 128 trains 64 more steps from the saved lambda.
+    assert main([a if a != "64" else "128" for a in args] + ["--resume"]) == 0
     rows = list(csv.DictReader(open(run / "progress.csv")))
     assert len(rows) == 4
     for row in rows[2:]:
