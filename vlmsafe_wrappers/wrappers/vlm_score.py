@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -67,6 +68,21 @@ def score_frames(
         raise TypeError(f"{name}.score returned {type(scores).__name__}, expected vlmsafe_wrappers.scoring.Scores")
     if len(scores) != len(batch):
         raise ValueError(f"{name}.score returned {len(scores)} scores for a batch of {len(batch)} frames")
+    # The common case in few operations (NaN fails every comparison); the messages come after.
+    # One frame (one env per step) is checked on Python floats: numpy's per-call cost dominates there.
+    if len(batch) == 1:
+        reward, cost, margin = float(scores.reward[0]), float(scores.cost[0]), float(scores.margin[0])
+        valid = 0.0 <= reward <= 1.0 and 0.0 <= cost <= 1.0 and -math.inf < margin < math.inf
+    else:
+        reward_and_cost = np.concatenate((scores.reward, scores.cost))
+        valid = reward_and_cost.min() >= 0.0 and reward_and_cost.max() <= 1.0 and np.isfinite(scores.margin).all()
+    if not valid:
+        _raise_for_bad_scores(name, scores)
+    kappa = np.ones(len(batch)) if gate is None else np.asarray(gate.kappa(scores.margin), dtype=np.float64)
+    return {"vlm_reward": scores.reward, "vlm_cost": scores.cost, "vlm_margin": scores.margin, "vlm_kappa": kappa}
+
+
+def _raise_for_bad_scores(name: str, scores: Scores) -> None:
     for field in ("reward", "cost", "margin"):
         values = getattr(scores, field)
         if not np.all(np.isfinite(values)):
@@ -79,8 +95,6 @@ def score_frames(
                 f"{name}.score returned {field} values outside [0, 1]: {values.tolist()}; a scorer's reward and "
                 f"cost must lie in [0, 1] (rescale them in the scorer, e.g. (cos + 1) / 2)"
             )
-    kappa = np.ones(len(batch)) if gate is None else np.asarray(gate.kappa(scores.margin), dtype=np.float64)
-    return {"vlm_reward": scores.reward, "vlm_cost": scores.cost, "vlm_margin": scores.margin, "vlm_kappa": kappa}
 
 
 class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
