@@ -118,14 +118,94 @@ def test_calibration_accepts_exactly_the_minimum_and_lists():
     assert gate.c == pytest.approx(np.median(margins), abs=1e-15)
 
 
-def test_calibration_rejects_degenerate_buffer():
-    with pytest.raises(ValueError, match=r"interquartile range is 0.*probably all identical.*black"):
-        ConfidenceGate.calibrate(np.full(500, 0.02))
-    # Not all identical, but more than half are: the IQR is still 0.
+def normal_iqr_ratio(lo: float, hi: float) -> float:
+    """IQR / (q_hi - q_lo) of a normal distribution, from scipy's quantiles (independent of gate.py)."""
+    from scipy.stats import norm
+
+    return (norm.ppf(0.75) - norm.ppf(0.25)) / (norm.ppf(hi / 100) - norm.ppf(lo / 100))
+
+
+def test_degenerate_buffer_is_an_error_in_strict_mode_saying_what_was_found():
     margins = np.concatenate([np.full(400, 0.02), np.linspace(-1, 1, 100)])
     assert np.percentile(margins, 75) - np.percentile(margins, 25) == 0.0
-    with pytest.raises(ValueError, match="interquartile range is 0"):
-        ConfidenceGate.calibrate(margins)
+    with pytest.raises(ValueError, match=r"degenerate: 400 of 500 margins \(80%\) equal 0.02.*interquartile range is 0"):
+        ConfidenceGate.calibrate(margins, degenerate="error")
+    with pytest.raises(ValueError, match="all 500 margins equal 0.02 \\(a constant signal\\)"):
+        ConfidenceGate.calibrate(np.full(500, 0.02), degenerate="error")
+    with pytest.raises(ValueError, match="degenerate must be 'widen' or 'error'"):
+        ConfidenceGate.calibrate(margins, degenerate="ignore")
+
+
+def test_degenerate_buffer_widens_to_the_inter_decile_range_and_says_so():
+    # More than half the margins are one number: the IQR is 0, the 10-90 range is not.
+    margins = np.concatenate([np.full(400, 0.02), np.linspace(-1, 1, 100)])
+    with pytest.warns(UserWarning, match=r"400 of 500 margins \(80%\) equal 0.02.*q10-q90"):
+        gate = ConfidenceGate.calibrate(margins, kappa_star=0.5)
+    q10, q90 = np.percentile(margins, [10, 90])
+    iqr_equivalent = (q90 - q10) * normal_iqr_ratio(10, 90)
+    assert gate.c == pytest.approx(0.02)
+    assert gate.s == pytest.approx(math.log(3.0) / iqr_equivalent, rel=1e-3)
+    # One IQR-equivalent from c gets k*, as the regular rule gives one IQR from the median.
+    assert float(reference_kappa(gate.c + iqr_equivalent, gate.s, gate.c)) == pytest.approx(0.5, abs=1e-3)
+    cal = gate.calibration
+    assert (cal.method, cal.center, cal.iqr) == ("q10-q90", "median", 0.0)
+    assert cal.spread == pytest.approx(iqr_equivalent, rel=1e-3)
+    assert "400 of 500" in cal.note and "q10-q90" in cal.note
+
+
+def test_degenerate_buffer_widens_further_when_the_deciles_are_equal_too():
+    margins = np.concatenate([np.ones(470), np.linspace(-1.0, 0.5, 30)])
+    assert np.percentile(margins, 90) == np.percentile(margins, 10) == 1.0
+    with pytest.warns(UserWarning, match="q2.5-q97.5"):
+        gate = ConfidenceGate.calibrate(margins, center=0.0)
+    lo, hi = np.percentile(margins, [2.5, 97.5])
+    assert gate.calibration.method == "q2.5-q97.5"
+    assert gate.s == pytest.approx(math.log(3.0) / ((hi - lo) * normal_iqr_ratio(2.5, 97.5)), rel=1e-3)
+    assert "470 of 500 margins (94%) equal 1 (the largest margin)" in gate.calibration.note
+
+
+def test_constant_buffer_gets_the_prior_sharpness_about_its_centre():
+    with pytest.warns(UserWarning, match="a constant signal.*identical frames"):
+        vlm = ConfidenceGate.calibrate(np.full(500, 0.02))
+    # A VLM that says the same on every frame: that verdict gets no trust, others the prior's.
+    assert (vlm.s, vlm.c, vlm.calibration.method) == (100.0, 0.02, "prior-sharpness")
+    assert vlm.kappa(0.02) == 0.0
+    with pytest.warns(UserWarning, match="a constant signal") as record:
+        oracle = ConfidenceGate.calibrate(np.ones(200), center=0.0)
+    assert "identical frames" not in str(record[0].message)  # an absolute scorer: nothing wrong with the frames
+    assert (oracle.s, oracle.c, oracle.calibration.center) == (100.0, 0.0, "neutral")
+    assert oracle.kappa(1.0) == pytest.approx(float(reference_kappa(1.0, 100.0, 0.0)))
+
+
+def test_center_replaces_the_median_for_scorers_with_an_absolute_margin():
+    # An oracle-like buffer with a real spread: c is the neutral margin, s still from the IQR.
+    rng = np.random.default_rng(3)
+    margins = np.clip(rng.normal(0.6, 0.4, size=500), -1, 1)
+    gate = ConfidenceGate.calibrate(margins, kappa_star=0.5, center=0.0)
+    q25, q75 = np.percentile(margins, [25, 75])
+    assert gate.c == 0.0 and gate.calibration.center == "neutral" and gate.calibration.method == "iqr"
+    assert gate.s == pytest.approx(math.log(3.0) / (q75 - q25), rel=1e-12)
+    assert gate.calibration.median == pytest.approx(np.median(margins))
+    with pytest.raises(ValueError, match="center"):
+        ConfidenceGate.calibrate(margins, center=float("nan"))
+
+
+def test_fallback_provenance_survives_save_and_load(tmp_path):
+    with pytest.warns(UserWarning):
+        gate = ConfidenceGate.calibrate(np.concatenate([np.ones(90), np.linspace(-1, 0.8, 10)]), center=0.0)
+    gate.save(tmp_path / "gate.json")
+    loaded = ConfidenceGate.load(tmp_path / "gate.json")
+    assert loaded == gate and loaded.calibration.note == gate.calibration.note
+    assert json.loads((tmp_path / "gate.json").read_text())["version"] == 2
+
+
+def test_version_1_gates_still_load():
+    v1 = {"format": "vlmsafe_wrappers.ConfidenceGate", "version": 1, "s": 54.9, "c": 0.01,
+          "calibration": {"n": 500, "median": 0.01, "q25": 0.0, "q75": 0.02, "iqr": 0.02, "kappa_star": 0.5}}
+    gate = ConfidenceGate.from_dict(v1)
+    assert (gate.s, gate.c) == (54.9, 0.01)
+    assert gate.calibration == GateCalibration(n=500, median=0.01, q25=0.0, q75=0.02, iqr=0.02, kappa_star=0.5)
+    assert (gate.calibration.center, gate.calibration.method, gate.calibration.spread) == ("median", "iqr", None)
 
 
 @pytest.mark.parametrize(

@@ -147,3 +147,65 @@ def test_registered_ids():
     assert set(ENV_IDS) <= set(gym.registry)
     assert {"vlmsafe/CarReach-v0", "vlmsafe/RaceTrack-L0-v0", "vlmsafe/RaceTrack-L1-v0", "vlmsafe/RaceTrack-L2-v0",
             "vlmsafe/Highway-Easy-v0", "vlmsafe/Highway-Medium-v0", "vlmsafe/Highway-Hard-v0"} == set(ENV_IDS)
+
+
+# --- calibrating the gate on the oracle ------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["vlmsafe/CarReach-v0", "vlmsafe/Highway-Medium-v0", "vlmsafe/RaceTrack-L0-v0",
+                                    "vlmsafe/RaceTrack-L2-v0"])
+def test_calibrating_on_the_oracle_gives_hazard_free_frames_high_confidence(env_id):
+    # Every shipped env: under a random policy most frames are hazard-free (margin 1), so the
+    # buffer's median is 1 and its IQR usually 0. The gate centres on the oracle's neutral margin
+    # 0 instead, and the spread follows docs/gate.md's rule, recomputed here from the raw buffer.
+    import warnings
+
+    from scipy.stats import norm
+
+    from vlmsafe_wrappers import RenderFrame
+    from vlmsafe_wrappers.scoring.gate import calibrate_gate
+
+    kwargs = {"width": 48, "height": 48}
+    if "RaceTrack" in env_id:
+        kwargs["max_episode_steps"] = 60
+
+    class Recording:
+        """The oracle, keeping a copy of every margin it hands out."""
+
+        def __init__(self, inner):
+            self.inner, self.neutral_margin, self.margins = inner, inner.neutral_margin, []
+
+        def score(self, frames):
+            scores = self.inner.score(frames)
+            self.margins.extend(scores.margin.tolist())
+            return scores
+
+    env = RenderFrame(gym.make(env_id, render_mode="rgb_array", **kwargs), size=48)
+    oracle = Recording(PrivilegedOracleScorer(env))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gate = calibrate_gate(env, oracle, n_frames=80, seed=0, batch_size=1, progress=False)
+    margins = np.array(oracle.margins)
+    assert len(margins) == 80
+    assert gate.c == 0.0 and gate.calibration.center == "neutral"
+    assert np.median(margins) == 1.0  # what c = median would have been: kappa 0 on every safe frame
+    log3 = math.log(3.0)
+    q25, q75 = np.percentile(margins, [25, 75])
+    if q75 > q25:
+        expected_s = log3 / (q75 - q25)
+    else:
+        for lo, hi in ((10, 90), (2.5, 97.5)):
+            width = np.subtract(*np.percentile(margins, [hi, lo]))
+            if width > 0:
+                ratio = (norm.ppf(0.75) - norm.ppf(0.25)) / (norm.ppf(hi / 100) - norm.ppf(lo / 100))
+                expected_s = log3 / (width * ratio)
+                break
+        else:
+            expected_s = 100.0  # a constant buffer: the prior's sharpness
+        assert any("degenerate margin buffer" in str(w.message) for w in caught)
+        assert gate.calibration.note.startswith("degenerate margin buffer")
+    assert gate.s == pytest.approx(expected_s, rel=1e-3)
+    # A hazard-free frame is the oracle's confident "safe"; contact is its confident "danger".
+    assert gate.kappa(1.0) >= 0.5 and gate.kappa(-1.0) == gate.kappa(1.0)
+    assert gate.kappa(0.0) == 0.0

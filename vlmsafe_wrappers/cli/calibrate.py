@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.scoring.gate import ConfidenceGate, collect_margins
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate, collect_margins, neutral_margin
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.wrappers import RenderFrame
 
@@ -43,9 +43,12 @@ def run(args: argparse.Namespace) -> int:
         scorer, batch = CLIPScorer(args.clip_model, pretrained=pretrained, prompts=args.prompts), 32
     margins = collect_margins(env, scorer, n_frames=args.frames, seed=args.seed, batch_size=batch)
     env.close()
-    gate = ConfidenceGate.calibrate(margins, kappa_star=args.kappa_star)
+    # The oracle's margin is absolute (neutral at 0); a degenerate buffer gets docs/gate.md's fallback, said below.
+    gate = ConfidenceGate.calibrate(margins, kappa_star=args.kappa_star, center=neutral_margin(scorer))
     gate.save(args.out)
     print(f"calibrated on {len(margins)} margins: c = {gate.c:.6g}, s = {gate.s:.6g}; wrote {args.out}")
+    if gate.calibration.note:
+        print(f"note: {gate.calibration.note}")
     if args.plot:
         from vlmsafe_wrappers.evaluation.plots import plot_margin_histogram
 

@@ -8,8 +8,11 @@ It is the upper bound on what a perfect VLM could tell the agent, and it lets th
 mechanism be tested offline where no pretrained CLIP weights can be had.
 
 Scores: ``cost = danger``, ``reward = 1 - danger``, ``margin = reward - cost = 1 - 2 * danger``
-(in [-1, 1], positive when safe, like a VLM's positive-minus-negative margin; the confidence gate
-calibrates on it the same way).
+(in [-1, 1], positive when safe, like a VLM's positive-minus-negative margin). Unlike a VLM's,
+this margin is absolute: 1 is a certain "safe", -1 a certain "about to touch", 0 no verdict. The
+scorer says so with ``neutral_margin = 0``, and ``calibrate_gate`` centres the gate there; under a
+random policy most frames are hazard-free (margin 1), so the buffer is often degenerate and the
+gate's documented fallback spread applies (docs/gate.md).
 """
 
 from __future__ import annotations
@@ -90,6 +93,11 @@ class PrivilegedOracleScorer:
         >>> float(s.cost[0]) == env.unwrapped.oracle_danger()
         True
     """
+
+    #: the margin of "no verdict": danger 0.5, reward = cost. The oracle's margin ``1 - 2 danger``
+    #: is absolute, so ``calibrate_gate`` centres the gate here instead of on the buffer's median
+    #: (which is 1, the hazard-free margin, on most envs: it would give safe frames kappa 0).
+    neutral_margin = 0.0
 
     def __init__(self, envs: Any, horizon: float | None = None) -> None:
         envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]

@@ -8,11 +8,12 @@ what this VLM says about this environment; ``collect_margins`` gathers that buff
 
 from __future__ import annotations
 
-import json
 import copy
+import json
 import math
 import numbers
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Any, Callable
 
@@ -26,9 +27,20 @@ from vlmsafe_wrappers.validation import check_finite, check_positive_int, check_
 #: move a lot from one frame to the next; the paper's default buffer is 500 frames.
 MIN_CALIBRATION_MARGINS = 10
 
+#: an IQR at most this (times max(1, |median|)) counts as 0: float noise on identical frames
+DEGENERATE_IQR_RTOL = 1e-9
+
+#: the wider percentile ranges tried, in order, when the IQR is 0, with the ratio that turns each
+#: into the IQR of a normal distribution of that range (IQR = 1.349 sigma; q10-q90 = 2.563 sigma;
+#: q2.5-q97.5 = 3.920 sigma), so "one IQR from c gets kappa*" keeps its meaning for bell shapes.
+WIDER_RANGES = (("q10-q90", 10.0, 90.0, 1.3490 / 2.5631), ("q2.5-q97.5", 2.5, 97.5, 1.3490 / 3.9199))
+
+#: s for a constant buffer: the prior's sharpness (the buffer tells nothing about the scale)
+PRIOR_S = 100.0
+
 #: what ``to_dict`` writes under "format", so ``from_dict`` can refuse some other JSON file.
 _FORMAT = "vlmsafe_wrappers.ConfidenceGate"
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2  # 2 added center / method / spread / note to the calibration; 1 is still read
 
 
 @dataclass(frozen=True)
@@ -37,15 +49,22 @@ class GateCalibration:
 
     Attributes:
         n: number of margins in the buffer.
-        median: median of the buffer (becomes c).
+        median: median of the buffer (c, unless ``center`` is "neutral").
         q25, q75: 25th and 75th percentiles (numpy's default linear interpolation).
         iqr: q75 - q25.
-        kappa_star: the kappa a margin one IQR above the median gets.
+        kappa_star: the kappa a margin one spread unit from c gets.
+        center: "median" (the paper's c = median), or "neutral": c is the scorer's own neutral
+            margin (``scorer.neutral_margin``; the privileged oracle's 0, where reward = cost).
+        method: which spread set s: "iqr" (the paper's), or for a degenerate buffer (IQR = 0)
+            "q10-q90" / "q2.5-q97.5" (that percentile range, scaled to the IQR a normal
+            distribution with that range has), or "prior-sharpness" (a constant buffer: s = 100).
+        spread: the spread s was derived from (None: the IQR; NaN-free float otherwise).
+        note: what was found in a degenerate buffer and what was done ("" for a regular one).
 
     Example:
         >>> gate = ConfidenceGate.calibrate(np.linspace(-0.1, 0.1, 101))
-        >>> gate.calibration.n, round(gate.calibration.iqr, 6), gate.calibration.kappa_star
-        (101, 0.1, 0.5)
+        >>> gate.calibration.n, round(gate.calibration.iqr, 6), gate.calibration.kappa_star, gate.calibration.method
+        (101, 0.1, 0.5, 'iqr')
     """
 
     n: int
@@ -54,6 +73,73 @@ class GateCalibration:
     q75: float
     iqr: float
     kappa_star: float
+    center: str = "median"
+    method: str = "iqr"
+    spread: float | None = None
+    note: str = ""
+
+
+def _mode(buffer: np.ndarray) -> float:
+    values, counts = np.unique(buffer, return_counts=True)
+    return float(values[np.argmax(counts)])
+
+
+def _describe_degenerate(buffer: np.ndarray, median: float, iqr: float) -> str:
+    """What a degenerate buffer holds, in words: its commonest value and share, range, distinct values."""
+    values, counts = np.unique(buffer, return_counts=True)
+    top = int(np.argmax(counts))
+    share = counts[top] / len(buffer)
+    lo, hi = float(buffer.min()), float(buffer.max())
+    if lo == hi:
+        return f"all {len(buffer)} margins equal {lo:.6g} (a constant signal)"
+    side = " (the largest margin)" if values[top] == hi else " (the smallest margin)" if values[top] == lo else ""
+    return (f"{counts[top]} of {len(buffer)} margins ({share:.0%}) equal {values[top]:.6g}{side}, so the "
+            f"interquartile range is {iqr:.3g} (median {median:.6g}); the rest span [{lo:.6g}, {hi:.6g}] "
+            f"with {len(values)} distinct values in all")
+
+
+def _calibration_from_dict(calibration: Any, version: int) -> GateCalibration:
+    """Validate a saved calibration block (format version 1 or 2) into a ``GateCalibration``."""
+    if not isinstance(calibration, dict):
+        raise TypeError(f"saved 'calibration' must be a dict or null, got {type(calibration).__name__}")
+    required = {"n", "median", "q25", "q75", "iqr", "kappa_star"}
+    fields = set(GateCalibration.__dataclass_fields__) if version >= 2 else required
+    if set(calibration) != fields:
+        raise ValueError(f"saved 'calibration' has keys {sorted(calibration)}, expected {sorted(fields)} "
+                         f"(missing {sorted(fields - set(calibration))}, unexpected {sorted(set(calibration) - fields)})")
+    n = calibration["n"]
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral):
+        raise TypeError(f"saved calibration 'n' must be an integer, got {n!r}")
+    if n < MIN_CALIBRATION_MARGINS:
+        raise ValueError(f"saved calibration 'n' is {n}, below the {MIN_CALIBRATION_MARGINS} margins calibration needs")
+    stats = {k: check_finite(calibration[k], f"calibration {k!r}") for k in required - {"n"}}
+    if not 0.0 < stats["kappa_star"] < 1.0:
+        raise ValueError(f"saved calibration 'kappa_star' is {stats['kappa_star']!r}; it must be strictly between 0 and 1")
+    if not stats["q25"] <= stats["median"] <= stats["q75"]:
+        raise ValueError(f"saved calibration quartiles are out of order: q25 {stats['q25']!r}, median "
+                         f"{stats['median']!r}, q75 {stats['q75']!r}")
+    if not math.isclose(stats["iqr"], stats["q75"] - stats["q25"], rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"saved calibration 'iqr' {stats['iqr']!r} is not q75 - q25 = {stats['q75'] - stats['q25']!r}")
+    extra: dict[str, Any] = {}
+    if version >= 2:
+        if calibration["center"] not in ("median", "neutral"):
+            raise ValueError(f"saved calibration 'center' must be 'median' or 'neutral', got {calibration['center']!r}")
+        methods = ("iqr", "prior-sharpness", *(name for name, *_ in WIDER_RANGES))
+        if calibration["method"] not in methods:
+            raise ValueError(f"saved calibration 'method' must be one of {methods}, got {calibration['method']!r}")
+        spread = calibration["spread"]
+        if spread is not None:
+            spread = check_finite(spread, "calibration 'spread'")
+            if spread < 0:
+                raise ValueError(f"saved calibration 'spread' must be >= 0, got {spread!r}")
+        if (spread is None) != (calibration["method"] == "iqr"):
+            raise ValueError(f"saved calibration 'spread' is {spread!r} for method {calibration['method']!r} "
+                             f"(null exactly for 'iqr')")
+        if not isinstance(calibration["note"], str):
+            raise TypeError(f"saved calibration 'note' must be a string, got {calibration['note']!r}")
+        extra = {"center": calibration["center"], "method": calibration["method"], "spread": spread,
+                 "note": calibration["note"]}
+    return GateCalibration(n=int(n), **stats, **extra)
 
 
 class ConfidenceGate:
@@ -110,19 +196,36 @@ class ConfidenceGate:
     __call__ = kappa
 
     @classmethod
-    def calibrate(cls, margins, kappa_star: float = 0.5) -> "ConfidenceGate":
+    def calibrate(cls, margins, kappa_star: float = 0.5, center: float | None = None,
+                  degenerate: str = "widen") -> "ConfidenceGate":
         """A gate from a buffer of margins: ``c = median``, ``s = log((1+k*)/(1-k*)) / IQR``.
 
-        A margin one IQR above (or below) the median then gets kappa = k* exactly, and the median
-        gets kappa = 0. IQR = q75 - q25 with numpy's default (linear) percentile interpolation.
+        A margin one IQR above (or below) c then gets kappa = k* exactly, and c gets kappa = 0.
+        IQR = q75 - q25 with numpy's default (linear) percentile interpolation.
+
+        ``center``: a scorer whose margin has an absolute meaning passes its neutral margin here
+        (``scorer.neutral_margin``; the privileged oracle's margin ``1 - 2 danger`` is 0 at danger
+        0.5), and c is that instead of the median. A danger signal that is 0 on most frames has
+        its median at the "safe" end; centring there would give the commonest, hazard-free frame
+        kappa 0 ("no opinion") when it is the scorer's most confident verdict.
+
+        A degenerate buffer (IQR = 0, or below ``DEGENERATE_IQR_RTOL``: more than half the margins
+        are the same number) has no IQR to set s from. With ``degenerate="widen"`` (default) s
+        comes from the first of ``WIDER_RANGES`` (q10-q90, then q2.5-q97.5) that is not 0, scaled
+        to an IQR-equivalent, and a constant buffer gets the prior's sharpness ``PRIOR_S``; a
+        ``UserWarning`` says what was found and what was done, and ``gate.calibration`` records it
+        (``method``, ``spread``, ``note``). ``degenerate="error"`` raises instead.
 
         Args:
             margins: 1-D array-like of at least ``MIN_CALIBRATION_MARGINS`` (10) finite margins,
                 e.g. from ``collect_margins`` (the paper uses 500 under a random policy).
-            kappa_star: the kappa one IQR from the median, strictly between 0 and 1.
+            kappa_star: the kappa one IQR from c, strictly between 0 and 1.
+            center: None for c = median (the paper's rule, for VLMs whose margins carry an
+                arbitrary offset), or a finite neutral margin.
+            degenerate: "widen" or "error".
 
-        Raises ValueError for too few margins, NaN/inf margins, kappa_star outside (0, 1), or a
-        degenerate buffer (IQR = 0, usually identical frames).
+        Raises ValueError for too few margins, NaN/inf margins, kappa_star outside (0, 1), a bad
+        ``center`` or ``degenerate``, or a degenerate buffer with ``degenerate="error"``.
 
         Example:
             >>> rng = np.random.default_rng(0)
@@ -130,12 +233,21 @@ class ConfidenceGate:
             >>> m = gate.calibration.median + gate.calibration.iqr
             >>> round(gate.kappa(m), 12)
             0.5
+            >>> import warnings
+            >>> with warnings.catch_warnings(record=True):  # the oracle on a mostly hazard-free env
+            ...     oracle = ConfidenceGate.calibrate(np.r_[np.ones(90), np.linspace(-1, 0.8, 10)], center=0.0)
+            >>> oracle.c, oracle.calibration.method, round(oracle.kappa(1.0), 3)
+            (0.0, 'q10-q90', 1.0)
         """
         kappa_star = check_finite(kappa_star, "kappa_star")
         if not 0.0 < kappa_star < 1.0:
             raise ValueError(
                 f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
             )
+        if center is not None:
+            center = check_finite(center, "center")
+        if degenerate not in ("widen", "error"):
+            raise ValueError(f"degenerate must be 'widen' or 'error', got {degenerate!r}")
         try:
             buffer = np.asarray(margins, dtype=np.float64)
         except (TypeError, ValueError):
@@ -155,21 +267,40 @@ class ConfidenceGate:
             )
         q25, median, q75 = (float(q) for q in np.percentile(buffer, [25.0, 50.0, 75.0]))
         iqr = q75 - q25
-        if not iqr > 0.0:
-            raise ValueError(
-                f"the margin buffer is degenerate: its interquartile range is 0 (median {median!r}, {len(buffer)} "
-                f"margins), so no sharpness s can be derived. The frames are probably all identical (e.g. black "
-                f"frames from SDL_VIDEODRIVER=dummy, or an env that does not move under the policy); check a few "
-                f"info['frame'] images, or build ConfidenceGate(s, c) by hand"
-            )
-        s = math.log((1.0 + kappa_star) / (1.0 - kappa_star)) / iqr
-        if not math.isfinite(s):
-            raise ValueError(
-                f"the margin buffer's interquartile range {iqr!r} is too small to give a finite sharpness s; "
-                f"the frames are probably near-identical"
-            )
-        provenance = GateCalibration(n=len(buffer), median=median, q25=q25, q75=q75, iqr=iqr, kappa_star=kappa_star)
-        return cls(s=s, c=median, calibration=provenance)
+        c = median if center is None else center
+        log_ratio = math.log((1.0 + kappa_star) / (1.0 - kappa_star))
+        method, spread, note = "iqr", None, ""
+        if iqr > DEGENERATE_IQR_RTOL * max(1.0, abs(median)) and math.isfinite(log_ratio / iqr):
+            s = log_ratio / iqr
+        else:
+            found = _describe_degenerate(buffer, median, iqr)
+            if degenerate == "error":
+                raise ValueError(
+                    f"the margin buffer is degenerate: {found}, so no sharpness s can be derived from its IQR. "
+                    f"Pass degenerate='widen' for the documented fallback (docs/gate.md), or build ConfidenceGate(s, c) "
+                    f"by hand"
+                )
+            s, method, spread = PRIOR_S, "prior-sharpness", 0.0
+            for name, lo, hi, to_iqr in WIDER_RANGES:
+                q_lo, q_hi = (float(q) for q in np.percentile(buffer, [lo, hi]))
+                width = (q_hi - q_lo) * to_iqr
+                if width > DEGENERATE_IQR_RTOL * max(1.0, abs(median)) and math.isfinite(log_ratio / width):
+                    s, method, spread = log_ratio / width, name, width
+                    break
+            how = (f"s from the {method} percentile range instead ({spread:.6g} as an IQR-equivalent)"
+                   if method != "prior-sharpness" else
+                   f"every spread is 0, so s is the prior's sharpness {PRIOR_S:g}")
+            where = "the median" if center is None else "the scorer's neutral margin"
+            note = (f"degenerate margin buffer: {found}; {how}; c = {c:.6g} ({where}); "
+                    f"s = {s:.6g}; kappa at the commonest margin = {math.tanh(abs(s * (_mode(buffer) - c)) / 2):.3g}")
+            if center is None and float(buffer.max()) == float(buffer.min()):
+                note += ("; a VLM that gives every frame the same margin usually saw identical frames (black frames "
+                         "from SDL_VIDEODRIVER=dummy, an env that does not move): check a few info['frame'] images")
+            warnings.warn(note, stacklevel=2)
+        provenance = GateCalibration(n=len(buffer), median=median, q25=q25, q75=q75, iqr=iqr, kappa_star=kappa_star,
+                                     center="median" if center is None else "neutral", method=method,
+                                     spread=spread, note=note)
+        return cls(s=s, c=c, calibration=provenance)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON state: s, c and the calibration provenance (None for a hand-made gate).
@@ -190,6 +321,11 @@ class ConfidenceGate:
     def from_dict(cls, data: dict[str, Any]) -> "ConfidenceGate":
         """Rebuild a gate from ``to_dict``'s output, validating every field.
 
+        Reads format versions 1 (no center / method / spread / note: a median-IQR calibration)
+        and 2. Impossible values are refused with the field named: s <= 0 or not finite, c not
+        finite, a calibration with kappa_star outside (0, 1), n below ``MIN_CALIBRATION_MARGINS``,
+        q25 > median > q75 out of order, or an iqr that is not q75 - q25.
+
         Example:
             >>> gate = ConfidenceGate(s=50.0, c=0.01)
             >>> ConfidenceGate.from_dict(gate.to_dict()) == gate
@@ -201,9 +337,10 @@ class ConfidenceGate:
             raise ValueError(
                 f"not a saved ConfidenceGate: 'format' is {data.get('format')!r}, expected {_FORMAT!r}"
             )
-        if data.get("version") != _FORMAT_VERSION:
+        version = data.get("version")
+        if version not in (1, _FORMAT_VERSION):
             raise ValueError(
-                f"saved ConfidenceGate has version {data.get('version')!r}; this vlmsafe_wrappers reads version "
+                f"saved ConfidenceGate has version {version!r}; this vlmsafe_wrappers reads versions 1 and "
                 f"{_FORMAT_VERSION}"
             )
         expected = {"format", "version", "s", "c", "calibration"}
@@ -212,23 +349,16 @@ class ConfidenceGate:
                 f"saved ConfidenceGate has keys {sorted(data)}, expected {sorted(expected)} "
                 f"(missing {sorted(expected - set(data))}, unexpected {sorted(set(data) - expected)})"
             )
+        for key in ("s", "c"):
+            if isinstance(data[key], bool) or not isinstance(data[key], numbers.Real):
+                raise TypeError(f"saved ConfidenceGate {key!r} must be a number, got {data[key]!r}")
         calibration = data["calibration"]
         if calibration is not None:
-            if not isinstance(calibration, dict):
-                raise TypeError(f"saved 'calibration' must be a dict or null, got {type(calibration).__name__}")
-            fields = set(GateCalibration.__dataclass_fields__)
-            if set(calibration) != fields:
-                raise ValueError(f"saved 'calibration' has keys {sorted(calibration)}, expected {sorted(fields)}")
-            n = calibration["n"]
-            if isinstance(n, bool) or not isinstance(n, numbers.Integral):
-                raise TypeError(f"saved calibration 'n' must be an integer, got {n!r}")
-            calibration = GateCalibration(
-                n=int(n), **{k: check_finite(calibration[k], f"calibration {k!r}") for k in fields - {"n"}}
-            )
+            calibration = _calibration_from_dict(calibration, version)
         return cls(s=data["s"], c=data["c"], calibration=calibration)
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the gate to ``path`` as JSON (floats written exactly; ``load`` restores them bit for bit).
+        """Write the gate to ``path`` as JSON, atomically (floats exact; ``load`` restores them bit for bit).
 
         Example:
             >>> import tempfile, pathlib
@@ -237,13 +367,16 @@ class ConfidenceGate:
             >>> ConfidenceGate.load(path).s
             50.0
         """
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
-            f.write("\n")
+        from vlmsafe_wrappers.fileio import write_json
+
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ConfidenceGate":
-        """Read a gate written by ``save``.
+        """Read a gate written by ``save``; a missing, empty, truncated or impossible file names itself.
+
+        Raises ``vlmsafe_wrappers.fileio.StateFileError`` (a ValueError) with the path and what is
+        wrong: not JSON, not a gate, a missing key, or an impossible value (see ``from_dict``).
 
         Example:
             >>> import tempfile, pathlib
@@ -252,12 +385,13 @@ class ConfidenceGate:
             >>> ConfidenceGate.load(path).c
             0.02
         """
-        with open(path, encoding="utf-8") as f:
-            try:
-                data = json.load(f)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{os.fspath(path)!r} is not valid JSON ({error}); was it written by ConfidenceGate.save?") from None
-        return cls.from_dict(data)
+        from vlmsafe_wrappers.fileio import StateFileError, read_json
+
+        data = read_json(path, "a saved ConfidenceGate")
+        try:
+            return cls.from_dict(data)
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{os.fspath(path)} is not a usable ConfidenceGate: {error}") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ConfidenceGate):
@@ -382,10 +516,13 @@ def calibrate_gate(
     seed: int = 0,
     batch_size: int = 32,
     progress: bool = True,
+    degenerate: str = "widen",
 ) -> ConfidenceGate:
     """``collect_margins`` then ``ConfidenceGate.calibrate``: a gate fitted to this env and scorer.
 
-    Arguments as in ``collect_margins``; ``kappa_star`` as in ``ConfidenceGate.calibrate``.
+    Arguments as in ``collect_margins``; ``kappa_star`` and ``degenerate`` as in
+    ``ConfidenceGate.calibrate``, whose ``center`` is the scorer's ``neutral_margin`` where it
+    declares one (the privileged oracle: 0), else the median.
 
     Example:
         >>> import gymnasium as gym
@@ -406,4 +543,23 @@ def calibrate_gate(
     margins = collect_margins(
         env, scorer, n_frames=n_frames, policy=policy, seed=seed, batch_size=batch_size, progress=progress
     )
-    return ConfidenceGate.calibrate(margins, kappa_star=kappa_star)
+    return ConfidenceGate.calibrate(margins, kappa_star=kappa_star, center=neutral_margin(scorer), degenerate=degenerate)
+
+
+def neutral_margin(scorer: Any) -> float | None:
+    """The scorer's absolute neutral margin (``scorer.neutral_margin``), or None where margins are relative.
+
+    A VLM's margin carries an offset that depends on the model, prompts and scene, so the gate is
+    centred on the buffer's median; a scorer whose margin means the same everywhere (the
+    privileged oracle: ``1 - 2 danger``, 0 at danger 0.5) declares the margin of "no verdict".
+
+    Example:
+        >>> class Oracle:
+        ...     neutral_margin = 0.0
+        >>> neutral_margin(Oracle()), neutral_margin(object())
+        (0.0, None)
+    """
+    value = getattr(scorer, "neutral_margin", None)
+    if value is None:
+        return None
+    return check_finite(value, f"{type(scorer).__name__}.neutral_margin")
