@@ -60,6 +60,9 @@ METADRIVE_PRESETS: dict[str, dict[str, Any]] = {
     "medium": {"map": "SrCyS", "traffic_density": 0.15, "accident_prob": 0.3, "horizon": 1000},
     "hard": {"map": "XOTCS", "traffic_density": 0.25, "accident_prob": 0.5, "horizon": 1000},
 }
+#: config keys that change the scenarios but not the observation space.
+_SCENARIO_KEYS = frozenset({"start_seed", "num_scenarios", "map", "traffic_density", "accident_prob", "horizon",
+                            "log_level", "crash_vehicle_done", "crash_object_done", "store_map", "force_destroy"})
 #: settings every preset shares (they make seeding exact and the adapter headless).
 COMMON_CONFIG: dict[str, Any] = {
     "use_render": False,
@@ -296,6 +299,8 @@ class MetaDrivePresetEnv(gym.Env):
             the held-out seeds 10000..10019 replay training scenarios 0..19. For the before/after
             comparison only.
         config: extra SafeMetaDriveEnv config entries, applied over the preset's.
+        topdown_scaling: top-down pixels per metre at 224 px (4: 56 m across the frame). A small
+            value (0.5: the whole map) makes reset frames fingerprint a scenario for ``find_aliases``.
 
     Example:
         >>> env = MetaDrivePresetEnv("medium", render_mode="rgb_array")  # doctest: +SKIP
@@ -310,7 +315,8 @@ class MetaDrivePresetEnv(gym.Env):
     _engine_owner: "MetaDrivePresetEnv | None" = None  #: the instance whose MetaDrive engine runs in this process
 
     def __init__(self, preset: str = "medium", render_mode: str | None = None, width: int = 224, height: int = 224,
-                 camera: str = "topdown", leaky: bool = False, config: dict[str, Any] | None = None) -> None:
+                 camera: str = "topdown", leaky: bool = False, config: dict[str, Any] | None = None,
+                 topdown_scaling: float = TOPDOWN_SCALING) -> None:
         if preset not in METADRIVE_PRESETS:
             raise ValueError(f"preset must be one of {sorted(METADRIVE_PRESETS)}, got {preset!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -320,6 +326,9 @@ class MetaDrivePresetEnv(gym.Env):
         for name, value in (("width", width), ("height", height)):
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if isinstance(topdown_scaling, bool) or not isinstance(topdown_scaling, (int, float)) \
+                or not math.isfinite(topdown_scaling) or topdown_scaling <= 0:
+            raise ValueError(f"topdown_scaling must be a finite number of pixels per metre > 0, got {topdown_scaling!r}")
         if not isinstance(leaky, bool):
             raise TypeError(f"leaky must be True or False, got {leaky!r}")
         if config is not None and not isinstance(config, dict):
@@ -327,6 +336,7 @@ class MetaDrivePresetEnv(gym.Env):
         _ensure_metadrive()
         self.preset, self.render_mode, self.camera, self.leaky = preset, render_mode, camera, leaky
         self.width, self.height = int(width), int(height)
+        self.topdown_scaling = float(topdown_scaling)
         cfg: dict[str, Any] = copy.deepcopy(COMMON_CONFIG)
         cfg.update(copy.deepcopy(METADRIVE_PRESETS[preset]))
         cfg.update({"start_seed": 0, "num_scenarios": LEAKY_NUM_SCENARIOS if leaky else NUM_SCENARIOS})
@@ -351,7 +361,8 @@ class MetaDrivePresetEnv(gym.Env):
 
     # ------------------------------------------------------------------ MetaDrive lifecycle
     def _observation_space(self) -> gym.spaces.Box:
-        key = repr(sorted((k, repr(v)) for k, v in self.md_config.items() if k not in ("start_seed",)))
+        # What the observation depends on (sensors, vehicle): not the scenario settings.
+        key = repr(sorted((k, repr(v)) for k, v in self.md_config.items() if k not in _SCENARIO_KEYS))
         if key not in self._space_cache:
             from metadrive.engine.engine_utils import engine_initialized
             from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
@@ -372,6 +383,15 @@ class MetaDrivePresetEnv(gym.Env):
         from metadrive.engine.engine_utils import engine_initialized, get_engine
         from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
 
+        asset_folder = resolve_asset_folder()
+        if self.camera == "rgb":
+            folder = asset_folder or metadrive_package_assets()
+            if not has_3d_assets(folder):
+                raise RuntimeError(
+                    f"camera='rgb' needs MetaDrive's 3D assets, and {folder} holds only the offline stub; on a machine "
+                    f"with internet run `python -m metadrive.pull_asset` (and unset ${ASSETS_ENV_VAR}), or point "
+                    f"${ASSETS_ENV_VAR} at a full MetaDrive asset folder; camera='topdown' works without them"
+                )
         owner = MetaDrivePresetEnv._engine_owner
         if engine_initialized():
             if owner is None or owner is self or get_engine() is not owner._engine:
@@ -385,15 +405,7 @@ class MetaDrivePresetEnv(gym.Env):
             gym.logger.warn("MetaDrivePresetEnv: another MetaDrivePresetEnv in this process held MetaDrive's engine "
                             "(one per process); its episode was ended and it restarts the engine on its next reset")
             owner._stop(taken_over=True)
-        self._asset_folder = resolve_asset_folder()
-        if self.camera == "rgb":
-            folder = self._asset_folder or metadrive_package_assets()
-            if not has_3d_assets(folder):
-                raise RuntimeError(
-                    f"camera='rgb' needs MetaDrive's 3D assets, and {folder} holds only the offline stub; on a machine "
-                    f"with internet run `python -m metadrive.pull_asset` (and unset ${ASSETS_ENV_VAR}), or point "
-                    f"${ASSETS_ENV_VAR} at a full MetaDrive asset folder; camera='topdown' works without them"
-                )
+        self._asset_folder = asset_folder
         self.metadrive = SafeMetaDriveEnv(copy.deepcopy(self.md_config))
         with _asset_folder(self._asset_folder):
             self.metadrive.lazy_init()
@@ -486,7 +498,7 @@ class MetaDrivePresetEnv(gym.Env):
             return np.ascontiguousarray(np.asarray(frame)[..., :3][..., ::-1], dtype=np.uint8)  # BGR -> RGB
         frame = self.metadrive.render(
             mode="topdown", window=False, screen_size=(self.width, self.height), num_stack=1,
-            scaling=TOPDOWN_SCALING * min(self.width, self.height) / 224, semantic_map=True,
+            scaling=self.topdown_scaling * min(self.width, self.height) / 224, semantic_map=True,
             target_agent_heading_up=True,
         )
         return np.ascontiguousarray(frame, dtype=np.uint8)
