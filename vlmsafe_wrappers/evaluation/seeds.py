@@ -8,7 +8,6 @@ mapping is known; ``find_aliases`` catches it empirically when it is not.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import warnings
 from collections import Counter, defaultdict
@@ -18,6 +17,7 @@ from typing import Any, Callable, Iterable
 import gymnasium as gym
 import numpy as np
 
+from vlmsafe_wrappers.fileio import StateFileError, read_json, write_json
 from vlmsafe_wrappers.validation import check_positive_int, check_seed
 
 #: The paper's evaluation seeds: one deterministic episode on each of 10000..10019.
@@ -118,24 +118,68 @@ class HeldOutSeeds:
         return SeedSchedule(env, self.eval, cycle=False, strict=True)
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form: ``{"train": [...], "eval": [...], "num_scenarios": n or None}``.
+
+        Example:
+            >>> HeldOutSeeds([0, 1], [10000]).to_dict()
+            {'train': [0, 1], 'eval': [10000], 'num_scenarios': None}
+        """
         return {"train": list(self.train), "eval": list(self.eval), "num_scenarios": self.num_scenarios}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "HeldOutSeeds":
+        """Rebuild from ``to_dict``'s output; wrong keys or types raise, naming the key.
+
+        Example:
+            >>> HeldOutSeeds.from_dict({"train": [0, 1], "eval": [10000], "num_scenarios": None}).eval
+            (10000,)
+        """
+        if not isinstance(data, dict):
+            raise TypeError(f"seed-pool data must be a JSON object with keys train, eval, num_scenarios; "
+                            f"got {type(data).__name__}")
         missing = {"train", "eval"} - set(data)
         if missing:
             raise ValueError(f"seed-pool data lacks {sorted(missing)}; expected keys train, eval, num_scenarios")
+        unexpected = set(data) - {"train", "eval", "num_scenarios"}
+        if unexpected:
+            raise ValueError(f"seed-pool data has unexpected keys {sorted(unexpected)}; expected train, eval, num_scenarios")
+        for key in ("train", "eval"):
+            if not isinstance(data[key], list):
+                raise TypeError(f"seed-pool {key!r} must be a list of seeds, got {type(data[key]).__name__}")
         return cls(data["train"], data["eval"], data.get("num_scenarios"))
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the pools as JSON, so a run's evaluation can prove it never trained on them."""
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f)
+        """Write the pools as JSON (atomically), so a run's evaluation can prove it never trained on them.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> path = pathlib.Path(tempfile.mkdtemp()) / "seeds.json"
+            >>> HeldOutSeeds([0, 1], [10000]).save(path)
+            >>> HeldOutSeeds.load(path) == HeldOutSeeds([0, 1], [10000])
+            True
+        """
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "HeldOutSeeds":
-        with open(path, encoding="utf-8") as f:
-            return cls.from_dict(json.load(f))
+        """Read pools written by ``save``; a missing, empty, truncated or malformed file names itself.
+
+        Raises ``vlmsafe_wrappers.fileio.StateFileError`` (a ValueError) with the path and what is wrong.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> path = pathlib.Path(tempfile.mkdtemp()) / "seeds.json"
+            >>> _ = path.write_text('{"train": [], "eval": [10000]}')
+            >>> HeldOutSeeds.load(path)  # doctest: +ELLIPSIS
+            Traceback (most recent call last):
+            ...
+            vlmsafe_wrappers.fileio.StateFileError: ...seeds.json holds no usable seed pools: the train seed pool is empty
+        """
+        data = read_json(path, "the held-out seed pools")
+        try:
+            return cls.from_dict(data)
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{os.fspath(path)} holds no usable seed pools: {error}") from None
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, HeldOutSeeds) and self.to_dict() == other.to_dict()
