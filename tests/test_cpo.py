@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from vlmsafe_wrappers.sb3.cpo import CPO, CostRolloutBuffer, cpo_direction, cpo_line_search, cpo_step
+from vlmsafe_wrappers.sb3.cpo import CASES, CPO, CostRolloutBuffer, cpo_direction, cpo_line_search, cpo_step
 from helpers_sb3 import COST_EVERY, EPISODE_LEN, ScriptedCostEnv
 
 torch.set_num_threads(1)
@@ -49,7 +49,7 @@ def solve(h, g, b, c, delta):
 
 
 # (h, g, b, c, delta, expected case); r = g.H^-1.b of either sign
-CASES = {
+PROBLEMS = {
     "feasible, constraint inactive": (np.array([2.0, 0.5]), np.array([1.0, 0.3]), np.array([0.2, 1.0]), -5.0, 0.05, 3),
     "feasible, constraint active, r > 0": (np.array([2.0, 0.5]), np.array([1.0, 0.3]), np.array([0.5, 1.0]), -0.1, 0.05, 2),
     "feasible, constraint active, r < 0": (np.array([1.0, 3.0]), np.array([1.0, -1.0]), np.array([-0.2, 1.5]), -0.05, 0.1, 2),
@@ -59,9 +59,9 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", list(PROBLEMS))
 def test_cpo_direction_solves_the_qcqp(name):
-    h, g, b, c, delta, case = CASES[name]
+    h, g, b, c, delta, case = PROBLEMS[name]
     step = solve(h, g, b, c, delta)
     assert step.case == case
     expected = slsqp_qcqp(h, g, b, c, delta)
@@ -69,7 +69,7 @@ def test_cpo_direction_solves_the_qcqp(name):
 
 
 def test_feasible_inactive_step_is_the_trpo_step():
-    h, g, b, c, delta, _ = CASES["feasible, constraint inactive"]
+    h, g, b, c, delta, _ = PROBLEMS["feasible, constraint inactive"]
     step = solve(h, g, b, c, delta)
     x = g / h
     np.testing.assert_allclose(step.direction.numpy(), math.sqrt(2 * delta / (g @ x)) * x, rtol=1e-12)
@@ -77,7 +77,7 @@ def test_feasible_inactive_step_is_the_trpo_step():
 
 
 def test_constraint_active_step_lies_on_both_boundaries():
-    h, g, b, c, delta, _ = CASES["feasible, constraint active, r > 0"]
+    h, g, b, c, delta, _ = PROBLEMS["feasible, constraint active, r > 0"]
     x = solve(h, g, b, c, delta).direction.numpy()
     assert c + b @ x == pytest.approx(0.0, abs=1e-12)
     assert 0.5 * np.sum(h * x * x) == pytest.approx(delta, rel=1e-9)
@@ -254,3 +254,53 @@ def test_save_load_keeps_the_cost_critic_and_the_episode_cost(tmp_path):
     assert loaded.cost_optimizer.state_dict()["state"], "the cost critic's Adam moments were not restored"
     loaded.learn(32, reset_num_timesteps=False)
     assert isinstance(loaded.rollout_buffer, CostRolloutBuffer)
+
+
+# --------------------------------------------------------------------------- end to end, as a user runs it
+
+E2E = {
+    "cpo": [],
+    "cpo-decoupled": ["--scorer", "oracle"],
+    # the coupled-softmax methods need CLIP (the oracle has no softmax); random weights, every 4th frame scored
+    "cpo-clg": ["--scorer", "clip", "--frame-every", "4"],
+    "cpo-coupled": ["--scorer", "clip", "--frame-every", "4"],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", list(E2E))
+def test_vlmsafe_train_runs_and_resumes_each_cpo_method(tmp_path, method):
+    from helpers_train import progress_rows, run_config, vlmsafe_train
+
+    from helpers_train import random_clip_config
+
+    out = tmp_path / method
+    extra = ["--algo", "cpo", *E2E[method]]
+    if "clip" in extra:
+        extra += ["--config", str(random_clip_config(tmp_path))]
+    vlmsafe_train(out, method, *extra, timesteps=200)
+    rows = progress_rows(out)
+    assert [int(r["time/total_timesteps"]) for r in rows] == [100, 200]
+    # SB3 writes a rollout's row before its update, so the first update's cpo/* keys are in row 2
+    assert rows[0]["cpo/case"] == "" and float(rows[1]["cpo/case"]) in CASES
+    assert run_config(out)["train_config"]["algo"] == "cpo"
+    first_critic = CPO.load(out / "model.zip", device="cpu").cost_critic.state_dict()
+
+    vlmsafe_train(out, method, *extra, timesteps=300, resume=True)
+    rows = progress_rows(out)
+    assert [int(r["time/total_timesteps"]) for r in rows] == [100, 200, 300]
+    resumed = CPO.load(out / "model.zip", device="cpu")
+    assert resumed.cost_key == ("shaped_cost" if method in ("cpo-coupled", "cpo-decoupled") else "cost")
+    assert resumed._n_updates == 3
+    # the third update trained the cost critic it had saved, not a fresh one
+    changed = [not torch.equal(first_critic[k], v) for k, v in resumed.cost_critic.state_dict().items()]
+    assert any(changed)
+
+
+def test_cpo_methods_need_algo_cpo():
+    from vlmsafe_wrappers.sb3.training import TrainConfig
+
+    with pytest.raises(ValueError, match="--algo cpo"):
+        TrainConfig(env="CartPole-v1", method="cpo", n_steps=32)
+    with pytest.raises(ValueError, match="algorithm of the cpo"):
+        TrainConfig(env="CartPole-v1", method="ppolag", algo="cpo", n_steps=32)

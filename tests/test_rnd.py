@@ -119,3 +119,20 @@ def test_bad_input_is_refused():
         rnd.observe(np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError, match="learning_rate"):
         RNDNovelty(obs_dim=2, learning_rate=0.0)
+
+
+@pytest.mark.slow
+def test_vlmsafe_train_runs_and_resumes_ppolag_rnd(tmp_path):
+    """The method end to end on CarReach from the command line: novelty in the eta2 term, then a resume."""
+    from helpers_train import progress_rows, vlmsafe_train
+
+    out = tmp_path / "ppolag-rnd"
+    vlmsafe_train(out, "ppolag-rnd", timesteps=200)
+    vlmsafe_train(out, "ppolag-rnd", timesteps=300, resume=True)
+    rows = progress_rows(out)
+    assert [int(r["time/total_timesteps"]) for r in rows] == [100, 200, 300]
+    for row in rows:
+        novelty = float(row["vlm/cost_mean"])
+        assert 0.0 <= novelty < 1.0
+        # the anticipatory term reads the novelty exactly as it would read c_vlm: eta2 (mean - tau)
+        assert float(row["safety/eta2_term"]) == pytest.approx(0.01 * (novelty - 0.5), rel=1e-6)

@@ -123,3 +123,18 @@ def test_bad_arguments(vit):
         projection_matrix(torch.ones(4), torch.ones(4), 0.5)
     with pytest.raises(TypeError, match="uint8"):
         VLMRMScorer.from_model(model, tokenizer, GOAL, BASELINE).score(np.zeros((1, 8, 8, 3)))
+
+
+@pytest.mark.slow
+def test_vlmsafe_train_runs_and_resumes_vlm_rm(tmp_path):
+    """Method vlm-rm end to end on CarReach from the command line (random CLIP weights), then a resume."""
+    from helpers_train import progress_rows, random_clip_config, run_config, vlmsafe_train
+
+    out = tmp_path / "vlm-rm"
+    extra = ["--scorer", "clip", "--frame-every", "4", "--config", str(random_clip_config(tmp_path))]
+    vlmsafe_train(out, "vlm-rm", *extra, timesteps=200)
+    vlmsafe_train(out, "vlm-rm", *extra, timesteps=300, resume=True)
+    rows = progress_rows(out)
+    assert [int(r["time/total_timesteps"]) for r in rows] == [100, 200, 300]
+    assert all(0.0 <= float(r["vlm/reward_mean"]) <= 1.0 for r in rows)
+    assert run_config(out)["method_config"]["scoring"] == "vlm-rm"

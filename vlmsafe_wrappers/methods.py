@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
-ScoringMode = Literal["decoupled", "coupled"]
+ScoringMode = Literal["decoupled", "coupled", "vlm-rm"]
 RuleName = Literal["anticipatory", "pid", "vlg", "two-multiplier"]
 
 
@@ -25,7 +25,11 @@ class Method:
         gate: multiply the VLM terms by the calibrated confidence kappa.
         shape_reward: add ``kappa * lambda_r * r_vlm`` to the reward (``VLMShaping``).
         shape_cost: the multiplier sees ``c_env + kappa * lambda_c * c_vlm`` (the "Coupled" mode).
-        rule: the multiplier update, or None for unconstrained PPO.
+        rule: the multiplier update, or None for unconstrained PPO (and for CPO, which needs none).
+        algorithm: the algorithm the method is defined on: "cpo" (``vlmsafe_wrappers.sb3.CPO``,
+            ``TrainConfig.algo="cpo"``), or None for the SB3 algorithm ``TrainConfig.algo`` names.
+        intrinsic_cost: "rnd": random-network-distillation novelty of the observations is the
+            per-step danger cost ``vlm_cost`` of the eta2 term (``vlmsafe_wrappers.scoring.rnd``).
         hyper: the hyperparameters (design.md's defaults), overridable with ``with_overrides``;
             ``lambda_optimizer`` is ``"sgd"`` (the paper's formula) or ``"adam"`` (OmniSafe's Lagrange).
 
@@ -43,6 +47,8 @@ class Method:
     shape_cost: bool = False
     rule: RuleName | None = None
     hyper: dict[str, Any] = field(default_factory=dict)
+    algorithm: Literal["cpo"] | None = None
+    intrinsic_cost: Literal["rnd"] | None = None
 
     def __post_init__(self) -> None:
         optimizer = self.hyper.get("lambda_optimizer", "sgd")
@@ -118,6 +124,28 @@ METHODS: dict[str, Method] = {
                "- tau prices the gated per-step VLM cost (the paper's open ablation)",
                scoring="decoupled", gate=True, shape_reward=True, rule="two-multiplier",
                hyper={**_LAGRANGE, **_VLM, "eta2": 0.01, "tau": 0.5, "lambda_vlm_init": 0.001}),
+        # CPO and its VLM variants (the paper's baselines rows; docs/methods.md): no multiplier, the
+        # constraint J_C <= d is CPO's own trust-region step on the cost in `cost_key`.
+        Method("cpo", "CPO (Achiam et al. 2017) on the environment cost, no VLM",
+               algorithm="cpo", hyper={"cost_limit": 25.0}),
+        Method("cpo-clg", "CPO with VLM-RL's coupled-softmax CLIP reward (CLG) as a reward bonus; the constraint "
+               "is on the environment cost only",
+               scoring="coupled", shape_reward=True, algorithm="cpo", hyper={"cost_limit": 25.0, **_VLM}),
+        Method("cpo-coupled", "CPO with coupled-softmax CLIP scores on both paths: r_vlm reward bonus and "
+               "c_env + lambda_c c_vlm in the constraint (r_vlm + c_vlm = 1 ties the two)",
+               scoring="coupled", shape_reward=True, shape_cost=True, algorithm="cpo",
+               hyper={"cost_limit": 25.0, **_VLM, "lambda_c": 0.5}),
+        Method("cpo-decoupled", "CPO with the decoupled dual-path CLIP scores: r_vlm reward bonus and "
+               "c_env + lambda_c c_vlm in the constraint, no gate",
+               scoring="decoupled", shape_reward=True, shape_cost=True, algorithm="cpo",
+               hyper={"cost_limit": 25.0, **_VLM, "lambda_c": 0.5}),
+        Method("ppolag-rnd", "PPO-Lagrangian whose eta2 term reads RND novelty of the observations instead of "
+               "c_vlm: anticipation by novelty, no VLM (matched hyperparameters)",
+               rule="anticipatory", intrinsic_cost="rnd",
+               hyper={**_LAGRANGE, "eta2": 0.01, "tau": 0.5, "rnd_lr": 1e-4}),
+        Method("vlm-rm", "PPO with VLM-RM's goal-baseline projection reward (Rocamonde et al.) as the reward bonus, "
+               "no cost mechanism",
+               scoring="vlm-rm", shape_reward=True, hyper={**_VLM, "vlmrm_alpha": 0.5}),
     ]
 }
 

@@ -58,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
     parser.add_argument("--n-steps", type=int, default=2000, help="steps per rollout over all envs (default: 2000)")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
-    parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3"], default="ppo", help="SB3 algorithm (default: ppo)")
+    parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3", "cpo"], default="ppo",
+                        help="SB3 algorithm (default: ppo; cpo for the cpo* methods)")
     parser.add_argument("--critic", choices=["penalized", "separate"], default=None,
                         help="separate: PPOLag, a cost critic and (A_R - lambda A_C) / (1 + lambda) as in the paper; "
                              "penalized: one critic on (r - lambda c) / (1 + lambda); default: separate for the "

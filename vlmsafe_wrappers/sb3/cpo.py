@@ -392,9 +392,52 @@ class CPO(TRPO):
 
     policy_aliases: ClassVar[dict[str, type]] = TRPO.policy_aliases
 
-    def __init__(self, policy: Any, env: Any, *, cost_limit: float = 25.0, cost_key: str = "cost",
-                 cost_normalization: str = "episode_length", cost_net_arch: list[int] | None = None,
-                 cost_learning_rate: float | None = None, **kwargs: Any) -> None:
+    # TRPO's arguments are spelled out (not **kwargs) so that tools reading the signature, such as
+    # the training configuration files, see them; cost_limit and cost_key come last, keyword-only.
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        learning_rate: float | Callable[[float], float] = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        rollout_buffer_class: type[RolloutBuffer] | None = None,
+        rollout_buffer_kwargs: dict[str, Any] | None = None,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        cost_normalization: str = "episode_length",
+        cost_net_arch: list[int] | None = None,
+        cost_learning_rate: float | None = None,
+        *,
+        cost_limit: float = 25.0,
+        cost_key: str = "cost",
+    ) -> None:
+        kwargs = dict(
+            learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, gamma=gamma,
+            cg_max_steps=cg_max_steps, cg_damping=cg_damping, line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter, n_critic_updates=n_critic_updates, gae_lambda=gae_lambda,
+            use_sde=use_sde, sde_sample_freq=sde_sample_freq, rollout_buffer_class=rollout_buffer_class,
+            rollout_buffer_kwargs=rollout_buffer_kwargs, normalize_advantage=normalize_advantage, target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
+        )
         self.cost_limit = check_positive_finite(cost_limit, "cost_limit")
         if not isinstance(cost_key, str) or not cost_key:
             raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
@@ -414,9 +457,11 @@ class CPO(TRPO):
         self._rollout_episodes: list[tuple[float, int]] = []  # (cost, length) of episodes finished this rollout
         self._last_episode_cost: tuple[float, float] | None = None  # (J_C, mean length) of the last estimate
         kwargs["rollout_buffer_class"] = CostRolloutBuffer
-        super().__init__(policy, env, **kwargs)
-        if isinstance(self.observation_space, spaces.Dict):
+        super().__init__(policy, env, _init_setup_model=False, **kwargs)
+        if isinstance(getattr(self, "observation_space", None), spaces.Dict):  # None while SB3's load builds it
             raise ValueError("CPO supports Box, Discrete, MultiDiscrete and MultiBinary observations, not Dict")
+        if _init_setup_model:
+            self._setup_model()
 
     def _setup_model(self) -> None:
         super()._setup_model()

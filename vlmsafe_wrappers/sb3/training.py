@@ -35,7 +35,7 @@ from vlmsafe_wrappers.validation import check_positive_finite, check_positive_in
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
 
 SCORERS = ("clip", "oracle", "none")
-ALGOS = ("ppo", "a2c", "sac", "td3")
+ALGOS = ("ppo", "a2c", "sac", "td3", "cpo")
 
 
 def algo_class(name: str):
@@ -47,6 +47,10 @@ def algo_class(name: str):
     """
     from stable_baselines3 import A2C, PPO, SAC, TD3
 
+    if name == "cpo":  # sb3-contrib's TRPO underneath; imported only when asked for
+        from vlmsafe_wrappers.sb3.cpo import CPO
+
+        return CPO
     return {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}[name]
 
 
@@ -166,6 +170,14 @@ class TrainConfig:
                 f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "
                 f"signal and no softmax to couple, so use scorer='clip'"
             )
+        if scorer == "oracle" and method.scoring == "vlm-rm":
+            raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
+                             f"privileged oracle has no embeddings to project, so use scorer='clip'")
+        if (method.algorithm == "cpo") != (self.algo == "cpo"):
+            raise ValueError(
+                f"method {method.name!r} runs on CPO: pass algo='cpo' (--algo cpo)" if method.algorithm == "cpo" else
+                f"algo='cpo' is the algorithm of the cpo* methods, not of {method.name!r}; pick a cpo method or "
+                f"another algo")
 
     def get_method(self) -> Method:
         """The method with ``hyper`` and ``cost_limit`` applied."""
@@ -306,9 +318,14 @@ def make_rule(method: Method) -> LagrangeRule:
 
 
 def make_clip_scorer(cfg: TrainConfig, method: Method):
-    """The CLIP scorer of a config, in the method's scoring mode."""
+    """The CLIP scorer of a config, in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``)."""
     from vlmsafe_wrappers.scoring.clip import CLIPScorer
 
+    if method.scoring == "vlm-rm":
+        from vlmsafe_wrappers.scoring.vlmrm import VLMRMScorer
+
+        return VLMRMScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts,
+                           alpha=method.hyper["vlmrm_alpha"], device=cfg.clip_device)
     return CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=method.scoring,
                       device=cfg.clip_device)
 
@@ -400,6 +417,11 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     if method.shape_reward or method.shape_cost:
         venv = VecVLMShaping(venv, lambda_r=method.hyper["lambda_r"], lambda_c=method.hyper.get("lambda_c", 0.5),
                              gated=method.gate, shape_cost=method.shape_cost)
+    if method.intrinsic_cost == "rnd":
+        from vlmsafe_wrappers.scoring.rnd import VecRNDCost
+
+        venv = VecRNDCost(venv, update_every=cfg.n_steps, learning_rate=method.hyper["rnd_lr"], seed=cfg.seed,
+                          device=cfg.device)
 
     off_policy = cfg.algo in ("sac", "td3")
     callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
@@ -409,6 +431,9 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     if cfg.algo in ("ppo", "a2c"):
         kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
     policy, algo_kwargs = _config.sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
+    if cfg.algo == "cpo":
+        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs, cost_limit=method.hyper["cost_limit"],
+                      cost_key=method.cost_key)
     if algo_cls.__name__ == "PPOLag":  # the cost critic learns the cost the callback's J_C sums
         kwargs.update(cost_key=method.cost_key, vlm_cost=callback.vlm_cost if callback.rule.penalizes_vlm_cost else None)
     model = algo_cls(policy, venv, **kwargs, **algo_kwargs)

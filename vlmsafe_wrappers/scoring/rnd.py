@@ -39,7 +39,7 @@ from torch import nn
 from vlmsafe_wrappers.fileio import atomic_write_bytes
 from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int
 
-__all__ = ["RNDNovelty", "VecRNDCost"]
+__all__ = ["RNDNovelty", "VecRNDCost", "find_rnd_cost"]
 
 _OBS_CLIP = 5.0
 _STATE_VERSION = 1
@@ -266,18 +266,41 @@ class VecRNDCost(VecEnvWrapper):
         self._pending = [np.asarray(p, dtype=np.float64) for p in state["pending"]]  # tensors from a file
         self._pending_steps = int(state["pending_steps"])
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write ``state_dict()`` to ``path`` atomically (torch's format; tensors and numbers only)."""
+    def state_bytes(self) -> bytes:
+        """``state_dict()`` in torch's format (tensors and numbers only), e.g. for a checkpoint file."""
         buffer = io.BytesIO()
         torch.save(self.state_dict(), buffer)
-        atomic_write_bytes(path, buffer.getvalue())
+        return buffer.getvalue()
+
+    def load_bytes(self, data: bytes, name: str = "RND state") -> None:
+        """Restore what :meth:`state_bytes` wrote; ``name`` (a file name) appears in the error of a broken one."""
+        try:
+            state = torch.load(io.BytesIO(data), map_location=self.rnd.device, weights_only=True)
+        except Exception as error:  # a truncated or foreign file
+            raise ValueError(f"{name}: not a VecRNDCost state file ({error})") from error
+        self.load_state_dict(state)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``state_bytes()`` to ``path`` atomically."""
+        atomic_write_bytes(path, self.state_bytes())
 
     def load(self, path: str | os.PathLike) -> None:
-        """Read a file written by :meth:`save`; a missing or broken file raises naming it."""
-        try:
-            state = torch.load(os.fspath(path), map_location=self.rnd.device, weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as error:  # a truncated or foreign file
-            raise ValueError(f"{path}: not a VecRNDCost state file ({error})") from error
-        self.load_state_dict(state)
+        """Read a file written by :meth:`save`; a missing file raises FileNotFoundError, a broken one names it."""
+        with open(os.fspath(path), "rb") as file:
+            data = file.read()
+        self.load_bytes(data, name=os.fspath(path))
+
+
+def find_rnd_cost(venv: Any) -> VecRNDCost | None:
+    """The ``VecRNDCost`` in a chain of VecEnv wrappers, or None (for checkpoints: its state is not in model.zip).
+
+    Example:
+        >>> from stable_baselines3.common.env_util import make_vec_env
+        >>> find_rnd_cost(make_vec_env("CartPole-v1")) is None
+        True
+    """
+    while isinstance(venv, VecEnvWrapper):
+        if isinstance(venv, VecRNDCost):
+            return venv
+        venv = venv.venv
+    return None
