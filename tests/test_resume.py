@@ -7,6 +7,7 @@ a resumed run must be the uninterrupted run number for number.
 
 import csv
 import dataclasses
+import io
 import json
 import signal
 
@@ -176,3 +177,24 @@ def test_load_policy_falls_back_to_the_newest_checkpoint(tmp_path):
     run.model.unlink()
     got = load_policy(run.root).policy.state_dict()
     assert all(np.array_equal(expected[k].numpy(), got[k].numpy()) for k in expected)
+
+
+@pytest.mark.slow
+def test_an_off_policy_run_resumes_with_its_replay_buffer(tmp_path):
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", algo="sac", timesteps=60, n_steps=50, seed=1,
+                      env_kwargs={"max_episode_steps": 25}, checkpoint_every=0,
+                      algo_kwargs={"learning_starts": 50, "buffer_size": 500, "batch_size": 16})
+    run = train(cfg, tmp_path / "run", progress_bar=False)
+    checkpoint = CheckpointStore(run.checkpoints).latest()
+    assert checkpoint.step == 60 and checkpoint.has("replay.pkl")
+    train(dataclasses.replace(cfg, timesteps=80), run.root, progress_bar=False, resume=True)
+    buffer = load_from_pkl(io.BytesIO(CheckpointStore(run.checkpoints).latest().read_bytes("replay.pkl")))
+    # 80 transitions: the first segment's 60 came back with the checkpoint, 20 were added after the resume.
+    assert buffer.pos == 80 and buffer.actions[:80].any(axis=-1).all()
+    saved = load_from_pkl(io.BytesIO(checkpoint.read_bytes("replay.pkl")))  # kept: the newest 2 stay
+    assert saved.pos == 60
+    np.testing.assert_array_equal(buffer.observations[:60], saved.observations[:60])
+    # The episode running at step 60 (seed 2, from step 50) restarts from its seed and is still running at 80.
+    assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1]
