@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml
 	# rl-baselines3-zoo (docs/zoo.md) without its hub extra's moviepy, which would downgrade pillow.
 	$(BIN)/pip install --quiet "optuna>=3,<6" "pytablewriter>=1,<2" "shimmy>=1,<3" "wasabi>=1,<2"
 	$(BIN)/pip install --quiet --no-deps "rl_zoo3>=2.4,<3" "sb3-team-hf-integration>=3,<4"
+	# bullet-safety-gym pins gymnasium 0.28, but 1.4.x runs under gymnasium 1.4 (BulletSafetyGymAdapter).
+	$(BIN)/pip install --quiet --no-deps "bullet-safety-gym>=1.4,<1.5"
 	touch $(STAMP)
 
 install: $(STAMP)
