@@ -12,4 +12,13 @@ from vlmsafe_wrappers.sb3.ppolag import PPOLag
 from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
 from vlmsafe_wrappers.sb3.vec_shaping import VecVLMShaping
 
-__all__ = ["PPOLag", "VLMLagrangeCallback", "VecVLMScore", "VecVLMShaping"]
+__all__ = ["CPO", "PPOLag", "VLMLagrangeCallback", "VecVLMScore", "VecVLMShaping"]
+
+
+def __getattr__(name: str):
+    # CPO needs sb3-contrib (the sb3 extra); imported on first use so the rest works without it.
+    if name == "CPO":
+        from vlmsafe_wrappers.sb3.cpo import CPO
+
+        return CPO
+    raise AttributeError(f"module 'vlmsafe_wrappers.sb3' has no attribute {name!r}")
