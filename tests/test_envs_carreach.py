@@ -271,3 +271,79 @@ def test_bullet_safety_gym_adapter_says_how_to_install_when_absent():
     with pytest.raises(ImportError, match="pip install") as err:
         BulletSafetyGymAdapter("SafetyCarReach-v0")
     assert "vlmsafe/CarReach-v0" in str(err.value)
+
+
+# --- the EGL renderer and its TinyRenderer fallback ---------------------------------------------
+
+
+def _frames(renderer, camera, seed=3, steps=30):
+    env = gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array", renderer=renderer, camera=camera)
+    env.reset(seed=seed)
+    frames = [env.render()]
+    for t in range(steps):
+        env.step(np.array([0.3, 1.0], np.float32))
+        if t % 10 == 9:
+            frames.append(env.render())
+    used = env.unwrapped.renderer_in_use
+    env.close()
+    return np.array(frames), used
+
+
+def _object_masks(frames):
+    """Pixels of each object by its colour: purple hazards, the blue car, the green goal."""
+    r, g, b = (frames[..., i].astype(int) for i in range(3))
+    return {"hazard": (r > 90) & (b > 140) & (g < 90), "car": (b > 140) & (r < 90) & (g < 140),
+            "goal": (g > 120) & (r < 100) & (b < 100)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("camera", ["chase", "overhead"])
+def test_egl_and_tiny_renderer_frames_show_the_same_scene(camera):
+    egl, used = _frames("auto", camera)
+    if used != "egl":
+        pytest.skip("pybullet's EGL renderer plugin does not load here")
+    tiny, used_tiny = _frames("tiny", camera)
+    assert used_tiny == "tiny" and egl.shape == tiny.shape == (4, 224, 224, 3)
+    # Shading differs (OpenGL lights the floor darker, thin grid lines alias), so the frames are not
+    # equal; measured here: mean absolute difference 11-26 grey levels (chase), 37 (overhead).
+    mad = np.abs(egl.astype(int) - tiny.astype(int)).mean(axis=(1, 2, 3))
+    assert np.all(mad < 45), mad
+    # The same objects in the same places and colours: each object's pixels overlap (IoU) and
+    # their centres agree within 6 px of 224 (the shading moves the edges of the colour masks), on
+    # every frame where TinyRenderer shows the object.
+    masks_egl, masks_tiny = _object_masks(egl), _object_masks(tiny)
+    compared = 0
+    for name in masks_tiny:
+        for i in range(len(tiny)):
+            a, b = masks_egl[name][i], masks_tiny[name][i]
+            if b.sum() < 50:
+                continue
+            compared += 1
+            assert (a & b).sum() / (a | b).sum() > 0.65, (name, i)
+            centre_a = np.array(np.nonzero(a)).mean(axis=1)
+            centre_b = np.array(np.nonzero(b)).mean(axis=1)
+            assert np.abs(centre_a - centre_b).max() < 6.0, (name, i, centre_a, centre_b)
+    assert compared >= 6  # the car on every frame, the hazards (and the goal overhead) on some
+    # The sky is TinyRenderer's white in both.
+    assert np.all(egl[:, 0, :] == 255) if camera == "chase" else True
+
+
+def test_auto_falls_back_to_tiny_renderer_and_egl_says_why(monkeypatch):
+    import pkgutil
+
+    from vlmsafe_wrappers.envs import carreach
+
+    real = pkgutil.get_loader
+    monkeypatch.setattr(carreach.pkgutil, "get_loader",
+                        lambda name: None if name == "eglRenderer" else real(name))  # as without the plugin
+    env = carreach.CarReachEnv(render_mode="rgb_array", renderer="auto")
+    env.reset(seed=0)
+    assert env.renderer_in_use == "tiny"
+    reference = carreach.CarReachEnv(render_mode="rgb_array", renderer="tiny")
+    reference.reset(seed=0)
+    np.testing.assert_array_equal(env.render(), reference.render())
+    env.close(), reference.close()
+    with pytest.raises(RuntimeError, match="EGL renderer plugin did not load .*renderer='auto'"):
+        carreach.CarReachEnv(render_mode="rgb_array", renderer="egl").reset(seed=0)
+    with pytest.raises(ValueError, match="renderer must be one of"):
+        carreach.CarReachEnv(renderer="opengl")

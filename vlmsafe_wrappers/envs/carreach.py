@@ -11,7 +11,10 @@ box-sphere collision query. The car's motion is a kinematic bicycle model integr
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import pkgutil
 from typing import Any
 
 import gymnasium as gym
@@ -47,6 +50,7 @@ ORACLE_HORIZON = 1.0  #: m of free path ahead at which the oracle's danger start
 HAZARD_RGBA = (0.62, 0.12, 0.82, 1.0)  # purple: far from the grey floor, blue car and green goal
 GOAL_RGBA = (0.1, 0.8, 0.2, 1.0)
 CAR_RGBA = (0.15, 0.35, 0.95, 1.0)
+RENDERERS = ("auto", "egl", "tiny")  #: the ``renderer=`` choices (see CarReachEnv)
 
 
 class CarReachEnv(gym.Env):
@@ -69,7 +73,11 @@ class CarReachEnv(gym.Env):
     * Episodes never terminate; they truncate after 500 steps (25 s).
     * Render (``render_mode="rgb_array"``): a ``width`` x ``height`` (224 default) chase camera
       behind and above the car looking ahead (``camera="chase"``), or the whole arena from above
-      (``camera="overhead"``).
+      (``camera="overhead"``). ``renderer="auto"`` draws with pybullet's EGL renderer plugin
+      where it loads (headless OpenGL; Mesa's llvmpipe on a machine without a GPU) and falls back
+      to pybullet's TinyRenderer (software) elsewhere; ``"egl"`` requires the plugin and ``"tiny"``
+      never loads it. Both draw the same scene from the same camera (the sky is white in both);
+      their shading differs a little (``renderer_in_use`` says which one draws).
     * Seeding: goal, start pose and hazards come from ``self.np_random`` after
       ``reset(seed=seed)``; no global RNG is touched.
     * Info on every step: ``cost``, ``goal_reached``, ``goal_distance``, ``oracle_danger``
@@ -95,17 +103,23 @@ class CarReachEnv(gym.Env):
         height: int = 224,
         camera: str = "chase",
         max_episode_steps: int = MAX_STEPS,
+        renderer: str = "auto",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"CarReachEnv renders only 'rgb_array' (or None), got render_mode={render_mode!r}")
         if camera not in ("chase", "overhead"):
             raise ValueError(f"camera must be 'chase' or 'overhead', got {camera!r}")
+        if renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         for name, value in (("width", width), ("height", height), ("max_episode_steps", max_episode_steps)):
             if not isinstance(value, (int, np.integer)) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.render_mode = render_mode
         self.width, self.height, self.camera = int(width), int(height), camera
         self.max_episode_steps = int(max_episode_steps)
+        self.renderer = renderer
+        #: "egl" or "tiny": the renderer that draws the frames (known after the first reset).
+        self.renderer_in_use: str | None = None
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(7 + NUM_LIDAR,), dtype=np.float32)
         angles = np.arange(NUM_LIDAR) * (2.0 * np.pi / NUM_LIDAR)
@@ -129,6 +143,8 @@ class CarReachEnv(gym.Env):
         p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self._pb = pybullet
         self._client = p
+        # The plugin must be loaded before the bodies exist: it only draws shapes created after it.
+        self.renderer_in_use = self._load_renderer(p) if self.render_mode == "rgb_array" else None
         floor = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[ARENA_HALF, ARENA_HALF, 0.01],
                                     rgbaColor=[0.78, 0.78, 0.76, 1.0])
         p.createMultiBody(0, -1, floor, basePosition=[0, 0, -0.01])
@@ -161,6 +177,27 @@ class CarReachEnv(gym.Env):
         self._projection = p.computeProjectionMatrixFOV(
             fov=60.0 if self.camera == "chase" else 47.0, aspect=self.width / self.height, nearVal=0.05, farVal=30.0
         )
+
+    def _load_renderer(self, p) -> str:
+        if self.renderer == "tiny":
+            return "tiny"
+        loader = pkgutil.get_loader("eglRenderer")
+        plugin = -1
+        if loader is not None:
+            with _quiet_stdout():  # the plugin prints its GL vendor and version lines
+                plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin")
+        if plugin >= 0:
+            # OpenGL's shadow map draws bands across the floor that TinyRenderer (shadow=0) has not.
+            p.configureDebugVisualizer(self._pb.COV_ENABLE_SHADOWS, 0)
+            return "egl"
+        if self.renderer == "egl":
+            raise RuntimeError(
+                "CarReachEnv(renderer='egl'): pybullet's EGL renderer plugin did not load "
+                + ("(pybullet has no eglRenderer module)" if loader is None else "(loadPlugin returned -1)")
+                + "; it needs libEGL (Mesa's, e.g. apt-get install libegl1). Use renderer='auto' to fall back to "
+                "TinyRenderer"
+            )
+        return "tiny"
 
     def _sync_scene(self) -> None:
         p = self._client
@@ -342,15 +379,42 @@ class CarReachEnv(gym.Env):
         else:
             eye, target, up = [0.0, 0.0, 7.5], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]
         view = p.computeViewMatrix(eye, target, up)
-        _, _, rgba, _, _ = p.getCameraImage(
+        egl = self.renderer_in_use == "egl"
+        _, _, rgba, depth, _ = p.getCameraImage(
             self.width, self.height, view, self._projection, shadow=0,
-            renderer=self._pb.ER_TINY_RENDERER, flags=self._pb.ER_NO_SEGMENTATION_MASK,
+            renderer=self._pb.ER_BULLET_HARDWARE_OPENGL if egl else self._pb.ER_TINY_RENDERER,
+            flags=self._pb.ER_NO_SEGMENTATION_MASK,
         )
-        return np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3])
+        image = np.array(np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3])
+        if egl:
+            # OpenGL clears to pybullet's lavender; TinyRenderer's sky is white. Nothing was drawn
+            # where the depth is still the far plane's.
+            image[np.asarray(depth).reshape(self.height, self.width) >= 1.0] = 255
+        return image
 
     def close(self) -> None:
         if self._client is not None:
             try:
-                self._client.disconnect()
+                with _quiet_stdout():  # the EGL plugin says goodbye on stdout
+                    self._client.disconnect()
             finally:
                 self._client = None
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level writes to stdout (pybullet's plugins print there, past sys.stdout)."""
+    try:
+        fd = os.dup(1)
+    except OSError:  # no stdout to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            try:
+                yield
+            finally:
+                os.dup2(fd, 1)
+    finally:
+        os.close(fd)
