@@ -99,11 +99,11 @@ def test_groups_are_never_pooled(tmp_path):
     runs += [make_full_run(tmp_path, "cr-d5", cost_limit=5.0, heldout=[(300.0, 9.0)] * 4)]
     runs += [make_full_run(tmp_path, "cr-long", n_steps=200, heldout=[(700.0, 9.0)] * 4)]
     text = make_report(runs, tmp_path / "report", n_resamples=200).read_text()
-    sections = text.split("\n## ")[1:]
+    sections = text.split("\n## group-")[1:]
     assert len(sections) == 4
-    assert sections[0].startswith("group-1: vlmsafe/CarReach-v0, d = 25")
-    assert sections[1].startswith("group-2: highway-fast-v0, d = 25")
-    assert sections[2].startswith("group-3: vlmsafe/CarReach-v0, d = 5")
+    assert sections[0].startswith("1: vlmsafe/CarReach-v0, d = 25")
+    assert sections[1].startswith("2: highway-fast-v0, d = 25")
+    assert sections[2].startswith("3: vlmsafe/CarReach-v0, d = 5")
     assert "n_steps = 100" in sections[0] and "n_steps = 200" in sections[3]
     # Group 1 holds only its two runs: mean held-out J_C = (0 + 10) / 2 = 5, not pooled with 500, 300 or 700.
     assert "| ppolag | 2 | 8 | 1.0 [1.0, 1.0] | 5.0 [" in sections[0]
@@ -206,3 +206,13 @@ def test_pareto_front_by_hand():
 
     # (J_R, J_C): (2, 30) is beaten by (3, 20); (1, 5) and (3, 20) and (4, 40) trade off.
     assert pareto_front([(2.0, 30.0), (3.0, 20.0), (1.0, 5.0), (4.0, 40.0), (1.0, 6.0)]) == [2, 1, 3]
+
+
+def test_a_swept_training_setting_gets_a_figure_across_its_groups(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    runs = [make_full_run(tmp_path, f"n{n}-{s}", n_steps=n, seed=s, episodes=[(n * e, 1.0, 5.0 + n / 100) for e in range(1, 12)])
+            for n in (100, 200) for s in range(2)]
+    text = make_report(runs, tmp_path / "report", n_resamples=100).read_text()
+    assert text.count("\n## group-") == 2  # two training configurations, never pooled
+    assert "## Across groups: swept training settings" in text
+    assert (tmp_path / "report" / "sensitivity-n_steps-vlmsafe_CarReach-v0-d25.png").stat().st_size > 1000

@@ -459,6 +459,32 @@ def _group_figures(group: Group, folder: Path, last: int) -> list[Path]:
     return figures
 
 
+def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> list[Path]:
+    """Sensitivity figures for a numeric training setting that alone separates groups of one env and d."""
+    from vlmsafe_wrappers.evaluation import plots
+
+    figures = []
+    for key in _differing_keys(groups):
+        clusters: dict[str, list[Group]] = defaultdict(list)
+        for g in groups:
+            value = g.training.get(key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                continue
+            rest = {k: v for k, v in g.training.items() if k != key}
+            clusters[json.dumps([g.env, g.cost_limit, rest], sort_keys=True, default=str)].append(g)
+        for members in clusters.values():
+            if len({g.training[key] for g in members}) < 2:
+                continue
+            data: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+            for g in members:
+                for run in g.runs:
+                    data[run.variant].append((float(g.training[key]), *final_training_metrics(run, last)[:2]))
+            g0 = members[0]
+            figures.append(plots.plot_sensitivity(dict(data), key, out / f"sensitivity-{_slug(key)}-{_slug(g0.env)}"
+                                                  f"-d{g0.cost_limit:g}.png", cost_limit=g0.cost_limit))
+    return figures
+
+
 def make_report(
     run_dirs: Sequence[str | os.PathLike],
     out: str | os.PathLike,
@@ -582,6 +608,13 @@ def make_report(
         figures = _group_figures(group, folder, last_epochs)
         if figures:
             lines += ["", "### Figures", ""] + [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in figures]
+
+    across = _cross_group_sensitivity(groups, out, last_epochs)
+    if across:
+        lines += ["", "## Across groups: swept training settings", "",
+                  "Groups of one env and budget that differ in a single training setting, each run's last-epochs "
+                  "J_R and J_C against that setting's value (the groups themselves stay separate above).", ""]
+        lines += [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in across]
 
     written = [p for p in (_write_csv(out / "training.csv", training_rows), _write_csv(out / "heldout.csv", heldout_rows),
                            _write_csv(out / "differences.csv", diff_rows)) if p is not None]
