@@ -198,3 +198,18 @@ def test_an_off_policy_run_resumes_with_its_replay_buffer(tmp_path):
     np.testing.assert_array_equal(buffer.observations[:60], saved.observations[:60])
     # The episode running at step 60 (seed 2, from step 50) restarts from its seed and is still running at 80.
     assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1]
+
+
+def test_the_cli_resumes_a_run_from_its_saved_options(tmp_path):
+    from vlmsafe_wrappers.cli.main import main
+
+    run = tmp_path / "run"
+    start = ["train", "--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--timesteps", "50", "--n-steps", "50",
+             "--n-envs", "2", "--env-kwargs", '{"max_episode_steps": 25}', "--out", str(run), "--no-progress"]
+    assert main(start) == 0
+    # Only --out and the new total: every other option comes from the run's config.json.
+    assert main(["train", "--resume", "--out", str(run), "--timesteps", "100", "--no-progress"]) == 0
+    assert [int(r["time/total_timesteps"]) for r in _rows(run / "progress.csv")] == [50, 100]
+    assert [int(r["seed"]) for r in _rows(run / "episodes.csv")] == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="n_envs: the run has 2, this call 1"):
+        main(["train", "--resume", "--out", str(run), "--timesteps", "150", "--n-envs", "1", "--no-progress"])

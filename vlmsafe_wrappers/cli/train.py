@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import tempfile
+from pathlib import Path
 
 from vlmsafe_wrappers.methods import METHODS
 
@@ -71,8 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='keyword arguments for gym.make as JSON, e.g. \'{"width": 64, "height": 64}\'')
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its newest complete checkpoint, up to --timesteps in total; "
-                             "give the options the run was started with (a different env, method, seeds, budget, "
-                             "n_envs or hyperparameter is refused)")
+                             "options not given take the run's saved values, and a given option that differs from "
+                             "them (env, method, seeds, budget, n_envs, a hyperparameter, ...) is refused")
     parser.add_argument("--checkpoint-every", type=int, default=50_000,
                         help="steps between checkpoints, written at a rollout boundary (0: only at the end and on "
                              "SIGINT/SIGTERM, which always write one; default: 50000)")
@@ -82,11 +85,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
 
 
+@contextlib.contextmanager
+def _saved_config_as_base(args: argparse.Namespace):
+    """On ``--resume`` without ``--config``, the run's own config.json is the base the given flags override.
+
+    So ``vlmsafe train --resume --out RUN`` continues RUN as it was started, ``--timesteps N`` raises
+    its total, and a flag that changes anything else is refused by ``train`` naming the difference.
+    """
+    if not args.resume or getattr(args, "config", None):
+        yield
+        return
+    from vlmsafe_wrappers.config import dump_yaml
+    from vlmsafe_wrappers.rundir import RunDir
+
+    run = RunDir(args.out)
+    if not run.config.is_file():
+        yield  # train() says that there is nothing to resume
+        return
+    saved = run.read_config()["train_config"]
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"{run.root.name}-config.yaml"
+        path.write_text(dump_yaml(saved), encoding="utf-8")
+        args.config = str(path)
+        try:
+            yield
+        finally:
+            args.config = None
+
+
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.config import train_config_from_args
     from vlmsafe_wrappers.sb3.training import train
 
-    cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
+    with _saved_config_as_base(args):
+        cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
