@@ -4,6 +4,8 @@ a real SB3 VecEnv; state round trip."""
 
 from __future__ import annotations
 
+import io
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -136,3 +138,14 @@ def test_vlmsafe_train_runs_and_resumes_ppolag_rnd(tmp_path):
         assert 0.0 <= novelty < 1.0
         # the anticipatory term reads the novelty exactly as it would read c_vlm: eta2 (mean - tau)
         assert float(row["safety/eta2_term"]) == pytest.approx(0.01 * (novelty - 0.5), rel=1e-6)
+    # The checkpoint carries the RND networks: the resumed run went on with the predictor fitted at
+    # steps 100 and 200 and fitted it a third time, rather than starting a fresh one.
+    from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
+
+    checkpoint = CheckpointStore(out / "checkpoints").latest()
+    names = [name for name in checkpoint.files if name.endswith("VecRNDCost.bin")]
+    assert len(names) == 1, checkpoint.files
+    state = torch.load(io.BytesIO(checkpoint.read_bytes(names[0])), weights_only=True)
+    restored = RNDNovelty(**state["rnd"]["config"])
+    restored.load_state_dict(state["rnd"])
+    assert restored.n_fits == 3
