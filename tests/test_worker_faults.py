@@ -93,25 +93,30 @@ def test_sigkill_during_training_names_the_worker_and_closes():
 
 
 def test_sigkill_a_worker_of_the_cli_training_run(tmp_path):
-    # `vlmsafe train --subproc`: kill one of its env workers; the command must exit (not hang),
-    # non-zero, with the worker and env named.
+    # `vlmsafe train --subproc`: kill one of its env workers once a checkpoint is on disk; the
+    # command must exit (not hang), non-zero, with the worker and env named, and the checkpoint
+    # must still be complete and resumable.
     psutil = pytest.importorskip("psutil")
+    from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
+
     env = dict(os.environ, MUJOCO_GL="egl")
-    cmd = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--env", "vlmsafe/CarReach-v0", "--method", "ppolag",
-           "--n-envs", "2", "--subproc", "--timesteps", "10000000", "--n-steps", "64", "--train-seeds", "0:10",
-           "--no-progress", "--out", str(tmp_path / "run")]
+    run_dir = tmp_path / "run"
+    args = ["--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--n-envs", "2", "--subproc", "--n-steps", "64",
+            "--train-seeds", "0:10", "--checkpoint-every", "64", "--no-progress", "--out", str(run_dir)]
+    cmd = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--timesteps", "10000000", *args]
     cli = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    store = CheckpointStore(run_dir / "checkpoints")
     try:
         deadline = time.monotonic() + TIMEOUT_S
         workers = []
-        while time.monotonic() < deadline and not workers:
+        while time.monotonic() < deadline and not (workers and (run_dir / "checkpoints").is_dir() and store.latest()):
             time.sleep(0.5)
             assert cli.poll() is None, cli.communicate()
             # forkserver: the workers are children of the fork server, itself a child of the CLI.
             workers = [p for p in psutil.Process(cli.pid).children(recursive=True)
                        if p.ppid() != cli.pid and "python" in p.name()]
         assert workers, "no env worker processes appeared"
-        time.sleep(2.0)  # let training run a little
+        assert store.latest() is not None, "no checkpoint was written"
         victim = workers[0].pid
         os.kill(victim, signal.SIGKILL)
         killed = time.monotonic()
@@ -128,6 +133,13 @@ def test_sigkill_a_worker_of_the_cli_training_run(tmp_path):
     assert "WorkerDiedError" in stderr and f"pid {victim}" in stderr and "'vlmsafe/CarReach-v0'" in stderr, stderr[-3000:]
     assert "SIGKILL" in stderr
     assert took < WITHIN_S + 10  # the CLI also writes its logs before exiting
+    # The newest checkpoint is complete, and the run resumes from it to a new total.
+    latest = store.latest()
+    assert latest is not None and not store.incomplete()
+    resume = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--resume", "--timesteps",
+                             str(latest.step + 128), *args], capture_output=True, text=True, env=env, timeout=TIMEOUT_S)
+    assert resume.returncode == 0, resume.stderr[-3000:]
+    assert store.latest().step == latest.step + 128
 
 
 def test_hung_and_crashing_workers():
