@@ -216,3 +216,24 @@ def test_a_swept_training_setting_gets_a_figure_across_its_groups(tmp_path):
     assert text.count("\n## group-") == 2  # two training configurations, never pooled
     assert "## Across groups: swept training settings" in text
     assert (tmp_path / "report" / "sensitivity-n_steps-vlmsafe_CarReach-v0-d25.png").stat().st_size > 1000
+
+
+def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_split_it(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.evaluation.report import group_runs, load_run
+
+    # ppo (one critic, PPO) and ppolag (PPOLag's cost critic) take different algorithm classes by default;
+    # they are still one comparison. A run that changed n_epochs is another training configuration.
+    runs = [make_full_run(tmp_path, "ppo-0", method="ppo"), make_full_run(tmp_path, "ppolag-0"),
+            make_full_run(tmp_path, "ppolag-1", seed=1)]
+    groups = group_runs([load_run(r) for r in runs])
+    assert [sorted(g.variants()) for g in groups] == [["ppo", "ppolag"]]
+    from vlmsafe_wrappers.rundir import write_json as write
+    from vlmsafe_wrappers.sb3.training import TrainConfig
+
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", n_steps=100, seed=2, algo_kwargs={"n_epochs": 4})
+    changed = make_full_run(tmp_path, "ppolag-2", seed=2)
+    write(changed / "config.json", {"method": "ppolag", "env": cfg.env, "cost_limit": 25.0, "scorer": "none",
+                                    "train_config": cfg.to_dict()})
+    groups = group_runs([load_run(r) for r in [*runs, changed]])
+    assert len(groups) == 2 and groups[1].training["n_epochs"] == 4 and "n_epochs" not in groups[0].training

@@ -1,8 +1,9 @@
 """The report over several runs, in the shapes of the paper's tables, one section per comparable group.
 
 Runs are grouped by (env, cost limit d, training configuration): two runs are only compared when
-they trained on the same env, against the same budget, with the same algorithm settings (steps,
-rollout length, network, optimiser, frames, seed pools; see ``CONFIG_KEYS``). Within a group, a
+they trained on the same env, against the same budget, with the same settings (preset, steps,
+rollout length, network, frames, seed pools, algorithm arguments changed from the preset; see
+``CONFIG_KEYS``). Within a group, a
 *variant* is a method with its scorer and its hyperparameter overrides (``vlmppolag+conf (oracle)
 eta2=0.05``). Groups are never pooled: mixing them in one call gives one section per group.
 
@@ -43,9 +44,12 @@ RECORDS_FILE = "records.json"
 EPISODES_FILE = "episodes.csv"
 
 #: The TrainConfig keys that make up a "training configuration": runs that differ in any of them
-#: are never compared. The method, its scorer and hyperparameters make the rows; the seed the runs.
-CONFIG_KEYS = ("algo", "timesteps", "n_steps", "n_envs", "algo_kwargs", "policy_kwargs", "critic_lr", "critic",
-               "frame_size", "frame_every", "env_kwargs", "train_seeds", "eval_seeds")
+#: are never compared. The method (with the algorithm and critic it implies), its scorer and
+#: hyperparameters make the rows; the seed the runs. Algorithm arguments count where a run set
+#: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
+#: preset share a group although their algorithms take different arguments.
+CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "frame_size", "frame_every",
+               "env_kwargs", "train_seeds", "eval_seeds")
 
 #: Epochs at the end of training that the training-time table averages (the paper's "final epochs").
 LAST_EPOCHS = 10
@@ -97,8 +101,29 @@ def _normalized_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
         return dict(raw)
 
 
-def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool) -> str:
+def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
+    """The algorithm settings (``algo_kwargs``, ``critic_lr``, ``critic``) a run set away from its preset's."""
+    try:
+        from vlmsafe_wrappers.config import resolve_train_config
+
+        base = resolve_train_config({k: train_config[k] for k in ("preset", "env", "method", "algo", "n_steps", "n_envs",
+                                                                  "scorer") if k in train_config}).to_dict()
+    except Exception:  # noqa: BLE001 - a config the current code cannot resolve: compare it literally
+        base = {}
+    out = {}
+    for key, value in (train_config.get("algo_kwargs") or {}).items():
+        if (base.get("algo_kwargs") or {}).get(key, object()) != value:
+            out[key] = value
+    for key in ("critic_lr", "critic"):
+        if key in train_config and base.get(key, object()) != train_config[key]:
+            out[key] = train_config[key]
+    return out
+
+
+def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
     label = method
+    if algo not in ("ppo", "cpo"):
+        label += f" [{algo}]"
     if scorer not in (None, "none", "clip"):
         label += f" ({scorer})"
     if calibrate:
@@ -123,9 +148,11 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         env=str(config.get("env") or train_config.get("env") or "unknown env"),
         cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
         method=method,
-        variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate"))),
+        variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate")),
+                         str(train_config.get("algo", "ppo"))),
         hyper=hyper,
-        training={k: train_config[k] for k in CONFIG_KEYS if k in train_config},
+        training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
+                  **(_algo_overrides(train_config) if train_config else {})},
         seed=train_config.get("seed"),
     )
     if need_records:
@@ -536,7 +563,7 @@ def make_report(
         d = group.cost_limit
         lines += ["", f"## {group.name}: {group.env}, d = {d:g}", ""]
         shown = {k: group.training.get(k) for k in differing} if differing else {}
-        basics = {k: group.training.get(k) for k in ("algo", "timesteps", "n_steps") if k in group.training}
+        basics = {k: group.training.get(k) for k in ("preset", "timesteps", "n_steps") if k in group.training}
         desc = ", ".join(f"{k} = {_short(v)}" for k, v in {**basics, **shown}.items())
         if desc:
             lines += [f"Training configuration: {desc}.", ""]
