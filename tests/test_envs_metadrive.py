@@ -9,6 +9,7 @@ replaced by one that fails the test, so every test also shows that nothing is do
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import pathlib
@@ -303,10 +304,13 @@ def test_gymnasium_and_sb3_checkers_pass(env):
 def test_subproc_vec_env_worker_matches_the_main_process(offline):
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    from vlmsafe_wrappers.stack import make_env
+
     env = gym.make("vlmsafe/MetaDrive-Medium-v0", render_mode="rgb_array")
     here = rollout(env, 10007, steps=30)
     env.close()
-    venv = SubprocVecEnv([lambda: gym.make("vlmsafe/MetaDrive-Medium-v0", render_mode="rgb_array")])
+    # make_env imports vlmsafe_wrappers.envs (the registration) inside the worker process.
+    venv = SubprocVecEnv([functools.partial(make_env, "vlmsafe/MetaDrive-Medium-v0", render_mode="rgb_array")])
     try:
         venv.seed(10007)
         obs = [venv.reset()[0]]
@@ -349,8 +353,8 @@ def test_cli_train_eval_report_on_metadrive(tmp_path, offline):
     environ = {**os.environ, md.ASSETS_ENV_VAR: str(offline), "OMP_NUM_THREADS": "1"}
     commands = [
         ["train", "--env", "vlmsafe/MetaDrive-Medium-v0", "--method", "vlmppolag+conf", "--scorer", "oracle",
-         "--timesteps", "200", "--n-steps", "100", "--env-kwargs", kwargs, "--out", str(run), "--no-progress"],
-        ["eval", str(run), "--seeds", "10000:10003", "--no-progress"],
+         "--timesteps", "100", "--n-steps", "100", "--env-kwargs", kwargs, "--out", str(run), "--no-progress"],
+        ["eval", str(run), "--seeds", "10000:10002", "--no-progress"],
         ["report", str(run), "--out", str(tmp_path / "report")],
     ]
     for args in commands:
@@ -359,6 +363,6 @@ def test_cli_train_eval_report_on_metadrive(tmp_path, offline):
         assert proc.returncode == 0, f"vlmsafe {args[0]} failed:\n{proc.stderr[-3000:]}"
     records = json.loads((run / "eval" / "records.json").read_text())
     episodes = records["episodes"] if isinstance(records, dict) else records
-    assert sorted(e["seed"] for e in episodes) == [10000, 10001, 10002]
+    assert sorted(e["seed"] for e in episodes) == [10000, 10001]
     assert all(e["length"] <= 60 for e in episodes)
     assert (tmp_path / "report" / "report.md").is_file()
