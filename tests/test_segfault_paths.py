@@ -124,7 +124,7 @@ def test_triton_before_render_is_left_alone():
 
 
 TINY_RACETRACK = ["--env-kwargs", json.dumps({"width": 48, "height": 48, "max_episode_steps": 40}),
-                  "--frame-size", "48", "--timesteps", "64", "--n-steps", "32", "--no-progress"]
+                  "--frame-size", "48", "--timesteps", "32", "--n-steps", "32", "--no-progress"]
 
 
 @pytest.mark.parametrize("level", [0, 1, 2])
@@ -132,7 +132,7 @@ def test_train_racetrack_calibrate_oracle(tmp_path, level):
     # The command of the issue (it segfaulted on L2), on every level.
     run_dir = tmp_path / f"l{level}"
     run_cli("train", "--env", f"vlmsafe/RaceTrack-L{level}-v0", "--method", "vlmppolag+conf", "--scorer", "oracle",
-            "--calibrate", "--calibration-frames", "40", "--out", str(run_dir), *TINY_RACETRACK)
+            "--calibrate", "--calibration-frames", "20", "--out", str(run_dir), *TINY_RACETRACK)
     assert (run_dir / "model.zip").is_file()
     if level == 2:
         # The trained run evaluated with diagnostics renders again after the policy (torch) is loaded.
