@@ -304,3 +304,19 @@ def test_cpo_methods_need_algo_cpo():
         TrainConfig(env="CartPole-v1", method="cpo", n_steps=32)
     with pytest.raises(ValueError, match="algorithm of the cpo"):
         TrainConfig(env="CartPole-v1", method="ppolag", algo="cpo", n_steps=32)
+
+
+def test_with_an_inactive_constraint_cpo_trains_like_trpo():
+    """d far above any episode cost (case 3 every update): the same seed gives TRPO's policy."""
+    import vlmsafe_wrappers as vw
+    from sb3_contrib import TRPO
+
+    def env():
+        return vw.CostBudget(gym.make("CartPole-v1"), cost_limit=1e6, cost_fn=lambda obs, *_: float(abs(obs[0]) > 0.1))
+
+    kwargs = dict(n_steps=128, batch_size=64, seed=3, device="cpu", n_critic_updates=2)
+    cpo = CPO("MlpPolicy", env(), cost_limit=1e6, **kwargs).learn(384)
+    trpo = TRPO("MlpPolicy", env(), **kwargs).learn(384)
+    assert cpo.last_step.case == 3
+    for (name, a), (_, b) in zip(cpo.policy.state_dict().items(), trpo.policy.state_dict().items()):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5, msg=name)

@@ -194,7 +194,10 @@ def cpo_step(g: th.Tensor, b: th.Tensor, c: float, target_kl: float, hvp: Callab
         ([0.5, 2.0], 3)
     """
     x = conjugate_gradient_solver(hvp, g, max_iter=cg_max_steps)
-    p = conjugate_gradient_solver(hvp, b, max_iter=cg_max_steps)
+    # sb3-contrib's solver starts from a little torch noise; the cost solve draws it from a fork of the
+    # RNG, so the random stream (and with an inactive constraint, the whole run) stays TRPO's.
+    with th.random.fork_rng(devices=[b.device] if b.is_cuda else []):
+        p = conjugate_gradient_solver(hvp, b, max_iter=cg_max_steps)
     return cpo_direction(g, b, x, p, c, target_kl), x, p
 
 
@@ -469,8 +472,11 @@ class CPO(TRPO):
         if net_arch is None:
             arch = self.policy.net_arch
             net_arch = list(arch.get("vf", [64, 64])) if isinstance(arch, dict) else list(arch)
-        self.cost_critic = CostCritic(self.observation_space, self.policy.make_features_extractor(), net_arch,
-                                      self.policy.activation_fn, self.policy.normalize_images).to(self.device)
+        # Built on a fork of torch's RNG so that the policy samples the same actions as TRPO with the
+        # same seed: with an inactive constraint CPO's update is TRPO's, and a test holds it to that.
+        with th.random.fork_rng(devices=[]):
+            self.cost_critic = CostCritic(self.observation_space, self.policy.make_features_extractor(), net_arch,
+                                          self.policy.activation_fn, self.policy.normalize_images).to(self.device)
         lr = self.cost_learning_rate if self.cost_learning_rate is not None else self.lr_schedule(1.0)
         self.cost_optimizer = th.optim.Adam(self.cost_critic.parameters(), lr=lr)
 
