@@ -190,7 +190,7 @@ def cpo_step(g: th.Tensor, b: th.Tensor, c: float, target_kl: float, hvp: Callab
         >>> h = torch.tensor([2.0, 0.5])
         >>> step, x, p = cpo_step(torch.tensor([1.0, 1.0]), torch.tensor([0.0, 1.0]), c=-100.0,
         ...                       target_kl=0.01, hvp=lambda v: h * v)
-        >>> x.tolist(), step.case
+        >>> [round(v, 5) for v in x.tolist()], step.case   # CG starts from 1e-4 noise: float32 rounding
         ([0.5, 2.0], 3)
     """
     x = conjugate_gradient_solver(hvp, g, max_iter=cg_max_steps)
