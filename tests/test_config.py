@@ -164,3 +164,10 @@ def test_custom_scorer_by_import_path_trains_and_is_recorded(tmp_path):
         load_scorer("helpers_scorers:not_a_scorer")
     with pytest.raises(ImportError, match="cannot import module 'no_such_module'"):
         load_scorer("no_such_module:f")
+
+
+def test_the_cost_critics_rate_is_an_argument_of_ppolag_only():
+    cfg = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "ppolag", "cost_critic_lr": 5e-4})
+    assert cfg.critic == "separate" and cfg.algo_kwargs["cost_critic_lr"] == 5e-4
+    with pytest.raises(ValueError, match="'cost_critic_lr' is not an argument of SB3's PPO;"):
+        resolve_train_config({"env": "CartPole-v1", "method": "ppo", "cost_critic_lr": 5e-4})

@@ -43,7 +43,8 @@ _SB3_NET_ARCH = {"ppo": [64, 64], "a2c": [64, 64], "sac": [256, 256], "td3": [40
 
 # Constructor arguments that the toolkit sets itself (from TrainConfig fields or the built env).
 _MANAGED_ALGO_ARGS = {"self", "policy", "env", "n_steps", "seed", "device", "verbose", "tensorboard_log",
-                      "policy_kwargs", "_init_setup_model"}
+                      "policy_kwargs", "_init_setup_model",
+                      "cost_key", "vlm_cost"}  # PPOLag's, set from the method
 _MANAGED_POLICY_ARGS = {"self", "observation_space", "action_space", "lr_schedule", "activation_fn"}
 
 #: The paper's shared hyperparameter table (its appendix "Hyperparameters" and "Network
@@ -110,11 +111,51 @@ def _train_config_fields() -> dict[str, dataclasses.Field]:
 # --------------------------------------------------------------------------- algorithm arguments
 
 
-def _algo_signature(algo: str) -> dict[str, inspect.Parameter]:
-    from vlmsafe_wrappers.sb3.training import algo_class
+def _init_parameters(cls: type) -> dict[str, inspect.Parameter]:
+    # A subclass that passes **kwargs on (PPOLag(PPO)) takes its parents' arguments too.
+    out: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = inspect.signature(klass.__init__).parameters
+        for k, p in params.items():
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+                out.setdefault(k, p)
+        if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
+            break
+    return out
 
-    params = inspect.signature(algo_class(algo).__init__).parameters
-    return {k: p for k, p in params.items() if k not in _MANAGED_ALGO_ARGS and p.kind == p.POSITIONAL_OR_KEYWORD}
+
+def _model_classes(algo: str, critic: str | None = None) -> list[type]:
+    """The SB3 classes ``build_training`` may build for ``algo`` (for ppo: PPO, and PPOLag with a cost critic)."""
+    from vlmsafe_wrappers.sb3 import training
+
+    if not hasattr(training, "model_class"):
+        return [training.algo_class(algo)]
+    if critic is not None:
+        return [training.model_class(algo, critic)]
+    return list(dict.fromkeys(training.model_class(algo, c) for c in getattr(training, "CRITICS", ("penalized",))
+                              if algo == "ppo" or c == "penalized"))
+
+
+def _algo_signature(algo: str, critic: str | None = None) -> dict[str, inspect.Parameter]:
+    out: dict[str, inspect.Parameter] = {}
+    for cls in _model_classes(algo, critic):
+        for k, p in _init_parameters(cls).items():
+            if k not in _MANAGED_ALGO_ARGS:
+                out.setdefault(k, p)
+    return out
+
+
+def _resolved_critic(cfg: Any) -> str | None:
+    from vlmsafe_wrappers.sb3 import training
+
+    if not hasattr(training, "resolve_critic"):
+        return None
+    try:
+        return training.resolve_critic(cfg.critic, cfg.get_method(), cfg.algo)
+    except ValueError:
+        return None  # TrainConfig reports the bad method or critic with its own message
 
 
 def _policy_signature(algo: str) -> dict[str, inspect.Parameter]:
@@ -170,7 +211,9 @@ def resolve_algorithm_args(cfg: Any) -> None:
         (48, {'activation': 'tanh', 'net_arch': [64, 64]})
     """
     algo = cfg.algo
-    allowed = _algo_signature(algo)
+    critic = _resolved_critic(cfg)
+    allowed = _algo_signature(algo, critic)
+    model = _model_classes(algo, critic)[0].__name__ if critic is not None else algo.upper()
     kwargs = dict(cfg.algo_kwargs or {})
     for key in sorted(kwargs):
         if key in _MANAGED_ALGO_ARGS:
@@ -178,7 +221,7 @@ def resolve_algorithm_args(cfg: Any) -> None:
                              + (f"; use the TrainConfig field {key!r} instead" if key in ("n_steps", "seed", "device")
                                 else " and cannot be overridden"))
         if key not in allowed:
-            raise ValueError(f"algo_kwargs: {key!r} is not an argument of SB3's {algo.upper()}; "
+            raise ValueError(f"algo_kwargs: {key!r} is not an argument of SB3's {model}; "
                              f"its arguments are {sorted(allowed)}")
     for key, param in allowed.items():
         if key in kwargs or param.default is inspect.Parameter.empty:
