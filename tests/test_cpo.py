@@ -320,3 +320,16 @@ def test_with_an_inactive_constraint_cpo_trains_like_trpo():
     assert cpo.last_step.case == 3
     for (name, a), (_, b) in zip(cpo.policy.state_dict().items(), trpo.policy.state_dict().items()):
         torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5, msg=name)
+
+
+def test_build_training_gives_cpo_the_run_budget_and_the_method_cost_key():
+    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+
+    cfg = TrainConfig(env="CartPole-v1", method="cpo", algo="cpo", n_steps=64, timesteps=64, cost_limit=10.0)
+    training = build_training(cfg, progress=False)
+    try:
+        assert isinstance(training.model, CPO)
+        assert (training.model.cost_limit, training.model.cost_key, training.model.n_steps) == (10.0, "cost", 64)
+        assert "cost_limit" not in cfg.algo_kwargs  # the TrainConfig field decides it, not an algorithm argument
+    finally:
+        training.venv.close()

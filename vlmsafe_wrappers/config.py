@@ -44,7 +44,8 @@ _SB3_NET_ARCH = {"ppo": [64, 64], "a2c": [64, 64], "sac": [256, 256], "td3": [40
 # Constructor arguments that the toolkit sets itself (from TrainConfig fields or the built env).
 _MANAGED_ALGO_ARGS = {"self", "policy", "env", "n_steps", "seed", "device", "verbose", "tensorboard_log",
                       "policy_kwargs", "_init_setup_model",
-                      "cost_key", "vlm_cost"}  # PPOLag's, set from the method
+                      "cost_key", "vlm_cost",  # PPOLag's, set from the method
+                      "cost_limit"}  # CPO's: the TrainConfig field / the method's cost_limit
 _MANAGED_POLICY_ARGS = {"self", "observation_space", "action_space", "lr_schedule", "activation_fn"}
 
 #: The paper's shared hyperparameter table (its appendix "Hyperparameters" and "Network
