@@ -59,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration-frames", type=int, default=500, help="calibration buffer size (default: 500)")
     parser.add_argument("--frame-every", type=int, default=1, help="score every k-th frame (default: 1)")
     parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
+    parser.add_argument("--overlap", action="store_true",
+                        help="score step t's frames in the background while the envs compute step t+1 (ppo/a2c, clip)")
     parser.add_argument("--n-steps", type=int, default=2000, help="steps per rollout over all envs (default: 2000)")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
     parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3", "cpo"], default="ppo",

@@ -78,6 +78,8 @@ class TrainConfig:
         train_seeds, eval_seeds: the reset-seed pools; env i of n resets from ``train_seeds[i::n]``.
         device: torch device for the policy ("cpu" keeps small MLPs fast).
         clip_device: torch device for CLIP ("auto": CUDA when present).
+        overlap: score step t's frames in the background while the envs compute step t+1
+            (``VecVLMScore(overlap=True)`` and ``OverlappedScoring``; PPO / A2C with a CLIP scorer).
         env_kwargs: keyword arguments for ``gym.make``.
         checkpoint_every: steps between periodic checkpoints (0: only at the end and on a stop
             signal); see ``vlmsafe_wrappers.sb3.checkpoint``.
@@ -115,6 +117,7 @@ class TrainConfig:
     device: str = "cpu"
     clip_device: str = "auto"
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    overlap: bool = False
     checkpoint_every: int = 50_000
     # Algorithm arguments (vlmsafe_wrappers.config fills SB3's defaults in, so config.json has every value).
     preset: str = "sb3"
@@ -412,8 +415,10 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     ]
     # SafeSubprocVecEnv: a dead worker raises WorkerDiedError naming it, and close() never hangs.
     venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
+    if cfg.overlap:
+        _check_overlap(cfg, method, scorer_kind)
     if scorer is not None:
-        venv = VecVLMScore(venv, scorer, gate)
+        venv = VecVLMScore(venv, scorer, gate, overlap=cfg.overlap)
     if method.shape_reward or method.shape_cost:
         venv = VecVLMShaping(venv, lambda_r=method.hyper["lambda_r"], lambda_c=method.hyper.get("lambda_c", 0.5),
                              gated=method.gate, shape_cost=method.shape_cost)
@@ -440,7 +445,26 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
     # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
     venv.unwrapped._reset_seeds()
+    if cfg.overlap:
+        from vlmsafe_wrappers.sb3.overlap import OverlappedScoring
+
+        callback = OverlappedScoring(callback)  # runs the callback on each step once its scores landed
     return Training(cfg, method, model, callback, venv, gate, scorer)
+
+
+def _check_overlap(cfg: TrainConfig, method: Method, scorer_kind: str) -> None:
+    """Refuse overlap=True where the late scores could not be put on their transitions."""
+    if scorer_kind != "clip":
+        raise ValueError(f"overlap=True overlaps the CLIP model with the envs; scorer={scorer_kind!r} has no model "
+                         f"running in this process to overlap (drop --overlap)")
+    if cfg.algo not in ("ppo", "a2c"):
+        raise ValueError(f"overlap=True corrects an on-policy rollout buffer (ppo, a2c), not algo={cfg.algo!r}")
+    if method.shape_cost or method.intrinsic_cost is not None:
+        raise ValueError(f"overlap=True: method {method.name!r} reads VLM-dependent costs at step time "
+                         f"(shaped or intrinsic cost), before the scores land; drop --overlap")
+    if make_rule(method).penalizes_vlm_cost and model_class(cfg.algo, cfg.critic).__name__ == "PPOLag":
+        raise ValueError(f"overlap=True: PPOLag's cost critic for {method.name!r} reads info['vlm_cost'] at step "
+                         f"time, before the scores land; use --critic penalized or drop --overlap")
 
 
 def _versions() -> dict[str, str]:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
@@ -11,6 +14,34 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from vlmsafe_wrappers.scoring.base import Scorer
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.wrappers.vlm_score import _RENDER_HINT, SCORE_KEYS, check_scorer_and_gate, score_frames
+
+
+#: overlap: more unread landed steps than this means no OverlappedScoring callback reads them.
+_MAX_UNREAD_LANDED = 4
+
+
+@dataclass
+class LandedStep:
+    """One vector step whose scores have landed (``VecVLMScore(overlap=True)``).
+
+    ``infos`` are the very dicts that step returned, now with their ``vlm_*`` keys (and
+    ``vlm_bonus`` once ``VecVLMShaping`` shaped them); ``rewards`` are that step's rewards as the
+    stack above the scorer gives them (shaped, float32); ``dones`` its done flags.
+    """
+
+    infos: list[dict[str, Any]]
+    rewards: np.ndarray
+    dones: np.ndarray
+
+
+@dataclass
+class _StepToScore:
+    fresh: list[int]
+    done: list[int]
+    reset_infos: list[dict[str, Any]]
+    infos: list[dict[str, Any]]
+    rewards: np.ndarray
+    dones: np.ndarray
 
 
 def _base_vec_env(venv: VecEnv) -> VecEnv:
@@ -43,10 +74,21 @@ class VecVLMScore(VecEnvWrapper):
     forward it; only entries of envs that are done on this step are read, since SubprocVecEnv
     repeats an env's last reset info on every step.
 
+    Overlapped scoring (``overlap=True``): ``step_wait`` hands the step's frames to the scorer in
+    a background thread and returns at once, so the envs compute step t+1 while the model scores
+    step t (torch releases the GIL). The step's infos then lack the ``vlm_*`` keys; they are written
+    into those same info dicts when the scores land (at the next step, or ``flush()``), and the
+    step is queued for ``OverlappedScoring``, the callback that corrects what SB3 stored from it
+    (rewards in the rollout buffer, the multiplier's VLM cost). Train with
+    ``model.learn(..., callback=OverlappedScoring(callback))``; without it stepping stops with an
+    error after a few steps. With a deterministic scorer the rollout buffer and the multiplier
+    equal the synchronous stack's exactly.
+
     Args:
         venv: an SB3 VecEnv of envs wrapped with ``RenderFrame``.
         scorer: anything with ``score(frames) -> Scores``.
         gate: a ``ConfidenceGate`` for ``vlm_kappa``, or None for kappa = 1.
+        overlap: score in the background while the envs step (see above).
 
     Example:
         >>> import gymnasium as gym
@@ -64,18 +106,30 @@ class VecVLMScore(VecEnvWrapper):
         (True, False)
     """
 
-    def __init__(self, venv: VecEnv, scorer: Scorer, gate: ConfidenceGate | None = None) -> None:
+    def __init__(self, venv: VecEnv, scorer: Scorer, gate: ConfidenceGate | None = None, overlap: bool = False) -> None:
         super().__init__(venv)
         check_scorer_and_gate(scorer, gate)
+        if not isinstance(overlap, bool):
+            raise TypeError(f"overlap must be True or False, got {overlap!r}")
         self.scorer = scorer
         self.gate = gate
+        self.overlap = overlap
         n = self.num_envs
         #: the held scores, float64 arrays (num_envs,) under SCORE_KEYS.
         self.held_scores: dict[str, np.ndarray] = {key: np.full(n, np.nan) for key in SCORE_KEYS}
         #: which envs hold scores of their current episode.
         self.has_scores = np.zeros(n, dtype=bool)
+        # overlap: the scoring of the last step, running in the background, and what it is for.
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: tuple[Future, _StepToScore] | None = None
+        #: overlap: steps whose scores have landed, oldest first, until a reader takes them
+        #: (``OverlappedScoring``, through ``take_landed``).
+        self.landed: deque[LandedStep] = deque()
+        #: overlap: called with each LandedStep as its scores land (VecVLMShaping shapes there).
+        self.landing_hooks: list[Callable[[LandedStep], None]] = []
 
     def reset(self) -> VecEnvObs:
+        self.flush()
         self.has_scores[:] = False
         obs = self.venv.reset()
         reset_infos = self._read_reset_infos(range(self.num_envs), "reset()")
@@ -91,6 +145,12 @@ class VecVLMScore(VecEnvWrapper):
         # Checked before the envs move: after a failed step there would be no scores to hold.
         if not self.has_scores.all():
             raise RuntimeError("VecVLMScore.step was called before VecVLMScore.reset; reset the VecEnv first")
+        if self.overlap and len(self.landed) > _MAX_UNREAD_LANDED:
+            raise RuntimeError(
+                f"VecVLMScore(overlap=True): the scores of {len(self.landed)} steps landed and nobody read them, so "
+                f"the rewards SB3 stored were never corrected; pass the learn() callback through "
+                f"vlmsafe_wrappers.sb3.OverlappedScoring(callback), or use overlap=False"
+            )
         self.venv.step_async(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
@@ -101,22 +161,72 @@ class VecVLMScore(VecEnvWrapper):
         reset_infos = self._read_reset_infos(done, "an auto-reset after an episode end")
         batch = [infos[i]["frame"] for i in fresh] + [info["frame"] for info in reset_infos]
         sizes = [infos[i].get("frame_size") for i in fresh] + [info.get("frame_size") for info in reset_infos]
-        if batch:
-            scored = score_frames(self.scorer, self.gate, batch, sizes)
+        step = _StepToScore(fresh, done, reset_infos, infos, np.array(rewards, dtype=np.float32), np.array(dones))
+        if not self.overlap:
+            self._land(step, score_frames(self.scorer, self.gate, batch, sizes) if batch else None)
+            return obs, rewards, dones, infos
+        # The envs' next step runs while the model scores this one (torch releases the GIL).
+        self.flush()
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="VecVLMScore")
+        future = self._executor.submit(score_frames, self.scorer, self.gate, batch, sizes) if batch else None
+        self._pending = (future, step)
+        return obs, rewards, dones, infos
+
+    def flush(self) -> None:
+        """overlap: wait for the scores in flight and land them on their step's infos (no-op otherwise).
+
+        Example:
+            >>> venv.flush()  # doctest: +SKIP
+        """
+        if self._pending is None:
+            return
+        future, step = self._pending
+        self._pending = None
+        self._land(step, None if future is None else future.result())
+
+    def take_landed(self) -> list["LandedStep"]:
+        """overlap: the landed steps not read yet, oldest first (and forget them).
+
+        Example:
+            >>> venv.take_landed()  # doctest: +SKIP
+            []
+        """
+        out = list(self.landed)
+        self.landed.clear()
+        return out
+
+    def close(self) -> None:
+        try:
+            self._pending = None
+            if self._executor is not None:
+                self._executor.shutdown(wait=True)
+                self._executor = None
+        finally:
+            super().close()
+
+    def _land(self, step: "_StepToScore", scored: dict[str, np.ndarray] | None) -> None:
+        """Write a step's scores (held ones where it had no frame) into its infos and reset infos."""
+        fresh, done, infos = step.fresh, step.done, step.infos
+        if scored is not None:
             for key in SCORE_KEYS:
                 self.held_scores[key][fresh] = scored[key][: len(fresh)]
         fresh_set = set(fresh)
-        for i in range(n):
+        for i in range(self.num_envs):
             # The ended episode's last scores go in its last info, before the reset ones replace them.
             self._with_scores(infos[i], i, fresh=i in fresh_set, in_place=True)
         if done:
             for key in SCORE_KEYS:
                 self.held_scores[key][done] = scored[key][len(fresh) :]
             reset_infos_out = list(self.reset_infos)
-            for i, info in zip(done, reset_infos):
+            for i, info in zip(done, step.reset_infos):
                 reset_infos_out[i] = self._with_scores(info, i, fresh=True)
             self.reset_infos = reset_infos_out
-        return obs, rewards, dones, infos
+        if self.overlap:
+            landed = LandedStep(infos=infos, rewards=step.rewards, dones=step.dones)
+            for hook in self.landing_hooks:
+                hook(landed)
+            self.landed.append(landed)
 
     def _read_reset_infos(self, indices, when: str) -> list[dict[str, Any]]:
         base = _base_vec_env(self.venv)

@@ -35,11 +35,22 @@ class VecVLMShaping(VecEnvWrapper):
         self.gated = gated
         self.shape_cost = shape_cost
 
+        # Overlapped scoring: the scores arrive a step late, so the shaping happens when they land.
+        self.overlap = bool(getattr(venv, "overlap", False))
+        if self.overlap:
+            venv.landing_hooks.append(self._shape_landed)
+
     def reset(self) -> VecEnvObs:
         return self.venv.reset()
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, dones, infos = self.venv.step_wait()
+        if self.overlap:
+            # Unshaped for now; OverlappedScoring puts the shaped rewards (_shape_landed) in the buffer.
+            return obs, rewards, dones, infos
+        return obs, self._shape(rewards, infos), dones, infos
+
+    def _shape(self, rewards: np.ndarray, infos: list[dict]) -> np.ndarray:
         rewards = np.asarray(rewards, dtype=np.float32).copy()
         for i, info in enumerate(infos):
             bonus, shaped_cost = shaping_terms(info, self.lambda_r, self.lambda_c, self.gated, self.shape_cost,
@@ -48,4 +59,7 @@ class VecVLMShaping(VecEnvWrapper):
             rewards[i] += bonus
             if shaped_cost is not None:
                 info["shaped_cost"] = shaped_cost
-        return obs, rewards, dones, infos
+        return rewards
+
+    def _shape_landed(self, landed) -> None:
+        landed.rewards = self._shape(landed.rewards, landed.infos)
