@@ -135,11 +135,13 @@ TRAIN = ["-m", "vlmsafe_wrappers.cli.main", "train", "--env", "vlmsafe/CarReach-
 CLOCK = {"time/fps", "time/time_elapsed"}
 
 
-def _start(run: Path, resume: bool, delay: float = 0.0) -> subprocess.Popen:
+def _start(run: Path, resume: bool, delay: float = 0.0, extra: tuple[str, ...] = (),
+           new_session: bool = False) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT / "tests"), MUJOCO_GL="egl")
     env[WRITE_DELAY_ENV] = str(delay)
-    args = [sys.executable, *TRAIN, "--out", str(run)] + (["--resume"] if resume else [])
-    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    args = [sys.executable, *TRAIN, *extra, "--out", str(run)] + (["--resume"] if resume else [])
+    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=new_session)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -163,21 +165,23 @@ def _wait_for(condition, proc: subprocess.Popen, timeout: float = 120.0) -> bool
     raise AssertionError("the training process made no progress in time")
 
 
-def _check_complete_run(run: Path, reference: Path) -> None:
+def _check_complete_run(run: Path, reference: Path | None, total: int = TOTAL) -> None:
     from vlmsafe_wrappers.sb3.training import load_policy
 
     steps = [int(r["time/total_timesteps"]) for r in _rows(run / "progress.csv")]
-    assert steps == list(range(N_STEPS, TOTAL + 1, N_STEPS))  # strictly increasing, unique, no gap
+    assert steps == list(range(N_STEPS, total + 1, N_STEPS))  # strictly increasing, unique, no gap
     episodes = _rows(run / "episodes.csv")
     pool = list(range(1000))
     for env in (0, 1):
         seeds = [int(r["seed"]) for r in episodes if r["env"] == str(env)]
-        assert seeds == pool[env::2][: TOTAL // 25 // 2]  # each worker's pool in order: none replayed, none skipped
+        assert seeds == pool[env::2][: total // 25 // 2]  # each worker's pool in order: none replayed, none skipped
     assert [int(r["timesteps"]) for r in episodes] == sorted(int(r["timesteps"]) for r in episodes)
+    assert CheckpointStore(run / "checkpoints").latest().step == total
+    if reference is None:
+        return
     # Every episode ends at a rollout boundary, so the killed-and-resumed run is the uninterrupted run.
     assert _rows(run / "progress.csv") == _rows(reference / "progress.csv")
     assert episodes == _rows(reference / "episodes.csv")
-    assert CheckpointStore(run / "checkpoints").latest().step == TOTAL
     a, b = load_policy(run).policy.state_dict(), load_policy(reference).policy.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert json.loads((run / "lagrange.json").read_text()) == json.loads((reference / "lagrange.json").read_text())
@@ -232,3 +236,23 @@ def test_killed_and_stopped_at_any_moment_then_resumed_gives_the_uninterrupted_r
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     _check_complete_run(run, reference_run)
+
+
+@pytest.mark.slow
+def test_ctrl_c_to_the_process_group_stops_subprocess_workers_cleanly(tmp_path):
+    # A terminal's Ctrl-C sends SIGINT to every process of the group, SubprocVecEnv workers included: they ignore
+    # it, and the main process stops with a checkpoint (a killed worker would have broken the stop).
+    run = tmp_path / "run"
+    extra = ("--subproc", "--timesteps", "150")
+    proc = _start(run, resume=False, extra=extra, new_session=True)
+    assert _wait_for(lambda: len(_step_dirs(run)) > 0, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-3000:]
+    assert "stopped: SIGINT received" in err and "WorkerDiedError" not in err
+    proc = _start(run, resume=True, extra=extra)
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    # Complete, no row or seed twice or missing; not compared number for number with the in-process reference:
+    # pybullet in a worker process differs from in the main process in the last digits (returns ~1e-11 apart).
+    _check_complete_run(run, None, total=150)

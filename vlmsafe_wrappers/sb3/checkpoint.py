@@ -427,7 +427,7 @@ class TrainingInterrupted(Exception):
         name = signal.Signals(signum).name
         where = f"a checkpoint at step {step}" if step is not None else "no checkpoint (nothing was trained)"
         super().__init__(f"{name} received: training stopped with {where} in {run_dir}; "
-                         f"continue with `vlmsafe train --resume --out {run_dir}` and the same options")
+                         f"continue it with `vlmsafe train --resume --out {run_dir}`")
         self.signum = int(signum)
         self.step = step
         self.exit_code = 128 + int(signum)

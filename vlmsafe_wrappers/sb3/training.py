@@ -218,6 +218,11 @@ class EnvFactory:
     ``episode_cost``), ``RenderFrame`` when a VLM is used, and ``VLMScore`` with the privileged
     oracle when ``oracle`` (it reads simulator state, so it must live in the worker's process).
 
+    ``ignore_stop_signals`` (SubprocVecEnv workers): the worker ignores SIGINT and SIGTERM. A
+    Ctrl-C reaches the whole process group, and a worker it killed would break the main process's
+    stop with a checkpoint; the main process stops training and then closes its workers (a worker
+    whose main process died sees its pipe close and exits).
+
     Example:
         >>> make = EnvFactory("CartPole-v1", seeds=(0, 1), cost_limit=25.0, render=False)  # doctest: +SKIP
     """
@@ -231,8 +236,14 @@ class EnvFactory:
     oracle_gate: dict[str, Any] | None = None
     oracle: bool = False
     env_kwargs: tuple[tuple[str, Any], ...] = ()
+    ignore_stop_signals: bool = False
 
     def __call__(self) -> gym.Env:
+        if self.ignore_stop_signals:
+            import signal
+
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
         from stable_baselines3.common.monitor import Monitor
 
         kwargs = dict(self.env_kwargs)
@@ -409,7 +420,7 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
             cfg.env, tuple(cfg.train_seeds[i :: cfg.n_envs]), cfg.cost_limit, render=method.uses_vlm,
             frame_size=cfg.frame_size, frame_every=cfg.frame_every,
             oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
-            env_kwargs=tuple(sorted(cfg.env_kwargs.items())),
+            env_kwargs=tuple(sorted(cfg.env_kwargs.items())), ignore_stop_signals=cfg.vec_env == "subproc",
         )
         for i in range(cfg.n_envs)
     ]
