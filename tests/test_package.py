@@ -19,8 +19,8 @@ def test_lazy_submodule_access():
 def test_clip_loads_after_headless_mujoco_rendering():
     """Mesa's EGL (MuJoCo headless) maps libLLVM; triton, under torchvision, then segfaults on load.
 
-    vlmsafe_wrappers.scoring.clip hides triton in that case; this runs the crashing order in a
-    subprocess and checks that a model is built and scores a frame.
+    vlmsafe_wrappers' import guard (vlmsafe_wrappers._llvm_guard) keeps triton out in that case; this
+    runs the crashing order in a subprocess and checks that a model is built and scores a frame.
     """
     code = (
         "import os; os.environ['MUJOCO_GL'] = 'egl'\n"
@@ -33,7 +33,7 @@ def test_clip_loads_after_headless_mujoco_rendering():
         "s = CLIPScorer('ViT-B-32', pretrained=None, prompts='driving')\n"
         "out = s.score(np.zeros((1, 32, 32, 3), np.uint8))\n"
         "assert 0 <= out.cost[0] <= 1\n"
-        "assert (sys.modules.get('triton', 'loaded') is None) == mesa, (mesa, sys.modules.get('triton'))\n"
+        "assert (sys.modules.get('triton') is None) == mesa, (mesa, sys.modules.get('triton'))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
