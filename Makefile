@@ -36,3 +36,6 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scoring.py --quick
 	$(BIN)/python benchmarks/bench_vec_scoring.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_envs.py
+	$(BIN)/python benchmarks/bench_overhead.py --quick
+	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_render.py --quick
+	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_training.py --quick

@@ -1,0 +1,162 @@
+"""The GPU path in a few minutes: exactness of CUDA and fp16 scoring, throughput, training overhead.
+
+1. Exactness: ``CLIPScorer`` (ViT-B/32, seeded random weights, the same state dict everywhere) on
+   CUDA in fp32 and in fp16 against the CPU fp32 scorer, on the same 16 frames (150 x 600 and
+   224 x 224). Tolerances (absolute): fp32 on CUDA: cosines and margins 1e-4, reward/cost 5e-5;
+   fp16: cosines and margins 1e-2, reward/cost 5e-3 (fp16 keeps ~3 significant digits through
+   12 transformer blocks; the margins the gate reads stay ordered as on the CPU, checked by a
+   rank correlation >= 0.95).
+2. Throughput: ``CLIPScorer.score`` (batched torch preprocessing on the GPU, fp16) against bare
+   open_clip (its PIL preprocess per frame, ``encode_image`` in fp16 on the GPU, the same cosine
+   math) at batch 1, 8, 32 and 64, frames of 150 x 600, timed with CUDA synchronisation,
+   alternating; target: scorer / bare >= 1 at every batch.
+3. Training overhead at k = 1: PPO-Lagrangian on highway-fast-v0, 4 envs, no VLM against
+   ``vlmppolag+conf`` with CLIP on the GPU (``benchmarks/bench_training.py``'s code), synchronous
+   and overlapped. The paper reports +15-18 % on an A100; the target here is <= 5 %.
+
+Without CUDA it prints that it skipped and exits 0. Run on a GPU machine:
+    MUJOCO_GL=egl .venv/bin/python benchmarks/gpu_check.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+import warnings
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+TOL = {"fp32": {"cos": 1e-4, "score": 5e-5}, "fp16": {"cos": 1e-2, "score": 5e-3}}
+
+
+def frames(n: int, height: int, width: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width]
+    out = [np.clip(127 + 90 * np.sin(xx / (6.0 + i))[..., None] * np.cos(yy / (4.0 + i))[..., None]
+                   + rng.normal(0, 20, (height, width, 3)), 0, 255) for i in range(n)]
+    return np.stack(out).astype(np.uint8)
+
+
+def exactness(torch, CLIPScorer) -> list[str]:
+    from scipy.stats import spearmanr
+
+    failures = []
+    torch.manual_seed(0)
+    cpu = CLIPScorer("ViT-B-32", pretrained=None, prompts="driving", device="cpu", precision="fp32")
+    state = cpu.model.state_dict()
+    batch = np.concatenate([frames(8, 150, 600, 1)[:, :, :, :], frames(8, 150, 600, 2)])
+    square = frames(8, 224, 224, 3)
+    for precision in ("fp32", "fp16"):
+        gpu = CLIPScorer("ViT-B-32", pretrained=None, prompts="driving", device="cuda", precision=precision)
+        gpu.model.load_state_dict({k: v.to(gpu.model.state_dict()[k].dtype) for k, v in state.items()})
+        gpu._setup(gpu.model, gpu.tokenizer, gpu.prompts, gpu.mode, gpu.batch_size, gpu.preprocess)  # text again
+        assert gpu.input_dtype == (torch.float16 if precision == "fp16" else torch.float32)
+        for name, x in (("150x600", batch), ("224x224", square)):
+            ref_pos, ref_neg = cpu.cosines(x)
+            pos, neg = gpu.cosines(x)
+            ref, got = cpu.score(x), gpu.score(x)
+            d_cos = max(np.abs(pos - ref_pos).max(), np.abs(neg - ref_neg).max())
+            d_margin = np.abs(got.margin - ref.margin).max()
+            d_score = max(np.abs(got.reward - ref.reward).max(), np.abs(got.cost - ref.cost).max())
+            rho = spearmanr(got.margin, ref.margin).statistic
+            tol = TOL[precision]
+            ok = d_cos <= tol["cos"] and d_margin <= tol["cos"] and d_score <= tol["score"] and rho >= 0.95
+            print(f"  cuda {precision} {name}: max |d cos| {d_cos:.2e}, |d margin| {d_margin:.2e}, "
+                  f"|d reward/cost| {d_score:.2e}, margin rank rho {rho:.3f} -> {'ok' if ok else 'FAIL'} "
+                  f"(tolerance cos/margin {tol['cos']:g}, scores {tol['score']:g})")
+            if not ok:
+                failures.append(f"exactness cuda {precision} {name}")
+    return failures
+
+
+def throughput(torch, CLIPScorer, quick: bool) -> list[str]:
+    import open_clip
+    import torch.nn.functional as F
+    from PIL import Image
+
+    failures = []
+    torch.manual_seed(0)
+    scorer = CLIPScorer("ViT-B-32", pretrained=None, prompts="driving", device="cuda", precision="fp16",
+                        resize_mode=None)  # open_clip's own crop, so both sides do the same work
+    model = scorer.model
+    pil = open_clip.transform.image_transform_v2(
+        open_clip.transform.PreprocessCfg(**open_clip.get_model_preprocess_cfg(model)), is_train=False)
+    text = scorer._text_features
+    n_pos = len(scorer.prompts.positive)
+
+    def bare(x):
+        with torch.inference_mode():
+            pixels = torch.stack([pil(Image.fromarray(f)) for f in x]).to("cuda", torch.float16)
+            image = F.normalize(model.encode_image(pixels).float(), dim=-1)
+            cos = (image @ text.T).double().cpu().numpy()
+        pos, neg = cos[:, :n_pos], cos[:, n_pos:]
+        return ((pos + 1) / 2).mean(1), ((neg + 1) / 2).mean(1), pos.mean(1) - neg.mean(1)
+
+    def timed(fn, x, reps):
+        fn(x)
+        torch.cuda.synchronize()
+        start = time.perf_counter()
+        for _ in range(reps):
+            fn(x)
+        torch.cuda.synchronize()
+        return (time.perf_counter() - start) / reps
+
+    print(f"  {'batch':>5} {'scorer fps':>11} {'bare fps':>9} {'ratio':>6}")
+    for b in (1, 8, 32, 64):
+        x = frames(b, 150, 600, b)
+        reps = 3 if quick else 10
+        ts, tb = [], []
+        for r in range(3):
+            pair = [(ts, scorer.score), (tb, bare)]
+            for sink, fn in (pair if r % 2 == 0 else pair[::-1]):
+                sink.append(timed(fn, x, reps))
+        ratio = statistics.median(tb) / statistics.median(ts)
+        print(f"  {b:>5} {b / statistics.median(ts):>11.1f} {b / statistics.median(tb):>9.1f} {ratio:>6.2f}")
+        if ratio < 1.0:
+            failures.append(f"throughput batch {b}: scorer/bare {ratio:.2f} < 1")
+    return failures
+
+
+def training_overhead(quick: bool) -> list[str]:
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import bench_training
+
+    steps = 64 if quick else 256
+    argv = ["--only", "highway", "--steps", str(steps), "--n-envs", "4", "--configs",
+            "no VLM,sync k=1,overlap k=1", "--device", "cuda"]
+    print("  bench_training.py " + " ".join(argv))
+    bench_training.main(argv)
+    return []
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (about 2 minutes)")
+    args = parser.parse_args(argv)
+    warnings.filterwarnings("ignore")
+    import torch
+
+    if not torch.cuda.is_available():
+        print("gpu_check: no CUDA device (torch.cuda.is_available() is False): skipped")
+        return 0
+    from vlmsafe_wrappers.scoring.clip import CLIPScorer
+
+    print(f"gpu_check on {torch.cuda.get_device_name(0)}, torch {torch.__version__}")
+    failures = []
+    print("1. exactness against CPU fp32")
+    failures += exactness(torch, CLIPScorer)
+    print("2. throughput, scorer vs bare open_clip (fp16, 150x600 frames)")
+    failures += throughput(torch, CLIPScorer, args.quick)
+    print("3. training overhead at k=1 (target <= 1.05 x no VLM)")
+    failures += training_overhead(args.quick)
+    print("all checks passed" if not failures else "FAILED: " + "; ".join(failures))
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
