@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from helpers_vlm import FrameStatsScorer, cartpole_cost, expected_scores, make_cartpole
+from helpers_vlm import FrameStatsScorer, cartpole_cost, expected_scores, make_cartpole, scorer_view
 from vlmsafe_wrappers import CostBudget, RenderFrame
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.wrappers.vlm_score import VLMScore
@@ -20,15 +20,15 @@ def shaped_stack(every=2, **kwargs):
 def run(env, steps=12, seed=3):
     """Yield (obs, reward, info, scores-by-hand) for each step, the scores held between frames."""
     _, info = env.reset(seed=seed)
-    last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+    last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
     for t in range(steps):
         obs, reward, terminated, truncated, info = env.step(t % 2)
         if "frame" in info:
-            last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+            last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
         yield obs, reward, info, last
         if terminated or truncated:
             _, info = env.reset()
-            last = expected_scores(info["frame"], s=GATE.s, c=GATE.c)
+            last = expected_scores(scorer_view(info["frame"]), s=GATE.s, c=GATE.c)
 
 
 def test_gated_reward_shaping_formula():

@@ -35,7 +35,8 @@ def test_three_line_usage_on_highway_env():
     env = gym.make("highway-fast-v0", render_mode="rgb_array")
     env = vw.wrap(env, cost_limit=25.0, frame_every=2)
     _, info = env.reset(seed=10000)
-    assert info["frame"].shape == (224, 224, 3) and info["episode_cost"] == 0.0
+    # RenderFrame defers the resize to the scorer: the render as drawn, and the size it is meant for.
+    assert info["frame"].shape == (150, 600, 3) and info["frame_size"] == 224 and info["episode_cost"] == 0.0
     _, _, _, _, info = env.step(1)
     assert {"cost", "episode_cost", "cost_limit"} <= set(info) and "frame" not in info
     _, _, _, _, info = env.step(1)
@@ -73,7 +74,7 @@ def test_mujoco_stack_runs_and_the_checker_accepts_it():
     gym_check_env(env, skip_render_check=True)
     _, info = env.reset(seed=0)
     _, _, _, _, info = env.step(np.ones(6, dtype=np.float32))
-    assert info["cost"] == 1.0 and info["frame"].shape == (64, 64, 3)
+    assert info["cost"] == 1.0 and info["frame"].shape == (96, 96, 3) and info["frame_size"] == 64
 
 
 def test_vlm_stack_order_and_keys():

@@ -83,8 +83,8 @@ def wrap(
         >>> env = wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_limit=10.0,
         ...            cost_fn=lambda obs, *_: float(abs(obs[0]) > 1.0), frame_every=4)
         >>> _, info = env.reset(seed=0)
-        >>> info["frame"].shape, info["cost_limit"]
-        ((224, 224, 3), 10.0)
+        >>> info["frame"].shape, info["frame_size"], info["cost_limit"]  # the render; scorers see 224 x 224
+        ((400, 600, 3), 224, 10.0)
         >>> env = wrap(gym.make("highway-fast-v0", render_mode="rgb_array"), prompts="driving")  # doctest: +SKIP
     """
     if scorer is not None and prompts is not None:
