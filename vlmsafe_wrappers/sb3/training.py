@@ -8,11 +8,9 @@ that ``vlmsafe eval`` and ``vlmsafe report`` read. ``vlmsafe train`` is a thin l
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import platform
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
