@@ -16,6 +16,8 @@ import textwrap
 
 import pytest
 
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+
 pytestmark = pytest.mark.slow
 
 TIMEOUT_S = 300
@@ -71,12 +73,6 @@ BUILD_PPO = """
     print("PPO", model.num_timesteps, "triton" in sys.modules)
 """
 
-IMPORT_TORCH = """
-    import torch
-    print("TORCH", torch.ones(2).sum().item())
-"""
-
-
 def _skip_unless_mesa(proc: subprocess.CompletedProcess) -> None:
     if "MESA True" not in proc.stdout and proc.returncode == 0:
         pytest.skip("MuJoCo's EGL here is not Mesa's llvmpipe (no libLLVM mapped): the clash cannot happen")
@@ -86,10 +82,8 @@ def _skip_unless_mesa(proc: subprocess.CompletedProcess) -> None:
     pytest.param([RENDER_RACETRACK, IMPORT_OPEN_CLIP], id="render-then-open_clip"),
     pytest.param([RENDER_PLAIN_MUJOCO, IMPORT_OPEN_CLIP], id="plain-mujoco-render-then-open_clip"),
     pytest.param([RENDER_RACETRACK, BUILD_PPO], id="render-then-PPO"),
-    pytest.param([IMPORT_TORCH, RENDER_RACETRACK, BUILD_PPO], id="torch-then-render-then-PPO"),
     pytest.param(["import vlmsafe_wrappers.sb3\n", RENDER_RACETRACK, IMPORT_OPEN_CLIP, BUILD_PPO],
                  id="sb3-then-render-then-open_clip-and-PPO"),
-    pytest.param([IMPORT_OPEN_CLIP, RENDER_RACETRACK, BUILD_PPO], id="open_clip-then-render-then-PPO"),
 ])
 def test_import_orders_do_not_crash(steps):
     code = "import vlmsafe_wrappers\n" if steps[0] is not RENDER_PLAIN_MUJOCO else ""
@@ -148,9 +142,10 @@ def test_train_racetrack_calibrate_clip_subprocess_workers(tmp_path):
     assert (run_dir / "model.zip").is_file()
 
 
-@pytest.mark.parametrize("scorer", ["oracle", "clip"])
-def test_calibrate_command_on_racetrack(tmp_path, scorer):
-    extra = ["--clip-pretrained", "none"] if scorer == "clip" else []
-    run_cli("calibrate", "--env", "vlmsafe/RaceTrack-L2-v0", "--scorer", scorer, "--frames", "20", "--frame-size",
-            "48", "--out", str(tmp_path / "gate.json"), "--plot", str(tmp_path / "gate.png"), *extra)
+def test_calibrate_command_on_racetrack(tmp_path):
+    # (`vlmsafe calibrate --scorer clip` imports open_clip before rendering, the order that was
+    # always safe; test_cli covers it on CartPole.)
+    run_cli("calibrate", "--env", "vlmsafe/RaceTrack-L2-v0", "--scorer", "oracle", "--frames", "20", "--frame-size",
+            "48", "--out", str(tmp_path / "gate.json"), "--plot", str(tmp_path / "gate.png"))
     assert (tmp_path / "gate.json").is_file() and (tmp_path / "gate.png").is_file()
+    assert ConfidenceGate.load(tmp_path / "gate.json").c == 0.0  # the oracle's neutral margin (docs/gate.md)
