@@ -261,9 +261,9 @@ def test_save_load_keeps_the_cost_critic_and_the_episode_cost(tmp_path):
 E2E = {
     "cpo": [],
     "cpo-decoupled": ["--scorer", "oracle"],
-    # the coupled-softmax methods need CLIP (the oracle has no softmax); random weights, every 4th frame scored
-    "cpo-clg": ["--scorer", "clip", "--frame-every", "4"],
-    "cpo-coupled": ["--scorer", "clip", "--frame-every", "4"],
+    # the coupled-softmax methods need CLIP (the oracle has no softmax); random weights, every 10th frame rendered and scored
+    "cpo-clg": ["--scorer", "clip", "--frame-every", "10"],
+    "cpo-coupled": ["--scorer", "clip", "--frame-every", "10"],
 }
 
 

@@ -131,7 +131,7 @@ def test_vlmsafe_train_runs_and_resumes_vlm_rm(tmp_path):
     from helpers_train import progress_rows, random_clip_config, run_config, vlmsafe_train
 
     out = tmp_path / "vlm-rm"
-    extra = ["--scorer", "clip", "--frame-every", "4", "--config", str(random_clip_config(tmp_path))]
+    extra = ["--scorer", "clip", "--frame-every", "10", "--config", str(random_clip_config(tmp_path))]
     vlmsafe_train(out, "vlm-rm", *extra, timesteps=200)
     vlmsafe_train(out, "vlm-rm", *extra, timesteps=300, resume=True)
     rows = progress_rows(out)
