@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 import vlmsafe_wrappers.envs  # noqa: E402,F401  (registers the ids)
 
-#: id -> steps per measurement (highway-env steps are ~100x slower than the others)
+#: id -> steps per measurement (highway-env and MetaDrive steps are ~100x slower than the others)
 STEPS = {
     "vlmsafe/CarReach-v0": 1000,
     "vlmsafe/RaceTrack-L0-v0": 500,
@@ -30,6 +30,10 @@ STEPS = {
     "vlmsafe/Highway-Easy-v0": 60,
     "vlmsafe/Highway-Medium-v0": 60,
     "vlmsafe/Highway-Hard-v0": 60,
+    # MetaDrive: a random policy leaves the road within ~40 steps, so resets (~0.5 s: a new map) count too.
+    "vlmsafe/MetaDrive-Easy-v0": 200,
+    "vlmsafe/MetaDrive-Medium-v0": 200,
+    "vlmsafe/MetaDrive-Hard-v0": 200,
 }
 
 
