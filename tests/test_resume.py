@@ -99,6 +99,7 @@ def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path):
     assert (half / "progress.csv").read_bytes() == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed, n_envs, train_seeds", [(1, 2, None), (5000, 1, list(range(0, 100)))])
 def test_resume_goes_on_through_the_seed_pools_without_replaying(tmp_path, seed, n_envs, train_seeds):
     # Both raised "reset(seed=...) is outside this SeedSchedule's pool" on resume: SB3's load queued seed + i.
@@ -122,13 +123,28 @@ def test_resume_goes_on_through_the_seed_pools_without_replaying(tmp_path, seed,
     ({"cost_limit": 10.0}, "cost_limit"), ({"n_envs": 1}, "n_envs"), ({"train_seeds": list(range(5, 50))}, "train_seeds"),
     ({"hyper": {"lambda_init": 1.0}}, "hyper"), ({"seed": 4}, "seed"),
 ])
-def test_resume_with_another_configuration_is_refused_naming_the_difference(tmp_path, change, field):
-    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
-    run = train(cfg, tmp_path / "run", progress_bar=False)
+def test_resume_with_another_configuration_is_refused_naming_the_difference(small_run, change, field):
+    cfg, run = small_run
     before = {p.name: p.read_bytes() for p in run.root.iterdir() if p.is_file()}
     with pytest.raises(ValueError, match=rf"cannot resume .*{field}: the run has"):
         train(dataclasses.replace(cfg, **change), run.root, progress_bar=False, resume=True)
     assert {p.name: p.read_bytes() for p in run.root.iterdir() if p.is_file()} == before  # seeds.json too
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """One 50-step run, shared by the tests that only read it (copy it to change it)."""
+    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
+    return cfg, train(cfg, tmp_path_factory.mktemp("small") / "run", progress_bar=False)
+
+
+def _copy(run, tmp_path):
+    import shutil
+
+    from vlmsafe_wrappers.rundir import RunDir
+
+    shutil.copytree(run.root, tmp_path / "copy")
+    return RunDir(tmp_path / "copy")
 
 
 def test_what_a_resume_may_change():
@@ -138,13 +154,13 @@ def test_what_a_resume_may_change():
         "train_seeds: the run has 1000 seeds 0:1000, this call 100 seeds 100:200"]
 
 
-def test_a_fresh_run_into_an_existing_run_is_refused(tmp_path):
-    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
-    train(cfg, tmp_path / "run", progress_bar=False)
+def test_a_fresh_run_into_an_existing_run_is_refused(small_run):
+    cfg, run = small_run
     with pytest.raises(FileExistsError, match="--resume"):
-        train(cfg, tmp_path / "run", progress_bar=False)
+        train(cfg, run.root, progress_bar=False)
 
 
+@pytest.mark.slow
 def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_path, capsys):
     cfg = _config(env="vlmsafe/CarReach-v0", timesteps=100)
     run = train(cfg, tmp_path / "run", progress_bar=False)
@@ -159,9 +175,9 @@ def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_pat
     assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1, 2, 3]
 
 
-def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(tmp_path):
-    cfg = _config(env="vlmsafe/CarReach-v0", timesteps=50)
-    run = train(cfg, tmp_path / "run", progress_bar=False)
+def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(small_run, tmp_path):
+    cfg, run = small_run
+    run = _copy(run, tmp_path)
     import shutil
 
     shutil.rmtree(run.checkpoints)  # as a run of the version before checkpoints looks
@@ -169,10 +185,10 @@ def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(tmp_path
         train(cfg, run.root, progress_bar=False, resume=True)
 
 
-def test_load_policy_falls_back_to_the_newest_checkpoint(tmp_path):
+def test_load_policy_falls_back_to_the_newest_checkpoint(small_run, tmp_path):
     from vlmsafe_wrappers.sb3.training import load_policy
 
-    run = train(_config(env="vlmsafe/CarReach-v0", timesteps=50), tmp_path / "run", progress_bar=False)
+    run = _copy(small_run[1], tmp_path)
     expected = load_policy(run.root).policy.state_dict()
     run.model.unlink()
     got = load_policy(run.root).policy.state_dict()
@@ -200,6 +216,7 @@ def test_an_off_policy_run_resumes_with_its_replay_buffer(tmp_path):
     assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1]
 
 
+@pytest.mark.slow
 def test_the_cli_resumes_a_run_from_its_saved_options(tmp_path):
     from vlmsafe_wrappers.cli.main import main
 
