@@ -603,6 +603,8 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
               f"(--timesteps is the run's total; raise it to train longer)")
         return run
 
+    if checkpoint is not None:
+        print(f"resuming {run.root} from its checkpoint at step {start}; training up to {cfg.timesteps} steps in total")
     training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
     config = _run_config(cfg, training.method)
     run.root.mkdir(parents=True, exist_ok=True)
