@@ -46,11 +46,26 @@ def _policy_params(run):
     return load_policy(run).policy.state_dict()
 
 
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The uninterrupted run of ``_config(method=...)``, trained once per method for the module."""
+    runs = {}
+
+    def get(method):
+        if method not in runs:
+            runs[method] = train(_config(method=method), tmp_path_factory.mktemp(method) / "whole",
+                                 progress_bar=False).root
+        return runs[method]
+
+    return get
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["ppolag", "ppolag-rnd"])  # ppolag-rnd: VecRNDCost's network is state too
-def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch, method):
+def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch, method,
+                                                                               uninterrupted):
     cfg = _config(method=method)
-    whole = train(cfg, tmp_path / "whole", progress_bar=False).root
+    whole = uninterrupted(method)
 
     # Env 0 sends SIGTERM at its 60th step, inside the 3rd rollout (env steps 51..75): training stops at once and
     # writes the state of that rollout's start, step 100; the partial rollout is dropped.
@@ -87,8 +102,8 @@ def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(t
 
 
 @pytest.mark.slow
-def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path):
-    whole = train(_config(), tmp_path / "whole", progress_bar=False).root
+def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path, uninterrupted):
+    whole = uninterrupted("ppolag")
     half = train(_config(timesteps=100), tmp_path / "half", progress_bar=False).root
     assert [int(r["time/total_timesteps"]) for r in _rows(half / "progress.csv")] == [50, 100]
     train(_config(), half, progress_bar=False, resume=True)  # --timesteps is the run's total: 100 more
