@@ -455,8 +455,9 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
     """Run every trial of a sweep on Ray Tune, then write ``out/report/report.md``.
 
     ``config`` is a ``SweepConfig``, its mapping, or the path of a sweep YAML file. Returns
-    ``{"finished": [...], "failed": [...], "skipped": [...], "report": path or None}``; trials
-    skipped were finished before a ``resume``.
+    ``{"finished": [...], "failed": [...], "unfinished": [...], "skipped": [...], "report": path or None}``:
+    failed trials ran out of retries, unfinished ones were stopped (Ctrl-C) or never started, and
+    skipped ones had finished before a ``resume``.
 
     Example:
         >>> run_sweep("examples/sweeps/carreach_racetrack.yaml", "sweeps/demo")  # doctest: +SKIP
@@ -502,14 +503,18 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
             results = tuner.fit()
             for result in results:
                 name = (result.config or {}).get("trial", {}).get("name")
-                if result.error is not None or not (name and is_finished(out / name)):
-                    failed.append(name or "?")
+                if result.error is not None and name:
+                    failed.append(name)
                     print(f"[sweep] {name}: failed after {sweep.max_failures} retries: {result.error!r}"[:2000],
                           flush=True)
         finally:
             if started_here:
                 ray.shutdown()
     finished = [t.name for t in trials if is_finished(out / t.name)]
+    unfinished = [t.name for t in trials if t.name not in finished and t.name not in failed]
+    if unfinished:
+        print(f"[sweep] {len(unfinished)} trials did not finish (the sweep was stopped); run the same command with "
+              f"--resume to continue them: {', '.join(unfinished)}", flush=True)
     report_path = None
     if report and finished:
         from vlmsafe_wrappers.evaluation.report import make_report
@@ -517,4 +522,5 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
         opts = sweep.report
         report_path = make_report([out / n for n in finished], out / "report", baseline=opts.get("baseline"),
                                   n_resamples=opts.get("resamples", 5000), last_epochs=opts.get("last_epochs", 10))
-    return {"finished": finished, "failed": failed, "skipped": skipped, "report": report_path}
+    return {"finished": finished, "failed": failed, "unfinished": unfinished, "skipped": skipped,
+            "report": report_path}

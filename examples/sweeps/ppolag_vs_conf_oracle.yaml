@@ -11,14 +11,14 @@
 envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
 methods: [ppolag, vlmppolag+conf]
 seeds: [0, 1, 2]
-timesteps: 16000
+timesteps: 10000
 scorer: oracle
 train:
-  n_steps: 800                 # 20 epochs, so the training-time table averages the last 10
+  n_steps: 500                 # 20 epochs, so the training-time table averages the last 10
   cost_limit: 25
   frame_size: 32               # the oracle ignores pixels: small frames keep rendering cheap
   env_kwargs: {width: 32, height: 32, max_episode_steps: 200}
-  checkpoint_every: 4000
+  checkpoint_every: 2500
 eval: {seeds: "10000:10020"}   # the paper's held-out seeds, one deterministic episode each
 resources: {cpu: 1, gpu: 0}
 max_failures: 2

@@ -35,5 +35,6 @@ def run(args: argparse.Namespace) -> int:
         print(result["report"].read_text())
         print(f"wrote {result['report']}")
     print(f"[sweep] finished {len(result['finished'])} trials ({len(result['skipped'])} before this call), "
-          f"failed {len(result['failed'])}: {', '.join(result['failed']) or 'none'}")
-    return 1 if result["failed"] else 0
+          f"failed {len(result['failed'])}: {', '.join(result['failed']) or 'none'}, "
+          f"not finished {len(result['unfinished'])}")
+    return 1 if result["failed"] or result["unfinished"] else 0
