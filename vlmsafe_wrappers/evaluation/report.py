@@ -197,7 +197,9 @@ def group_runs(runs: Sequence[RunInfo]) -> list[Group]:
 
 def _differing_keys(groups: Sequence[Group]) -> list[str]:
     keys = sorted({k for g in groups for k in g.training})
-    return [k for k in keys if len({json.dumps(g.training.get(k), sort_keys=True) for g in groups}) > 1]
+    # A key one group lacks differs too (a run of an older toolkit, or one that set it).
+    return [k for k in keys if len({json.dumps(g.training[k], sort_keys=True, default=str) if k in g.training
+                                    else "<unset>" for g in groups}) > 1]
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -564,7 +566,8 @@ def make_report(
         lines += ["", f"## {group.name}: {group.env}, d = {d:g}", ""]
         shown = {k: group.training.get(k) for k in differing} if differing else {}
         basics = {k: group.training.get(k) for k in ("preset", "timesteps", "n_steps") if k in group.training}
-        desc = ", ".join(f"{k} = {_short(v)}" for k, v in {**basics, **shown}.items())
+        desc = ", ".join(f"{k} = {_short(v) if k in group.training else 'not set'}"
+                         for k, v in {**basics, **shown}.items())
         if desc:
             lines += [f"Training configuration: {desc}.", ""]
 
