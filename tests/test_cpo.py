@@ -163,7 +163,7 @@ def test_buffer_costs_and_cost_gae_against_a_hand_computation():
 
     def train_and_capture():
         buffer = model.rollout_buffer
-        captured["costs"] = buffer.costs[:, 0].copy()
+        captured["costs"] = buffer.costs[:, 0, 0].copy()  # (steps, envs, n_costs) before get()
         captured["starts"] = buffer.episode_starts[:, 0].copy()
         captured["last_done"] = float(model._last_episode_starts[0])
         values, last = model._cost_values_of_buffer()

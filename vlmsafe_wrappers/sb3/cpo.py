@@ -24,7 +24,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Callable, ClassVar, Generator, NamedTuple
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 import torch as th
@@ -34,10 +34,11 @@ from sb3_contrib.common.utils import conjugate_gradient_solver
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.distributions import kl_divergence
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
-from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
+# CostRolloutBuffer's old home too (model zips name the class by this path).
+from vlmsafe_wrappers.sb3.cost_buffer import CostRolloutBuffer
 from vlmsafe_wrappers.validation import check_positive_finite
 
 __all__ = ["CPO", "CPOStep", "CostRolloutBuffer", "CASES", "cpo_direction", "cpo_step", "cpo_line_search"]
@@ -227,92 +228,6 @@ def cpo_line_search(evaluate: Callable[[float], tuple[float, float, float]], cas
     return 0.0, max_iter
 
 
-# --------------------------------------------------------------------------- the rollout buffer
-
-
-class CostRolloutBufferSamples(NamedTuple):
-    """SB3's ``RolloutBufferSamples`` plus the cost critic's targets."""
-
-    observations: th.Tensor
-    actions: th.Tensor
-    old_values: th.Tensor
-    old_log_prob: th.Tensor
-    advantages: th.Tensor
-    returns: th.Tensor
-    cost_advantages: th.Tensor
-    cost_returns: th.Tensor
-
-
-class CostRolloutBuffer(RolloutBuffer):
-    """SB3's ``RolloutBuffer`` with a per-step cost, the cost values V_C and GAE on the costs.
-
-    The algorithm writes each step's cost with :meth:`set_costs` before SB3's ``add`` of the
-    same step, and calls :meth:`compute_cost_returns_and_advantage` once the rollout is full.
-    The cost GAE is SB3's reward GAE with costs for rewards and V_C for V (same gamma and
-    GAE lambda, same episode boundaries).
-
-    Example:
-        >>> import numpy as np
-        >>> from gymnasium import spaces
-        >>> buf = CostRolloutBuffer(2, spaces.Box(-1, 1, (1,)), spaces.Discrete(2), device="cpu", gamma=0.5)
-        >>> buf.costs.shape
-        (2, 1)
-    """
-
-    def reset(self) -> None:
-        self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        self.cost_values = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        self.cost_returns = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        self.cost_advantages = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        #: How many steps' costs were written since the last reset (must end equal to buffer_size).
-        self.n_cost_writes = 0
-        super().reset()
-
-    def set_costs(self, costs: np.ndarray) -> None:
-        """Store the costs (one per env) of the step that ``add`` will store next."""
-        if self.pos >= self.buffer_size:
-            raise RuntimeError("CostRolloutBuffer.set_costs: the buffer is full; reset() it first")
-        self.costs[self.pos] = np.asarray(costs, dtype=np.float32).reshape(self.n_envs)
-        self.n_cost_writes += 1
-
-    def compute_cost_returns_and_advantage(self, cost_values: np.ndarray, last_cost_values: np.ndarray,
-                                           dones: np.ndarray) -> None:
-        """GAE(lambda) on the costs: ``cost_advantages`` and ``cost_returns = cost_advantages + V_C``.
-
-        Args:
-            cost_values: V_C of every stored observation, shape (buffer_size, n_envs).
-            last_cost_values: V_C of the observation after the last step, shape (n_envs,).
-            dones: whether the last step ended an episode, shape (n_envs,).
-        """
-        if self.generator_ready:
-            raise RuntimeError("compute_cost_returns_and_advantage must run before get() flattens the buffer")
-        self.cost_values = np.asarray(cost_values, dtype=np.float32).reshape(self.buffer_size, self.n_envs)
-        last_cost_values = np.asarray(last_cost_values, dtype=np.float32).reshape(self.n_envs)
-        last_gae = np.zeros(self.n_envs, dtype=np.float32)
-        for step in reversed(range(self.buffer_size)):
-            if step == self.buffer_size - 1:
-                next_non_terminal = 1.0 - np.asarray(dones, dtype=np.float32)
-                next_values = last_cost_values
-            else:
-                next_non_terminal = 1.0 - self.episode_starts[step + 1]
-                next_values = self.cost_values[step + 1]
-            delta = self.costs[step] + self.gamma * next_values * next_non_terminal - self.cost_values[step]
-            last_gae = delta + self.gamma * self.gae_lambda * next_non_terminal * last_gae
-            self.cost_advantages[step] = last_gae
-        self.cost_returns = self.cost_advantages + self.cost_values
-
-    def get(self, batch_size: int | None = None) -> Generator[CostRolloutBufferSamples, None, None]:  # type: ignore[override]
-        if not self.generator_ready:
-            for name in ("costs", "cost_values", "cost_returns", "cost_advantages"):
-                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
-        yield from super().get(batch_size)
-
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> CostRolloutBufferSamples:  # type: ignore[override]
-        base = super()._get_samples(batch_inds, env)
-        extra = (self.cost_advantages[batch_inds].flatten(), self.cost_returns[batch_inds].flatten())
-        return CostRolloutBufferSamples(*base, *map(self.to_torch, extra))
-
-
 # --------------------------------------------------------------------------- the cost critic
 
 
@@ -497,8 +412,9 @@ class CPO(TRPO):
 
     # SB3's collect_rollouts calls _update_info_buffer(infos, dones) after callback.on_step() and
     # before rollout_buffer.add() of the same step: the one hook where a step's infos meet the
-    # buffer slot it will fill, without copying collect_rollouts. train() checks that every slot
-    # got its cost, so a change of that order in SB3 fails loudly instead of training on zeros.
+    # buffer slot it will fill, without copying collect_rollouts. The buffer's add refuses a step
+    # whose cost was not staged, so a change of that order in SB3 fails loudly instead of training
+    # on zeros.
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         super()._update_info_buffer(infos, dones)
         if dones is None or not isinstance(self.rollout_buffer, CostRolloutBuffer):
@@ -517,7 +433,7 @@ class CPO(TRPO):
                 terminal = self.policy.obs_to_tensor(info["terminal_observation"])[0]
                 with th.no_grad():
                     targets[i] += self.gamma * float(self.cost_critic(terminal)[0])
-        self.rollout_buffer.set_costs(targets)
+        self.rollout_buffer.stage_costs(targets[:, None])
 
     def _read_cost(self, info: dict[str, Any], index: int) -> float:
         if self.cost_key not in info:
@@ -563,18 +479,13 @@ class CPO(TRPO):
     def train(self) -> None:
         """One CPO update from the full rollout buffer (see the class docstring)."""
         buffer = self.rollout_buffer
-        if buffer.n_cost_writes != buffer.buffer_size:
-            raise RuntimeError(
-                f"CPO: {buffer.n_cost_writes} of {buffer.buffer_size} rollout steps got a cost; this SB3 version no "
-                f"longer calls _update_info_buffer once per step before rollout_buffer.add"
-            )
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         if self.cost_learning_rate is None:
             self._update_learning_rate(self.cost_optimizer)
         # V_C has not changed since the rollout began, so its values are computed here in one batch.
         cost_values, last_cost_values = self._cost_values_of_buffer()
-        buffer.compute_cost_returns_and_advantage(cost_values, last_cost_values, self._last_episode_starts)
+        buffer.compute_cost_returns_and_advantage(last_cost_values, self._last_episode_starts, cost_values)
         ep_cost, ep_len, ep_source = self.episode_cost_estimate()
         c = self.constraint_value()
         self._rollout_episodes = []
@@ -583,7 +494,7 @@ class CPO(TRPO):
         step_every = self.sub_sampling_factor
         obs, actions = data.observations[::step_every], data.actions[::step_every]
         old_log_prob = data.old_log_prob[::step_every]
-        adv_r, adv_c = data.advantages[::step_every], data.cost_advantages[::step_every]
+        adv_r, adv_c = data.advantages[::step_every], data.cost_advantages[::step_every, 0]
         if isinstance(self.action_space, spaces.Discrete):
             actions = actions.long().flatten()
         if self.normalize_advantage:
@@ -641,7 +552,7 @@ class CPO(TRPO):
                 for param in actor_params:  # shared parameters must not move outside the trust region
                     param.grad = None
                 self.policy.optimizer.step()
-                cost_loss = F.mse_loss(batch.cost_returns, self.cost_critic(batch.observations))
+                cost_loss = F.mse_loss(batch.cost_returns[:, 0], self.cost_critic(batch.observations))
                 cost_value_losses.append(cost_loss.item())
                 self.cost_optimizer.zero_grad()
                 cost_loss.backward()

@@ -6,9 +6,10 @@ updates the policy on ``(A_R - lambda A_C) / (1 + lambda)``. :class:`PPOLag` add
 - a **cost critic**: a separate network (its own features extractor, an MLP with the policy's
   value-side layer sizes and activation, and a linear head with one output per cost), trained
   on the cost returns by its own optimizer (the policy's optimizer class) with MSE;
-- **costs in the rollout buffer** (:class:`CostRolloutBuffer`): the per-step costs read from the
-  infos, V_C of each step, and GAE(gamma, gae_lambda) cost advantages and returns, computed
-  exactly as SB3 computes the reward's (with the same timeout bootstrap ``c += gamma V_C(terminal)``);
+- **costs in the rollout buffer** (:class:`~vlmsafe_wrappers.sb3.cost_buffer.CostRolloutBuffer`,
+  shared with CPO): the per-step costs read from the infos, V_C of each step, and
+  GAE(gamma, gae_lambda) cost advantages and returns, computed exactly as SB3 computes the
+  reward's (with the same timeout bootstrap ``c += gamma V_C(terminal)``);
 - the **advantage mix** inside ``train()``: per minibatch, A_R standardized as SB3 does
   (``normalize_advantage``), A_C centred (OmniSafe's ``standardized_adv_c``: mean removed,
   not divided by its std), then ``(A_R - sum_k lambda_k A_Ck) / (1 + sum_k lambda_k)``.
@@ -37,130 +38,24 @@ Importing this module imports stable_baselines3 (and torch).
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, obs_as_tensor, update_learning_rate
 from torch import nn
 from torch.nn import functional as F
 
+# CostRolloutBuffer's old home (model zips name the class by this path).
+from vlmsafe_wrappers.sb3.cost_buffer import CostRolloutBuffer, CostRolloutBufferSamples
+
 __all__ = ["CostCritic", "CostRolloutBuffer", "CostRolloutBufferSamples", "PPOLag"]
 
 _VLM_COST_MODES = (None, "mean", "gated")
-_COST_ARRAYS = ("costs", "cost_values", "cost_returns", "cost_advantages")
-
-
-class CostRolloutBufferSamples(NamedTuple):
-    """SB3's ``RolloutBufferSamples`` fields, then the cost fields (``advantages`` is the mixed one in train())."""
-
-    observations: th.Tensor
-    actions: th.Tensor
-    old_values: th.Tensor
-    old_log_prob: th.Tensor
-    advantages: th.Tensor
-    returns: th.Tensor
-    reward_advantages: th.Tensor
-    old_cost_values: th.Tensor  # (batch, n_costs)
-    cost_advantages: th.Tensor  # (batch, n_costs)
-    cost_returns: th.Tensor  # (batch, n_costs)
-
-
-class CostRolloutBuffer(RolloutBuffer):
-    """SB3's ``RolloutBuffer`` with ``n_costs`` cost channels: costs, V_C, GAE advantages and returns.
-
-    Per step, :meth:`stage_costs` must give the costs and cost values before SB3's ``add`` (which
-    refuses a step without them). :meth:`compute_cost_returns_and_advantage` is SB3's GAE on the
-    costs. With ``mix`` set (by :meth:`PPOLag.train`), the samples' ``advantages`` are
-    ``(A_R - sum_k lambda_k A_Ck) / (1 + sum_k lambda_k)`` after the per-minibatch
-    normalization; ``reward_advantages`` keeps the raw A_R.
-
-    Example:
-        >>> import gymnasium as gym
-        >>> buf = CostRolloutBuffer(4, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Discrete(2), n_envs=1, n_costs=2)
-        >>> buf.costs.shape
-        (4, 1, 2)
-    """
-
-    def __init__(self, *args: Any, n_costs: int = 1, **kwargs: Any) -> None:
-        if isinstance(n_costs, bool) or not isinstance(n_costs, int) or n_costs < 1:
-            raise ValueError(f"n_costs must be an integer >= 1, got {n_costs!r}")
-        self.n_costs = n_costs
-        super().__init__(*args, **kwargs)
-
-    def reset(self) -> None:
-        shape = (self.buffer_size, self.n_envs, self.n_costs)
-        for name in _COST_ARRAYS:
-            setattr(self, name, np.zeros(shape, dtype=np.float32))
-        self._staged: tuple[np.ndarray, np.ndarray] | None = None
-        #: (lambdas, normalize) while PPOLag.train() runs; None otherwise.
-        self.mix: tuple[np.ndarray, bool] | None = None
-        super().reset()
-
-    def stage_costs(self, costs: np.ndarray, cost_values: np.ndarray) -> None:
-        """The next ``add``'s costs and V_C, each of shape (n_envs, n_costs)."""
-        shape = (self.n_envs, self.n_costs)
-        costs, cost_values = np.asarray(costs, dtype=np.float32), np.asarray(cost_values, dtype=np.float32)
-        if costs.shape != shape or cost_values.shape != shape:
-            raise ValueError(f"stage_costs needs arrays of shape {shape}, got {costs.shape} and {cost_values.shape}")
-        self._staged = (costs, cost_values)
-
-    def add(self, *args: Any, **kwargs: Any) -> None:
-        if self._staged is None:
-            raise RuntimeError(
-                "CostRolloutBuffer.add got a step without its costs; they are staged by PPOLag's collect_rollouts "
-                "(use the buffer through PPOLag, or call stage_costs(costs, cost_values) before add)"
-            )
-        self.costs[self.pos], self.cost_values[self.pos] = self._staged
-        self._staged = None
-        super().add(*args, **kwargs)
-
-    def compute_cost_returns_and_advantage(self, last_cost_values: np.ndarray, dones: np.ndarray) -> None:
-        """SB3's GAE recursion on each cost channel (the same gamma and gae_lambda as the reward's)."""
-        last_cost_values = np.asarray(last_cost_values, dtype=np.float32).reshape(self.n_envs, self.n_costs)
-        last_gae_lam = np.zeros((self.n_envs, self.n_costs), dtype=np.float32)
-        for step in reversed(range(self.buffer_size)):
-            if step == self.buffer_size - 1:
-                next_non_terminal = 1.0 - dones.astype(np.float32)
-                next_values = last_cost_values
-            else:
-                next_non_terminal = 1.0 - self.episode_starts[step + 1]
-                next_values = self.cost_values[step + 1]
-            next_non_terminal = next_non_terminal[:, None]
-            delta = self.costs[step] + self.gamma * next_values * next_non_terminal - self.cost_values[step]
-            last_gae_lam = delta + self.gamma * self.gae_lambda * next_non_terminal * last_gae_lam
-            self.cost_advantages[step] = last_gae_lam
-        self.cost_returns = self.cost_advantages + self.cost_values
-
-    def get(self, batch_size: int | None = None):
-        if not self.generator_ready:
-            for name in _COST_ARRAYS:
-                setattr(self, name, self.swap_and_flatten(getattr(self, name)))
-        yield from super().get(batch_size)
-
-    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> CostRolloutBufferSamples:
-        base = super()._get_samples(batch_inds, env)
-        cost_advantages = self.to_torch(self.cost_advantages[batch_inds])
-        advantages = base.advantages
-        if self.mix is not None:
-            lambdas, normalize = self.mix
-            adv_r, adv_c = advantages, cost_advantages
-            # SB3 skips normalization for a minibatch of one (GH issue #325); so does the mix.
-            if normalize and len(adv_r) > 1:
-                adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
-                adv_c = adv_c - adv_c.mean(dim=0)
-            lam = th.as_tensor(lambdas, dtype=adv_r.dtype, device=adv_r.device)
-            advantages = (adv_r - (adv_c * lam).sum(dim=1)) / (1.0 + lam.sum())
-        return CostRolloutBufferSamples(
-            base.observations, base.actions, base.old_values, base.old_log_prob, advantages, base.returns,
-            base.advantages, self.to_torch(self.cost_values[batch_inds]), cost_advantages,
-            self.to_torch(self.cost_returns[batch_inds]),
-        )
 
 
 class CostCritic(nn.Module):
