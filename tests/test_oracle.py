@@ -127,26 +127,47 @@ def test_the_oracle_refuses_what_it_cannot_read():
         PrivilegedOracleScorer(gym.make("vlmsafe/CarReach-v0"), horizon=-1.0)
 
 
-def test_every_env_reports_the_oracle_in_info():
-    pytest.importorskip("pybullet")
-    pytest.importorskip("mujoco")
-    for env_id in ("vlmsafe/CarReach-v0", "vlmsafe/RaceTrack-L1-v0"):
-        env = gym.make(env_id)
-        oracle = PrivilegedOracleScorer(env)
-        _, info = env.reset(seed=0)
+# One id per simulator: each family's oracle sits somewhere else (the env, or a wrapper layer for highway-env).
+ORACLE_ENVS = {
+    "vlmsafe/CarReach-v0": "pybullet",
+    "vlmsafe/RaceTrack-L1-v0": "mujoco",
+    "vlmsafe/Highway-Medium-v0": "highway_env",
+    "vlmsafe/MetaDrive-Easy-v0": "metadrive",
+}
+
+
+@pytest.mark.parametrize("env_id", [
+    pytest.param(env_id, marks=[pytest.mark.slow] if module in ("highway_env", "metadrive") else [])
+    for env_id, module in ORACLE_ENVS.items()
+])
+def test_every_env_reports_the_oracle_in_info(env_id, tmp_path, monkeypatch):
+    pytest.importorskip(ORACLE_ENVS[env_id])
+    if "MetaDrive" in env_id:
+        from vlmsafe_wrappers.envs.metadrive import ASSETS_ENV_VAR
+
+        monkeypatch.setenv(ASSETS_ENV_VAR, str(tmp_path / "assets"))  # offline: an empty asset folder
+    env = gym.make(env_id)
+    oracle = PrivilegedOracleScorer(env)
+    _, info = env.reset(seed=0)
+    assert info["oracle_danger"] == oracle.danger()[0]
+    env.action_space.seed(0)
+    for _ in range(5):
+        _, _, _, _, info = env.step(env.action_space.sample())
         assert info["oracle_danger"] == oracle.danger()[0]
-        for _ in range(5):
-            _, _, _, _, info = env.step(np.array([0.0, 1.0], np.float32))
-            assert info["oracle_danger"] == oracle.danger()[0]
-        env.close()
+    env.close()
 
 
 def test_registered_ids():
     from vlmsafe_wrappers.envs import ENV_IDS
 
-    assert set(ENV_IDS) <= set(gym.registry)
-    assert {"vlmsafe/CarReach-v0", "vlmsafe/RaceTrack-L0-v0", "vlmsafe/RaceTrack-L1-v0", "vlmsafe/RaceTrack-L2-v0",
-            "vlmsafe/Highway-Easy-v0", "vlmsafe/Highway-Medium-v0", "vlmsafe/Highway-Hard-v0"} == set(ENV_IDS)
+    families = {"CarReach": [""], "RaceTrack": ["-L0", "-L1", "-L2"], "Highway": ["-Easy", "-Medium", "-Hard"],
+                "MetaDrive": ["-Easy", "-Medium", "-Hard"]}
+    assert set(ENV_IDS) == {f"vlmsafe/{name}{level}-v0" for name, levels in families.items() for level in levels}
+    for env_id, (entry_point, kwargs) in ENV_IDS.items():
+        spec = gym.spec(env_id)
+        assert (spec.entry_point, spec.kwargs) == (entry_point, kwargs), env_id
+    # Every family's oracle is exercised above.
+    assert {env_id.split("/")[1].split("-")[0] for env_id in ORACLE_ENVS} == set(families)
 
 
 # --- calibrating the gate on the oracle ------------------------------------------------------------
