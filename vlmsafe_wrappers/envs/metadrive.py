@@ -60,9 +60,10 @@ METADRIVE_PRESETS: dict[str, dict[str, Any]] = {
     "medium": {"map": "SrCyS", "traffic_density": 0.15, "accident_prob": 0.3, "horizon": 1000},
     "hard": {"map": "XOTCS", "traffic_density": 0.25, "accident_prob": 0.5, "horizon": 1000},
 }
-#: config keys that change the scenarios but not the observation space.
+#: config keys that change the scenarios or the camera but not the (lidar + state) observation space.
 _SCENARIO_KEYS = frozenset({"start_seed", "num_scenarios", "map", "traffic_density", "accident_prob", "horizon",
-                            "log_level", "crash_vehicle_done", "crash_object_done", "store_map", "force_destroy"})
+                            "log_level", "crash_vehicle_done", "crash_object_done", "store_map", "force_destroy",
+                            "image_observation", "sensors", "interface_panel", "show_logo", "agent_observation"})
 #: settings every preset shares (they make seeding exact and the adapter headless).
 COMMON_CONFIG: dict[str, Any] = {
     "use_render": False,
