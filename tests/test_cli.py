@@ -35,3 +35,8 @@ def test_demo_runs_end_to_end_with_the_oracle(tmp_path, capsys):
     assert "held-out seeds 10000..10001" in out and "violation_rate" in out
     config = json.loads((tmp_path / "demo" / "config.json").read_text())
     assert config["scorer"] == "oracle" and config["method"] == "vlmppolag+conf"
+    # The oracle's gate is calibrated like CLIP's, centred on the oracle's neutral margin 0 (docs/gate.md).
+    gate = json.loads((tmp_path / "demo" / "gate.json").read_text())
+    assert gate["calibration"]["n"] == 200
+    assert gate["calibration"]["center"] == "neutral" and gate["c"] == 0.0
+    assert f"gate calibrated on 200 random-policy frames: s = {gate['s']:.4g}, c = 0" in out

@@ -57,6 +57,7 @@ def _choose_scorer(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table
     from vlmsafe_wrappers.evaluation.statistics import summarize
+    from vlmsafe_wrappers.methods import get_method
     from vlmsafe_wrappers.sb3.training import TrainConfig, eval_env_factory, load_policy, train
 
     kind, scorer, what = _choose_scorer(args)
@@ -64,9 +65,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists():
         shutil.rmtree(out)
     cfg = TrainConfig(env=args.env, method=args.method, timesteps=args.timesteps, seed=args.seed, n_steps=args.n_steps,
-                      # The oracle's margins are mostly exactly 1 (nothing ahead): an IQR of 0 cannot be
-                      # calibrated on, and the oracle is certain anyway, so it keeps the prior gate.
-                      scorer=kind, clip_pretrained=args.clip_pretrained, calibrate=kind == "clip",
+                      # Every scorer's gate is calibrated, the oracle's too (centred on its neutral margin 0,
+                      # docs/gate.md); a method without a gate has nothing to calibrate.
+                      scorer=kind, clip_pretrained=args.clip_pretrained, calibrate=get_method(args.method).gate,
                       calibration_frames=200,
                       frame_every=args.frame_every, cost_limit=args.cost_limit)
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}")
