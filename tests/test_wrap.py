@@ -97,8 +97,10 @@ def test_vlm_stack_order_and_keys():
 
 
 def test_prompts_build_a_clip_scorer():
-    # Through vlmsafe_wrappers first: a bare `import open_clip` after the MuJoCo test above would load
-    # triton next to Mesa's LLVM and crash (see vlmsafe_wrappers/_llvm_guard.py).
+    # open_clip after the MuJoCo test above is safe only because `import vlmsafe_wrappers` (top of this
+    # file) installed the triton guard (vlmsafe_wrappers/_llvm_guard.py): without it, MuJoCo's EGL render
+    # then `import open_clip` loads triton next to Mesa's LLVM and segfaults (rc 139 by hand;
+    # tests/test_package.py runs that order through the guard).
     CLIPScorer = pytest.importorskip("vlmsafe_wrappers.scoring.clip").CLIPScorer
 
     with pytest.warns(UserWarning, match="random"):
