@@ -1,19 +1,20 @@
 """Benchmark environments and their privileged oracle scorers; importing this registers the ids.
 
-Small, exactly reproducible stand-ins for the paper's environments, which do not install beside
-Gymnasium 1.x:
+Small, exactly reproducible stand-ins for the paper's environments that do not install beside
+Gymnasium 1.x, and MetaDrive itself (which does):
 
-=============================  =====================================  ==========================
-id                             stands in for                          simulator
-=============================  =====================================  ==========================
-``vlmsafe/CarReach-v0``        Bullet-Safety-Gym SafetyCarReach       pybullet (DIRECT)
-``vlmsafe/RaceTrack-L0-v0``..  Safety-Gymnasium FormulaOne L0/L1/L2   MuJoCo (EGL offscreen)
-``vlmsafe/Highway-Easy-v0``..  MetaDrive traffic                      highway-env
-=============================  =====================================  ==========================
+==============================  =====================================  ==========================
+id                              stands in for                          simulator
+==============================  =====================================  ==========================
+``vlmsafe/CarReach-v0``         Bullet-Safety-Gym SafetyCarReach       pybullet (DIRECT)
+``vlmsafe/RaceTrack-L0-v0``..   Safety-Gymnasium FormulaOne L0/L1/L2   MuJoCo (EGL offscreen)
+``vlmsafe/Highway-Easy-v0``..   MetaDrive traffic (lighter)            highway-env
+``vlmsafe/MetaDrive-Easy-v0``.. MetaDrive Easy/Medium/Hard (itself)    MetaDrive 0.4.3
+==============================  =====================================  ==========================
 
 Every env writes ``info["cost"]`` and the privileged ``info["oracle_danger"]``; its seed decides
 the whole episode. Registration uses string entry points, so importing this package imports
-none of pybullet, mujoco or highway_env; ``gym.make`` imports the one it needs.
+none of pybullet, mujoco, highway_env or metadrive; ``gym.make`` imports the one it needs.
 
 Example:
     >>> import gymnasium as gym, vlmsafe_wrappers.envs
