@@ -64,7 +64,7 @@ def _oracle_source(env: Any) -> Any:
     if base is None:
         raise TypeError(
             f"{type(getattr(env, 'unwrapped', env)).__name__} exposes no privileged state (no oracle_danger() method); the privileged oracle "
-            f"works only with the vlmsafe/* envs (vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L*-v0, vlmsafe/Highway-*-v0) and highway-env envs wrapped in HighwayCost"
+            f"works only with the vlmsafe/* envs (vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L*-v0, vlmsafe/Highway-*-v0, vlmsafe/MetaDrive-*-v0) and highway-env envs wrapped in HighwayCost"
         )
     return base
 
