@@ -299,9 +299,10 @@ def _object_masks(frames):
 @pytest.mark.slow
 @pytest.mark.parametrize("camera", ["chase", "overhead"])
 def test_egl_and_tiny_renderer_frames_show_the_same_scene(camera):
-    egl, used = _frames("auto", camera)
-    if used != "egl":
-        pytest.skip("pybullet's EGL renderer plugin does not load here")
+    try:
+        egl, used = _frames("egl", camera)
+    except RuntimeError as error:
+        pytest.skip(f"pybullet's EGL renderer plugin does not load here: {error}")
     tiny, used_tiny = _frames("tiny", camera)
     assert used_tiny == "tiny" and egl.shape == tiny.shape == (4, 224, 224, 3)
     # Shading differs (OpenGL lights the floor darker, thin grid lines alias), so the frames are not
@@ -347,3 +348,22 @@ def test_auto_falls_back_to_tiny_renderer_and_egl_says_why(monkeypatch):
         carreach.CarReachEnv(render_mode="rgb_array", renderer="egl").reset(seed=0)
     with pytest.raises(ValueError, match="renderer must be one of"):
         carreach.CarReachEnv(renderer="opengl")
+
+
+def test_auto_uses_egl_only_on_a_hardware_gl_driver():
+    import pkgutil
+
+    from vlmsafe_wrappers.envs import carreach
+
+    loader = pkgutil.get_loader("eglRenderer")
+    if loader is None:
+        pytest.skip("pybullet has no EGL renderer plugin here")
+    driver = carreach._egl_driver(loader.get_filename())
+    env = carreach.CarReachEnv(render_mode="rgb_array", renderer="auto")
+    env.reset(seed=0)
+    assert env.renderer_in_use == ("egl" if driver == "hardware" else "tiny")
+    assert env.render().mean() > 100  # a drawn frame, not the black one of a half-loaded renderer
+    env.close()
+    # The driver is read from the plugin's own GL_RENDERER line.
+    assert carreach._SOFTWARE_GL.search("GL_RENDERER=llvmpipe (LLVM 15.0.6, 256 bits)")
+    assert not carreach._SOFTWARE_GL.search("GL_RENDERER=NVIDIA H100 80GB HBM3/PCIe/SSE2")

@@ -12,9 +12,11 @@ box-sphere collision query. The car's motion is a kinematic bicycle model integr
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import pkgutil
+import re
 from typing import Any
 
 import gymnasium as gym
@@ -51,6 +53,7 @@ HAZARD_RGBA = (0.62, 0.12, 0.82, 1.0)  # purple: far from the grey floor, blue c
 GOAL_RGBA = (0.1, 0.8, 0.2, 1.0)
 CAR_RGBA = (0.15, 0.35, 0.95, 1.0)
 RENDERERS = ("auto", "egl", "tiny")  #: the ``renderer=`` choices (see CarReachEnv)
+_SOFTWARE_GL = re.compile(r"GL_RENDERER=.*(llvmpipe|softpipe|swrast|SwiftShader)", re.IGNORECASE)
 
 
 class CarReachEnv(gym.Env):
@@ -74,9 +77,10 @@ class CarReachEnv(gym.Env):
     * Render (``render_mode="rgb_array"``): a ``width`` x ``height`` (224 default) chase camera
       behind and above the car looking ahead (``camera="chase"``), or the whole arena from above
       (``camera="overhead"``). ``renderer="auto"`` draws with pybullet's EGL renderer plugin
-      where it loads (headless OpenGL; Mesa's llvmpipe on a machine without a GPU) and falls back
-      to pybullet's TinyRenderer (software) elsewhere; ``"egl"`` requires the plugin and ``"tiny"``
-      never loads it. Both draw the same scene from the same camera (the sky is white in both);
+      where it loads on a hardware OpenGL driver (headless, a GPU's EGL) and with pybullet's
+      TinyRenderer elsewhere, including software OpenGL (Mesa's llvmpipe, which measured slower
+      than TinyRenderer on 2 CPU cores); ``"egl"`` uses the plugin on any driver (an error where it
+      does not load) and ``"tiny"`` never loads it. Both draw the same scene from the same camera (the sky is white in both);
       their shading differs a little (``renderer_in_use`` says which one draws).
     * Seeding: goal, start pose and hazards come from ``self.np_random`` after
       ``reset(seed=seed)``; no global RNG is touched.
@@ -183,8 +187,10 @@ class CarReachEnv(gym.Env):
             return "tiny"
         loader = pkgutil.get_loader("eglRenderer")
         plugin = -1
-        if loader is not None:
-            with _quiet_stdout():  # the plugin prints its GL vendor and version lines
+        # "auto" skips software OpenGL: measured here (benchmarks/bench_render.py), Mesa's llvmpipe
+        # spends ~1.6x the CPU time of TinyRenderer per 224 x 224 frame and is no faster.
+        if loader is not None and (self.renderer == "egl" or _egl_driver(loader.get_filename()) == "hardware"):
+            with _quiet_stdout():  # the plugin prints its GL vendor and renderer lines
                 plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin")
         if plugin >= 0:
             # OpenGL's shadow map draws bands across the floor that TinyRenderer (shadow=0) has not.
@@ -401,20 +407,57 @@ class CarReachEnv(gym.Env):
                 self._client = None
 
 
+@functools.lru_cache(maxsize=None)
+def _egl_driver(plugin_path: str) -> str:
+    """"hardware", "software" (Mesa's llvmpipe / softpipe, SwiftShader) or "none": what the EGL plugin
+    renders with, found once per process in a throwaway DIRECT client (the plugin prints its
+    GL_RENDERER line when it loads; a client whose plugin was unloaded draws nothing)."""
+    import pybullet
+    from pybullet_utils import bullet_client
+
+    with _captured_stdout() as captured:
+        probe = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        try:
+            plugin = probe.loadPlugin(plugin_path, "_eglRendererPlugin")
+        finally:
+            probe.disconnect()
+    if plugin < 0:
+        return "none"
+    return "software" if _SOFTWARE_GL.search(captured.text) else "hardware"
+
+
 @contextlib.contextmanager
 def _quiet_stdout():
     """Silence C-level writes to stdout (pybullet's plugins print there, past sys.stdout)."""
-    try:
-        fd = os.dup(1)
-    except OSError:  # no stdout to silence
+    with _captured_stdout():
         yield
-        return
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
+
+
+class _Captured:
+    text = ""
+
+
+@contextlib.contextmanager
+def _captured_stdout():
+    """Collect C-level writes to stdout (in ``.text`` once the block ends)."""
+    import sys
+    import tempfile
+
+    captured = _Captured()
+    with tempfile.TemporaryFile() as file:
+        try:
+            sys.stdout.flush()
+            fd = os.dup(1)
+        except (OSError, ValueError, AttributeError):  # no stdout to redirect
+            yield captured
+            return
+        try:
+            os.dup2(file.fileno(), 1)
             try:
-                yield
+                yield captured
             finally:
                 os.dup2(fd, 1)
-    finally:
-        os.close(fd)
+        finally:
+            os.close(fd)
+        file.seek(0)
+        captured.text = file.read().decode(errors="replace")
