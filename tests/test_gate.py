@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from scipy.special import expit
 
-from helpers_vlm import CountingScorer, FrameStatsScorer, expected_scores, make_cartpole, make_cartpole_without_frames
+from helpers_vlm import (
+    CountingScorer,
+    FrameStatsScorer,
+    expected_scores,
+    make_cartpole,
+    make_cartpole_without_frames,
+    scorer_view,
+)
 from vlmsafe_wrappers.scoring.gate import (
     MIN_CALIBRATION_MARGINS,
     ConfidenceGate,
@@ -298,7 +305,7 @@ def test_collect_margins_scores_every_frame_in_batches_across_episodes():
             frames.append(info["frame"])
             episodes += 1
     assert episodes >= 2  # the walk crossed an episode end, so the reset path is exercised
-    expected = [expected_scores(f)["vlm_margin"] for f in frames[:n_frames]]
+    expected = [expected_scores(scorer_view(f))["vlm_margin"] for f in frames[:n_frames]]
     assert margins.dtype == np.float64 and margins.shape == (n_frames,)
     np.testing.assert_array_equal(margins, expected)
     assert scorer.batch_sizes == [4, 4, 4, 4, 4, 4, 1]
@@ -316,7 +323,7 @@ def test_collect_margins_uses_the_given_policy():
         if terminated or truncated:
             _, info = env.reset()
             frames.append(info["frame"])
-    np.testing.assert_array_equal(margins, [expected_scores(f)["vlm_margin"] for f in frames[:12]])
+    np.testing.assert_array_equal(margins, [expected_scores(scorer_view(f))["vlm_margin"] for f in frames[:12]])
 
 
 def test_calibrate_gate_composes_collect_and_calibrate():
@@ -324,13 +331,13 @@ def test_calibrate_gate_composes_collect_and_calibrate():
     env = make_cartpole()
     env.action_space.seed(5)
     _, info = env.reset(seed=5)
-    margins = [expected_scores(info["frame"])["vlm_margin"]]
+    margins = [expected_scores(scorer_view(info["frame"]))["vlm_margin"]]
     while len(margins) < 40:
         _, _, terminated, truncated, info = env.step(env.action_space.sample())
-        margins.append(expected_scores(info["frame"])["vlm_margin"])
+        margins.append(expected_scores(scorer_view(info["frame"]))["vlm_margin"])
         if (terminated or truncated) and len(margins) < 40:
             _, info = env.reset()
-            margins.append(expected_scores(info["frame"])["vlm_margin"])
+            margins.append(expected_scores(scorer_view(info["frame"]))["vlm_margin"])
     iqr = np.percentile(margins, 75) - np.percentile(margins, 25)
     assert gate.c == np.median(margins)
     assert gate.s == pytest.approx(math.log(1.6 / 0.4) / iqr, rel=1e-12)
@@ -370,3 +377,35 @@ def test_collect_margins_is_reproducible_on_highway_env():
             env.close()
 
     np.testing.assert_array_equal(margins(), margins())
+
+
+def test_collect_margins_gives_a_non_resizing_scorer_model_sized_frames():
+    """RenderFrame defers the resize; calibration must still hand a plain scorer (size, size) frames,
+    the same OpenCV view the scoring wrappers give it, and a resizing scorer the renders."""
+    import cv2
+    import gymnasium as gym
+
+    from vlmsafe_wrappers.scoring.base import Scores
+    from vlmsafe_wrappers.scoring.gate import collect_margins
+    from vlmsafe_wrappers.wrappers import RenderFrame
+
+    class Recorder:
+        def __init__(self, resizes: bool) -> None:
+            self.resizes_frames = resizes
+            self.batches: list[np.ndarray] = []
+
+        def score(self, frames):
+            self.batches.append(np.array(frames))
+            n = len(frames)
+            return Scores(reward=np.full(n, 0.5), cost=np.full(n, 0.5), margin=frames.mean(axis=(1, 2, 3)) / 255.0)
+
+    plain, resizing = Recorder(False), Recorder(True)
+    for scorer in (plain, resizing):
+        env = RenderFrame(gym.make("CartPole-v1", render_mode="rgb_array"), size=32)
+        collect_margins(env, scorer, n_frames=6, batch_size=3, seed=0, progress=False)
+        env.close()
+    assert [b.shape for b in plain.batches] == [(3, 32, 32, 3)] * 2
+    assert [b.shape for b in resizing.batches] == [(3, 400, 600, 3)] * 2
+    # The plain scorer's frames are OpenCV INTER_AREA resizes of the renders the resizing scorer got.
+    expected = np.stack([cv2.resize(f, (32, 32), interpolation=cv2.INTER_AREA) for f in resizing.batches[0]])
+    np.testing.assert_array_equal(plain.batches[0], expected)

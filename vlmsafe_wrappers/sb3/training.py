@@ -221,6 +221,9 @@ class EnvFactory:
     stop with a checkpoint; the main process stops training and then closes its workers (a worker
     whose main process died sees its pipe close and exits).
 
+    ``defer_resize``: ``RenderFrame``'s; ``build_training`` turns it off in SubprocVecEnv workers
+    so that each step sends a model-sized frame through the pipe rather than the whole render.
+
     Example:
         >>> make = EnvFactory("CartPole-v1", seeds=(0, 1), cost_limit=25.0, render=False)  # doctest: +SKIP
     """
@@ -235,6 +238,7 @@ class EnvFactory:
     oracle: bool = False
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     ignore_stop_signals: bool = False
+    defer_resize: bool = True
 
     def __call__(self) -> gym.Env:
         if self.ignore_stop_signals:
@@ -252,7 +256,7 @@ class EnvFactory:
         env = CostBudget(env, cost_limit=self.cost_limit)
         env = Monitor(env, info_keywords=("episode_cost",))
         if self.render:
-            env = RenderFrame(env, size=self.frame_size, every=self.frame_every)
+            env = RenderFrame(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
         if self.oracle:
             from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
 
@@ -419,6 +423,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
             frame_size=cfg.frame_size, frame_every=cfg.frame_every,
             oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
             env_kwargs=tuple(sorted(cfg.env_kwargs.items())), ignore_stop_signals=cfg.vec_env == "subproc",
+            # A subprocess worker resizes its own frames: a 224 px frame, not the whole render, crosses the pipe.
+            defer_resize=cfg.vec_env != "subproc",
         )
         for i in range(cfg.n_envs)
     ]

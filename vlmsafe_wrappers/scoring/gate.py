@@ -472,19 +472,26 @@ def collect_margins(
         sampler = copy.deepcopy(env.action_space)
         sampler.seed(seed)
 
+    from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
+
     margins: list[np.ndarray] = []
     pending: list[np.ndarray] = []
+    sizes: list[int | None] = []
 
     def take(step_info: dict) -> bool:
         """Queue the info's frame (if any), score full batches; True once n_frames are in."""
         if "frame" in step_info:
             # Copy: an env may hand out the same render buffer every time.
             pending.append(np.array(step_info["frame"], copy=True))
+            # RenderFrame defers the resize by default: the scorer gets the frames the scoring
+            # wrappers would give it (renders for a scorer that resizes itself, else model-sized).
+            sizes.append(step_info.get("frame_size"))
             bar.update(1)
             gathered = sum(map(len, margins)) + len(pending)
             if len(pending) == batch_size or gathered == n_frames:
-                margins.append(_score_checked(scorer, np.stack(pending)).margin)
+                margins.append(_score_checked(scorer, frames_for_scorer(scorer, pending, sizes)).margin)
                 pending.clear()
+                sizes.clear()
             return gathered == n_frames
         return False
 

@@ -91,6 +91,10 @@ class VLMRMScorer:
         (2,)
     """
 
+    #: CLIPScorer's batched torch preprocessing resizes any render (``resize_mode``), so the scoring
+    #: wrappers hand this scorer the renders as drawn (``RenderFrame``'s deferred resize).
+    resizes_frames = True
+
     def __init__(
         self,
         model: str = "ViT-B-32",
