@@ -95,6 +95,20 @@ def test_yaml_round_trip_and_flags_override_the_file(tmp_path):
     assert args.no_progress is False and args.out == str(tmp_path / "r")  # defaults back for the rest
 
 
+def test_a_flag_given_as_none_is_kept(tmp_path):
+    """`--clip-pretrained none` means random weights; it must not fall back to the 'openai' default."""
+    argv = ["train", "--env", "vlmsafe/CarReach-v0", "--method", "vlmppolag", "--scorer", "clip",
+            "--out", str(tmp_path / "r")]
+    assert train_config_from_args(build_parser().parse_args(argv)).clip_pretrained == "openai"
+    args = build_parser().parse_args(argv + ["--clip-pretrained", "none"])
+    assert train_config_from_args(args).clip_pretrained is None
+    # The same over a config file that names weights: the flag wins.
+    path = tmp_path / "train.yaml"
+    path.write_text(dump_yaml({"clip_pretrained": "laion2b_s34b_b79k"}))
+    args = build_parser().parse_args(argv + ["--config", str(path), "--clip-pretrained", "none"])
+    assert train_config_from_args(args).clip_pretrained is None
+
+
 @pytest.mark.parametrize("block, match", [
     ({"n_epoch": 3}, "unknown key 'n_epoch'"),
     ({"algo_kwargs": {"n_epoch": 3}}, "'n_epoch' is not an argument of SB3's PPO"),

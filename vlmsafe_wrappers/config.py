@@ -595,7 +595,8 @@ def train_config_from_args(args: argparse.Namespace):
             flags[dest] = value
         elif dest == "algo_kwargs" and value is not None:
             flags.update(value)
-        elif dest in fields and value is not None:
+        elif dest in fields:
+            # A given flag may mean None on purpose (``--clip-pretrained none``: random weights).
             flags[dest] = value
     block = load_yaml(args.config) if getattr(args, "config", None) else {}
     return resolve_train_config(block, flags, where=f"config file {args.config}" if args.config else "flags")
