@@ -359,14 +359,13 @@ def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None) -> 
     """
     import torch
 
+    from vlmsafe_wrappers.fileio import read_json
     from vlmsafe_wrappers.rundir import write_json
     from vlmsafe_wrappers.sb3.training import TrainConfig, train
 
     torch.set_num_threads(1)  # one trial per CPU: torch's own threads would oversubscribe the machine
     run_dir = Path(out) / trial["name"]
     if is_finished(run_dir):
-        from vlmsafe_wrappers.fileio import read_json
-
         return read_json(run_dir / FINISHED_FILE, "the sweep trial's finished marker")
     cfg = TrainConfig.from_dict(trial["train_config"])
     resume = (run_dir / "config.json").is_file()
@@ -379,7 +378,7 @@ def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None) -> 
         if reporter is not None:
             reporter.stop()
     heldout = evaluate_run(run_dir, trial["eval_seeds"], trial["episodes_per_seed"])
-    state = json.loads((run_dir / "lagrange.json").read_text())
+    state = read_json(run_dir / "lagrange.json", "the trial's multiplier state")
     result = {"trial": trial["name"], "status": "finished", "timesteps": cfg.timesteps, "resumed": resume,
               "lambda": state.get("rule", {}).get("state", {}).get("lambda"),
               **{f"heldout_{k}": v for k, v in heldout.items()}}

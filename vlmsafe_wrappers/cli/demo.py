@@ -10,9 +10,10 @@ simulator state and is NOT a VLM, so the rest of the stack still runs on a meani
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 from pathlib import Path
+
+from vlmsafe_wrappers.fileio import read_json
 
 HELP = "train VLMPPOLag+Conf briefly on a traffic env, then print a held-out safety table"
 
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}")
     run_dir = train(cfg, out, scorer=scorer)
 
-    gate = json.loads(run_dir.gate.read_text()) if run_dir.gate.is_file() else None
+    gate = read_json(run_dir.gate, "the run's confidence gate") if run_dir.gate.is_file() else None
     print("\nmultiplier after each rollout (safety/lambda):")
     from vlmsafe_wrappers.evaluation.plots import read_progress
 

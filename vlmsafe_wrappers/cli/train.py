@@ -9,6 +9,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from vlmsafe_wrappers.fileio import read_json
 from vlmsafe_wrappers.methods import METHODS
 
 HELP = "train a method of the paper (ppo, ppolag, ..., vlmppolag+conf) and write a run directory"
@@ -133,6 +134,6 @@ def run(args: argparse.Namespace) -> int:
     except TrainingInterrupted as stopped:
         print(f"stopped: {stopped}", file=sys.stderr)
         return stopped.exit_code
-    state = json.loads(run_dir.lagrange.read_text())
+    state = read_json(run_dir.lagrange, "the run's multiplier state")
     print(f"done: lambda = {state['rule']['state'].get('lambda', float('nan')):.4g}; wrote {run_dir.root}")
     return 0

@@ -595,9 +595,9 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
                                  f"or RNG state); train into another --out")
             print(f"note: {run.root} has no complete checkpoint yet; training starts again from step 0 in it")
         if checkpoint is not None and checkpoint.has("gate.json"):
-            gate = ConfidenceGate.from_dict(checkpoint.read_json("gate.json"))
+            gate = ConfidenceGate.load(checkpoint.path / "gate.json")  # verified by the manifest; names the file
         elif run.gate.is_file():
-            gate = ConfidenceGate.from_dict(read_json(run.gate, "the run's confidence gate"))
+            gate = ConfidenceGate.load(run.gate)
     else:
         existing = [p.name for p in (run.config, run.model, run.checkpoints) if p.exists()]
         if existing:
