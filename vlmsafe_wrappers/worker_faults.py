@@ -127,7 +127,9 @@ def wait_until_readable(pipes: list[Any], processes: list[Any], timeout: float |
     Example:
         >>> import multiprocessing as mp
         >>> a, b = mp.Pipe(); b.send("hi")
-        >>> class Running: sentinel = mp.Pipe()[0]
+        >>> class Running:  # a live worker: its sentinel stays silent while the other end is open
+        ...     ends = mp.Pipe(); sentinel = ends[0]
+        ...     def is_alive(self): return True
         >>> wait_until_readable([a], [Running()], timeout=1.0) is None
         True
     """
@@ -139,13 +141,13 @@ def wait_until_readable(pipes: list[Any], processes: list[Any], timeout: float |
         if not ready:
             return ("timeout", waiting[0])
         for i in list(waiting):
+            # A killed worker's pipe turns readable too (EOF), often in the same wake-up as its
+            # sentinel: check the process first, or the death would only surface once every other
+            # worker has answered. A worker that ends mid-command is dead whatever it sent last.
+            if processes[i].sentinel in ready or (pipes[i] in ready and not processes[i].is_alive()):
+                return ("died", i)
             if pipes[i] in ready:
                 waiting.remove(i)
-            elif processes[i].sentinel in ready:
-                if pipes[i].poll(0):  # the reply arrived just before the process ended
-                    waiting.remove(i)
-                else:
-                    return ("died", i)
     return None
 
 
