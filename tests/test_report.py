@@ -62,7 +62,7 @@ def test_report_errors(tmp_path):
 # --------------------------------------------------------------------------- groups, the paper's tables
 
 def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_limit=25.0, n_steps=100, seed=0,
-                  hyper=None, episodes=None, heldout=None, scorer="none"):
+                  hyper=None, episodes=None, heldout=None, scorer="none", frame_every=1):
     """A run directory as `vlmsafe train` + `vlmsafe eval` write it, with hand-made episodes and records.
 
     ``episodes``: (timesteps, return, cost) rows of episodes.csv; ``heldout``: (cost, return) per held-out seed.
@@ -70,7 +70,7 @@ def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_l
     from vlmsafe_wrappers.sb3.training import TrainConfig
 
     cfg = TrainConfig(env=env, method=method, n_steps=n_steps, cost_limit=cost_limit, seed=seed, hyper=hyper or {},
-                      scorer=None if scorer == "none" else scorer)
+                      scorer=None if scorer == "none" else scorer, frame_every=frame_every)
     run = root / name
     write_json(run / "config.json", {"method": method, "env": env, "cost_limit": cost_limit, "scorer": scorer,
                                      "train_config": cfg.to_dict()})
@@ -237,3 +237,17 @@ def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_spl
                                     "train_config": cfg.to_dict()})
     groups = group_runs([load_run(r) for r in [*runs, changed]])
     assert len(groups) == 2 and groups[1].training["n_epochs"] == 4 and "n_epochs" not in groups[0].training
+
+
+def test_frame_settings_label_vlm_rows_and_never_split_a_group(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.evaluation.report import group_runs, load_run
+
+    # PPOLag renders no frame, so its frame_every means nothing: it stays in the group of the VLM runs
+    # it is the baseline of. VLM runs scored every frame and every 4th frame are two rows, not pooled.
+    runs = [make_full_run(tmp_path, "ppolag-k4", frame_every=4), make_full_run(tmp_path, "ppolag-k1", seed=1),
+            make_full_run(tmp_path, "conf-k1", method="vlmppolag+conf", scorer="oracle"),
+            make_full_run(tmp_path, "conf-k4", method="vlmppolag+conf", scorer="oracle", frame_every=4)]
+    groups = group_runs([load_run(r) for r in runs])
+    assert len(groups) == 1
+    assert sorted(groups[0].variants()) == ["ppolag", "vlmppolag+conf (oracle)", "vlmppolag+conf (oracle) k=4"]

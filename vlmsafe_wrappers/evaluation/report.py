@@ -48,8 +48,12 @@ EPISODES_FILE = "episodes.csv"
 #: hyperparameters make the rows; the seed the runs. Algorithm arguments count where a run set
 #: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
 #: preset share a group although their algorithms take different arguments.
-CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "frame_size", "frame_every",
-               "env_kwargs", "train_seeds", "eval_seeds")
+CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds")
+
+#: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
+#: training configuration: a VLM run names them in its row where they differ from these defaults,
+#: and a run without a VLM (which renders nothing) is compared whatever they say.
+FRAME_DEFAULTS = {"frame_every": 1, "frame_size": 224}
 
 #: Epochs at the end of training that the training-time table averages (the paper's "final epochs").
 LAST_EPOCHS = 10
@@ -120,7 +124,9 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
+def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo",
+             frames: Mapping[str, Any] | None = None) -> str:
+    frames = frames or {}
     label = method
     if algo not in ("ppo", "cpo"):
         label += f" [{algo}]"
@@ -128,6 +134,9 @@ def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrat
         label += f" ({scorer})"
     if calibrate:
         label += " +cal"
+    for key, default in FRAME_DEFAULTS.items() if scorer not in (None, "none") else ():
+        if frames.get(key, default) != default:
+            label += f" k={frames[key]}" if key == "frame_every" else f" {frames[key]}px"
     for key in sorted(hyper):
         label += f" {key}={hyper[key]:g}" if isinstance(hyper[key], (int, float)) else f" {key}={hyper[key]}"
     return label
@@ -149,7 +158,7 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
         method=method,
         variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate")),
-                         str(train_config.get("algo", "ppo"))),
+                         str(train_config.get("algo", "ppo")), {k: train_config[k] for k in FRAME_DEFAULTS if k in train_config}),
         hyper=hyper,
         training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
                   **(_algo_overrides(train_config) if train_config else {})},
