@@ -250,4 +250,9 @@ def test_frame_settings_label_vlm_rows_and_never_split_a_group(tmp_path):
             make_full_run(tmp_path, "conf-k4", method="vlmppolag+conf", scorer="oracle", frame_every=4)]
     groups = group_runs([load_run(r) for r in runs])
     assert len(groups) == 1
-    assert sorted(groups[0].variants()) == ["ppolag", "vlmppolag+conf (oracle)", "vlmppolag+conf (oracle) k=4"]
+    assert sorted(groups[0].variants()) == ["ppolag", "vlmppolag+conf (oracle) k=1", "vlmppolag+conf (oracle) k=4"]
+    again = group_runs([r for g in groups for r in g.runs])  # grouping the same runs again labels them once
+    assert sorted(again[0].variants()) == sorted(groups[0].variants())
+    # Frame settings the group's VLM runs share are not repeated in every row.
+    same = group_runs([load_run(r) for r in runs[:2] + runs[3:]])
+    assert sorted(same[0].variants()) == ["ppolag", "vlmppolag+conf (oracle)"]

@@ -51,7 +51,7 @@ EPISODES_FILE = "episodes.csv"
 CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds")
 
 #: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
-#: training configuration: a VLM run names them in its row where they differ from these defaults,
+#: training configuration: VLM runs of a group that differ in them are separate rows (``k=4``),
 #: and a run without a VLM (which renders nothing) is compared whatever they say.
 FRAME_DEFAULTS = {"frame_every": 1, "frame_size": 224}
 
@@ -92,6 +92,10 @@ class RunInfo:
     training: dict[str, Any]
     seed: int | None
     records: list[dict[str, Any]] = field(default_factory=list)
+    #: frame settings of a run with a VLM signal (empty for a run that renders nothing)
+    frames: dict[str, Any] = field(default_factory=dict)
+    #: the variant before ``group_runs`` named differing frame settings in it
+    base_variant: str = ""
 
 
 def _normalized_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -124,9 +128,7 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo",
-             frames: Mapping[str, Any] | None = None) -> str:
-    frames = frames or {}
+def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
     label = method
     if algo not in ("ppo", "cpo"):
         label += f" [{algo}]"
@@ -134,9 +136,6 @@ def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrat
         label += f" ({scorer})"
     if calibrate:
         label += " +cal"
-    for key, default in FRAME_DEFAULTS.items() if scorer not in (None, "none") else ():
-        if frames.get(key, default) != default:
-            label += f" k={frames[key]}" if key == "frame_every" else f" {frames[key]}px"
     for key in sorted(hyper):
         label += f" {key}={hyper[key]:g}" if isinstance(hyper[key], (int, float)) else f" {key}={hyper[key]}"
     return label
@@ -158,11 +157,13 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
         method=method,
         variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate")),
-                         str(train_config.get("algo", "ppo")), {k: train_config[k] for k in FRAME_DEFAULTS if k in train_config}),
+                         str(train_config.get("algo", "ppo"))),
         hyper=hyper,
         training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
                   **(_algo_overrides(train_config) if train_config else {})},
         seed=train_config.get("seed"),
+        frames={k: train_config.get(k, v) for k, v in FRAME_DEFAULTS.items()}
+        if config.get("scorer") not in (None, "none") else {},
     )
     if need_records:
         info.records = [{**r, "run": info.label} for r in read_records(run_dir)]
@@ -201,7 +202,18 @@ def group_runs(runs: Sequence[RunInfo]) -> list[Group]:
     result = list(groups.values())
     for i, g in enumerate(result, 1):
         g.name = f"group-{i}"
+        _label_frame_settings(g.runs)
     return result
+
+
+def _label_frame_settings(runs: Sequence[RunInfo]) -> None:
+    """Name the frame settings in the rows of VLM runs where they differ within the group (``k=4``)."""
+    with_frames = [r for r in runs if r.frames]
+    differing = [k for k in FRAME_DEFAULTS if len({r.frames[k] for r in with_frames}) > 1]
+    for run in with_frames:
+        run.base_variant = run.base_variant or run.variant  # grouping twice must not label twice
+        run.variant = run.base_variant + "".join(
+            f" k={run.frames[key]}" if key == "frame_every" else f" {run.frames[key]}px" for key in differing)
 
 
 def _differing_keys(groups: Sequence[Group]) -> list[str]:
