@@ -77,3 +77,27 @@ def check_seed(value, name: str = "seed") -> int:
     if value < 0:
         raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     return int(value)
+
+
+def info_number(value, key: str, where: str = "") -> float:
+    """An info entry (``info[key]``) as a finite float; a clear error for anything else.
+
+    Unlike ``check_finite`` it takes whatever ``float()`` takes (numpy scalars and 0-d arrays that
+    VecEnvs put in infos); ``where`` is appended to the message (e.g. ``" (env 3)"``).
+
+    Example:
+        >>> import numpy as np
+        >>> info_number(np.array(0.25), "cost")
+        0.25
+        >>> info_number(float("nan"), "cost", " (env 1)")
+        Traceback (most recent call last):
+        ...
+        ValueError: info['cost'] must be finite, got nan (env 1)
+    """
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"info[{key!r}] must be a number, got {value!r}{where}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"info[{key!r}] must be finite, got {number!r}{where}")
+    return number

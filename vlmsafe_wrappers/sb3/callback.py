@@ -19,7 +19,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from vlmsafe_wrappers.fileio import StateFileError, read_json, write_json
 from vlmsafe_wrappers.lagrange import STATE_VERSION, AnticipatoryLagrange, LagrangeRule
-from vlmsafe_wrappers.validation import check_positive_int
+from vlmsafe_wrappers.validation import check_positive_int, info_number
 
 __all__ = ["VLMLagrangeCallback"]
 
@@ -303,10 +303,10 @@ class VLMLagrangeCallback(BaseCallback):
         pending.gated_cost_n += int(present.sum())
         for info in infos:
             if "vlm_reward" in info:
-                pending.vlm_reward_sum += self._as_float(info["vlm_reward"], "vlm_reward")
+                pending.vlm_reward_sum += info_number(info["vlm_reward"], "vlm_reward")
                 pending.vlm_reward_n += 1
             if "vlm_kappa" in info:
-                pending.kappa_sum += self._as_float(info["vlm_kappa"], "vlm_kappa")
+                pending.kappa_sum += info_number(info["vlm_kappa"], "vlm_kappa")
                 pending.kappa_n += 1
         self._last_new_obs = self.locals.get("new_obs")
 
@@ -401,17 +401,7 @@ class VLMLagrangeCallback(BaseCallback):
                 f"info[{key!r}] is missing in env {env_index} at step {self.num_timesteps} (it was there at the first "
                 f"step); every step must carry it"
             )
-        return self._as_float(info[key], key)
-
-    @staticmethod
-    def _as_float(value: Any, key: str) -> float:
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise TypeError(f"info[{key!r}] must be a number, got {value!r}") from None
-        if not math.isfinite(number):
-            raise ValueError(f"info[{key!r}] must be finite, got {number!r}")
-        return number
+        return info_number(info[key], key)
 
     def _vlm_step_costs(self, infos: list[dict]) -> tuple[np.ndarray, np.ndarray]:
         """Each env's per-step VLM cost, ungated and gated (kappa * c_vlm); NaN where absent and not needed."""

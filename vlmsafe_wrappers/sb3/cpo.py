@@ -39,7 +39,7 @@ from torch.nn import functional as F
 
 # CostRolloutBuffer's old home too (model zips name the class by this path).
 from vlmsafe_wrappers.sb3.cost_buffer import CostRolloutBuffer
-from vlmsafe_wrappers.validation import check_positive_finite
+from vlmsafe_wrappers.validation import check_positive_finite, info_number
 
 __all__ = ["CPO", "CPOStep", "CostRolloutBuffer", "CASES", "cpo_direction", "cpo_step", "cpo_line_search"]
 
@@ -442,13 +442,7 @@ class CPO(TRPO):
                 f"each env with vlmsafe_wrappers.CostBudget (inside the VecEnv), or pass cost_key= the info key of "
                 f"your env's cost. Info keys seen: {sorted(info)}"
             )
-        try:
-            cost = float(info[self.cost_key])
-        except (TypeError, ValueError):
-            raise TypeError(f"info[{self.cost_key!r}] must be a number, got {info[self.cost_key]!r}") from None
-        if not math.isfinite(cost):
-            raise ValueError(f"info[{self.cost_key!r}] must be finite, got {cost}")
-        return cost
+        return info_number(info[self.cost_key], self.cost_key, f" (env {index})")
 
     def episode_cost_estimate(self) -> tuple[float, float, str]:
         """(J_C, mean episode length, source) for the constraint of the coming update (see the class docstring)."""

@@ -52,6 +52,7 @@ from torch.nn import functional as F
 
 # CostRolloutBuffer's old home (model zips name the class by this path).
 from vlmsafe_wrappers.sb3.cost_buffer import CostRolloutBuffer, CostRolloutBufferSamples
+from vlmsafe_wrappers.validation import info_number
 
 __all__ = ["CostCritic", "CostRolloutBuffer", "CostRolloutBufferSamples", "PPOLag"]
 
@@ -222,13 +223,7 @@ class PPOLag(PPO):
                 key, "wrap each env with vlmsafe_wrappers.CostBudget, or pass cost_key= the key your env uses")
             raise KeyError(f"PPOLag needs info[{key!r}] on every step for its cost critic, but env {env_index} has "
                            f"none at step {self.num_timesteps}; {hint}. Info keys: {sorted(info)}")
-        try:
-            value = float(info[key])
-        except (TypeError, ValueError):
-            raise TypeError(f"info[{key!r}] must be a number, got {info[key]!r}") from None
-        if not math.isfinite(value):
-            raise ValueError(f"info[{key!r}] must be finite, got {value!r} (env {env_index})")
-        return value
+        return info_number(info[key], key, f" (env {env_index})")
 
     def _step_costs(self, infos: list[dict]) -> np.ndarray:
         costs = np.empty((len(infos), self.n_costs), dtype=np.float64)
