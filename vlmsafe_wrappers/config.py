@@ -178,7 +178,12 @@ def algo_argument_names(algo: str) -> list[str]:
 
 
 def policy_argument_names(algo: str) -> list[str]:
-    """The policy arguments a config may set for ``algo``: ``net_arch``, ``activation`` (a name), ..."""
+    """The policy arguments a config may set for ``algo``: ``net_arch``, ``activation`` (a name), ...
+
+    Example:
+        >>> {"net_arch", "activation"} <= set(policy_argument_names("ppo"))
+        True
+    """
     return sorted([*_policy_signature(algo), "activation"])
 
 
@@ -314,12 +319,22 @@ def sb3_model_arguments(cfg: Any) -> tuple[Any, dict[str, Any]]:
 
 
 def is_custom_scorer(spec: Any) -> bool:
-    """Whether a scorer name is an import path ``package.module:factory`` rather than a built-in."""
+    """Whether a scorer name is an import path ``package.module:factory`` rather than a built-in.
+
+    Example:
+        >>> is_custom_scorer("mypkg.scorers:make"), is_custom_scorer("clip")
+        (True, False)
+    """
     return isinstance(spec, str) and ":" in spec
 
 
 def check_scorer_spec(spec: str) -> str:
-    """Check the form of ``package.module:factory`` (the import itself happens when training starts)."""
+    """Check the form of ``package.module:factory`` (the import itself happens when training starts).
+
+    Example:
+        >>> check_scorer_spec("mypkg.scorers:make")
+        'mypkg.scorers:make'
+    """
     module, _, attr = spec.partition(":")
     if not module or not attr or not all(p.isidentifier() for p in module.split(".") + attr.split(".")):
         raise ValueError(f"a custom scorer is given as 'package.module:factory' (a callable returning an object "
@@ -501,7 +516,14 @@ def train_block(cfg: Any) -> dict[str, Any]:
 
 
 def dump_yaml(data: Mapping[str, Any]) -> str:
-    """YAML text of a block (``sort_keys=False`` keeps its order)."""
+    """YAML text of a block (``sort_keys=False`` keeps its order).
+
+    Example:
+        >>> print(dump_yaml({"preset": "paper", "policy_kwargs": {"net_arch": [256, 256]}}), end="")
+        preset: paper
+        policy_kwargs:
+          net_arch: [256, 256]
+    """
     import yaml
 
     return yaml.safe_dump(dict(data), sort_keys=False, default_flow_style=None)

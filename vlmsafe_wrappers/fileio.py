@@ -17,11 +17,23 @@ from typing import Any
 
 
 class StateFileError(ValueError):
-    """A state file (JSON config, seeds, multiplier, gate, checkpoint manifest) is missing or unreadable."""
+    """A state file (JSON config, seeds, multiplier, gate, checkpoint manifest) is missing or unreadable.
+
+    A ``ValueError``, so code that already catches bad values catches it too.
+
+    Example:
+        >>> issubclass(StateFileError, ValueError)
+        True
+    """
 
 
 def fsync_dir(folder: str | os.PathLike) -> None:
-    """fsync a folder so that a rename or a new file in it survives a power loss (no-op where unsupported)."""
+    """fsync a folder so that a rename or a new file in it survives a power loss (no-op where unsupported).
+
+    Example:
+        >>> import tempfile
+        >>> fsync_dir(tempfile.mkdtemp())
+    """
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -62,7 +74,14 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """``atomic_write_bytes`` for UTF-8 text."""
+    """``atomic_write_bytes`` for UTF-8 text.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "note.txt"
+        >>> atomic_write_text(p, "λ = 0.5"); p.read_text(encoding="utf-8")
+        'λ = 0.5'
+    """
     atomic_write_bytes(path, text.encode("utf-8"))
 
 

@@ -270,7 +270,13 @@ class SweepConfig:
 
 
 def is_finished(run_dir: str | os.PathLike) -> bool:
-    """Whether a trial's run directory holds the marker its trial writes after training and evaluation."""
+    """Whether a trial's run directory holds the marker its trial writes after training and evaluation.
+
+    Example:
+        >>> import tempfile
+        >>> is_finished(tempfile.mkdtemp())
+        False
+    """
     return (Path(run_dir) / FINISHED_FILE).is_file()
 
 
