@@ -55,7 +55,11 @@ INSTALL_HINT = "pip install 'vlmsafe-wrappers[sweep]'  (or: pip install 'ray[tun
 
 
 def require_ray():
-    """Import Ray Tune, or fail saying how to install it."""
+    """Import Ray Tune, or fail saying how to install it.
+
+    Example:
+        >>> tune = require_ray()  # doctest: +SKIP
+    """
     try:
         import ray
         from ray import tune
@@ -341,7 +345,11 @@ class ProgressReporter(threading.Thread):
 
 
 def evaluate_run(run_dir: str | os.PathLike, seeds: Sequence[int], episodes_per_seed: int = 1) -> dict[str, Any]:
-    """``vlmsafe eval`` of one run directory: records and summaries in ``eval/``; the pooled summary."""
+    """``vlmsafe eval`` of one run directory: records and summaries in ``eval/``; the pooled summary.
+
+    Example:
+        >>> evaluate_run("sweeps/a/vlmsafe-CarReach-v0__ppolag__seed0", range(10000, 10020))  # doctest: +SKIP
+    """
     from vlmsafe_wrappers.evaluation.evaluate import evaluate
     from vlmsafe_wrappers.evaluation.report import RECORDS_FILE
     from vlmsafe_wrappers.evaluation.statistics import summarize, write_summary

@@ -102,7 +102,14 @@ def describe_factory(env_fn: Any) -> str | None:
 
 
 def reap_process(process: Any, grace_s: float) -> None:
-    """Join, then terminate, then kill: a process that is gone after at most ~grace_s + 2 s."""
+    """Join, then terminate, then kill: a process that is gone after at most ~grace_s + 2 s.
+
+    Example:
+        >>> import multiprocessing as mp, time
+        >>> p = mp.get_context("fork").Process(target=time.sleep, args=(60,)); p.start()
+        >>> reap_process(p, grace_s=0.1); p.is_alive()
+        False
+    """
     try:
         process.join(grace_s)
         if process.is_alive():

@@ -281,7 +281,13 @@ def get_rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    """Restore a ``get_rng_state()``."""
+    """Restore a ``get_rng_state()``.
+
+    Example:
+        >>> state = get_rng_state(); a = random.random()
+        >>> set_rng_state(state); a == random.random()
+        True
+    """
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
     np_state = state["numpy"]
@@ -348,7 +354,13 @@ def capture_state(model: BaseAlgorithm, lagrange: Any, iterations: int, elapsed_
 
 
 def checkpoint_files(model: BaseAlgorithm, state: dict[str, Any], gate: Any, config: dict[str, Any]) -> dict[str, bytes]:
-    """The files of a checkpoint of ``model`` in the captured ``state``."""
+    """The files of a checkpoint of ``model`` in the captured ``state``.
+
+    Example:
+        >>> state = capture_state(model, callback, iterations=3, elapsed_s=12.0)  # doctest: +SKIP
+        >>> files = checkpoint_files(model, state, gate=None, config={"method": "ppolag"})  # doctest: +SKIP
+        >>> CheckpointStore("runs/ppolag-0/checkpoints").write(model.num_timesteps, files)  # doctest: +SKIP
+    """
     buffer = io.BytesIO()
     model.save(buffer)
     files = {"model.zip": buffer.getvalue()}
