@@ -1,9 +1,10 @@
 """Frames per second where they are drawn: CarReach's EGL renderer against TinyRenderer, and the
 frames of RaceTrack and highway-env through RenderFrame, side by side in one run.
 
-* ``vlmsafe/CarReach-v0`` at 224 x 224: steps/s with no frame, with a TinyRenderer frame every
-  step (``renderer="tiny"``, what CarReach drew before) and with an EGL frame every step
-  (``renderer="egl"``, the default where the plugin loads). Target: >= 150 steps/s with frames.
+* ``vlmsafe/CarReach-v0`` at 224 x 224: steps/s with no frame, and with a frame every step from
+  TinyRenderer (``renderer="tiny"``, what CarReach drew before), the numpy ray caster
+  (``renderer="raycast"``, the default without a hardware OpenGL driver) and, where the plugin
+  loads, EGL (``renderer="egl"``). Target: >= 150 steps/s with frames.
 * RaceTrack-L0 and Highway-Easy, a frame every step through ``RenderFrame(size=224)``: the
   deferred resize (default) against ``defer_resize=False`` (the per-env OpenCV resize of before),
   so their frames are seen to keep (or gain) speed.
@@ -95,20 +96,21 @@ def main(argv: list[str] | None = None) -> int:
         egl = True
     except RuntimeError:
         egl = False
-    rows = [("CarReach no frames", carreach(None), False), ("CarReach TinyRenderer 224", carreach("tiny"), True)]
+    rows = [("CarReach no frames", carreach(None), False),
+            ("CarReach TinyRenderer 224", carreach("tiny"), True),
+            ("CarReach ray caster 224", carreach("raycast"), True)]
     if egl:
         rows.append(("CarReach EGL 224", carreach("egl"), True))
     out = measure(rows, repeats, int(400 * scale))
     for name, (wall, cpu) in out.items():
         print(f"  {name:34s} {wall:9.1f} ({cpu:9.1f})")
-    if egl:
-        ratio = out["CarReach EGL 224"][0] / out["CarReach TinyRenderer 224"][0]
-        print(f"  EGL / TinyRenderer: {ratio:.2f}x wall, "
-              f"{out['CarReach EGL 224'][1] / out['CarReach TinyRenderer 224'][1]:.2f}x CPU; "
-              f"target >= {TARGET:.0f} steps/s with frames: "
-              f"{'met' if out['CarReach EGL 224'][0] >= TARGET else 'missed'} (wall)")
-    else:
-        print("  pybullet's EGL plugin does not load here: CarReach draws with TinyRenderer")
+    tiny = out["CarReach TinyRenderer 224"]
+    for name in ("CarReach ray caster 224",) + (("CarReach EGL 224",) if egl else ()):
+        wall, cpu = out[name]
+        print(f"  {name[9:-4]} / TinyRenderer: {wall / tiny[0]:.2f}x wall, {cpu / tiny[1]:.2f}x CPU; "
+              f"target >= {TARGET:.0f} steps/s with frames: {'met' if wall >= TARGET else 'missed'} (wall)")
+    if not egl:
+        print("  pybullet's EGL plugin does not load here")
     for env_id, steps in (("vlmsafe/RaceTrack-L0-v0", 200), ("vlmsafe/Highway-Easy-v0", 40)):
         rows = [(f"{env_id} RenderFrame deferred", framed(env_id, True), True),
                 (f"{env_id} RenderFrame OpenCV", framed(env_id, False), True)]

@@ -273,7 +273,7 @@ def test_bullet_safety_gym_adapter_says_how_to_install_when_absent():
     assert "vlmsafe/CarReach-v0" in str(err.value)
 
 
-# --- the EGL renderer and its TinyRenderer fallback ---------------------------------------------
+# --- the renderers: ray caster, EGL, TinyRenderer -------------------------------------------------
 
 
 def _frames(renderer, camera, seed=3, steps=30):
@@ -329,7 +329,41 @@ def test_egl_and_tiny_renderer_frames_show_the_same_scene(camera):
     assert np.all(egl[:, 0, :] == 255) if camera == "chase" else True
 
 
-def test_auto_falls_back_to_tiny_renderer_and_egl_says_why(monkeypatch):
+@pytest.mark.parametrize("camera", ["chase", "overhead"])
+def test_ray_caster_frames_match_tiny_renderer(camera):
+    """The ray caster against pybullet's TinyRenderer on the same states: 3 seeds, 4 frames each,
+    a turning drive (the camera yaws, hazards come close, the car meets the walls)."""
+    frames = {}
+    for renderer in ("tiny", "raycast"):
+        frames[renderer] = np.concatenate([_frames(renderer, camera, seed=seed, steps=90)[0] for seed in (0, 3, 5)])
+    tiny, ray = frames["tiny"].astype(int), frames["raycast"].astype(int)
+    assert tiny.shape == ray.shape == (30, 224, 224, 3)
+    # Measured here: mean absolute difference <= 1.5 grey levels on every frame, and 82-100% of the
+    # pixels equal (the floor, walls, car and grid lines exactly; TinyRenderer's spheres are
+    # faceted meshes, so their outlines and shading differ near the camera).
+    mad = np.abs(tiny - ray).mean(axis=(1, 2, 3))
+    assert np.all(mad < 3.0), mad
+    equal = (tiny == ray).all(axis=-1).mean(axis=(1, 2))
+    assert np.all(equal > 0.75), equal
+    assert np.median(equal) > 0.9, equal
+    # Each object's pixels (by colour) overlap and sit in the same place: measured IoU 0.75-1.0
+    # (the lowest on hazards seen edge-on, where the facets' shading crosses the colour threshold),
+    # median 0.95; centres within 2 px.
+    masks_tiny, masks_ray = _object_masks(frames["tiny"]), _object_masks(frames["raycast"])
+    ious = []
+    for name in masks_tiny:
+        for i in range(len(tiny)):
+            a, b = masks_ray[name][i], masks_tiny[name][i]
+            if b.sum() < 50:
+                continue
+            ious.append((a & b).sum() / (a | b).sum())
+            assert ious[-1] > 0.7, (name, i, ious[-1])
+            centre_a, centre_b = np.array(np.nonzero(a)).mean(axis=1), np.array(np.nonzero(b)).mean(axis=1)
+            assert np.abs(centre_a - centre_b).max() < 2.5, (name, i, centre_a, centre_b)
+    assert len(ious) >= 15 and np.median(ious) > 0.9, ious
+
+
+def test_auto_falls_back_to_the_ray_caster_and_egl_says_why(monkeypatch):
     import pkgutil
 
     from vlmsafe_wrappers.envs import carreach
@@ -339,8 +373,8 @@ def test_auto_falls_back_to_tiny_renderer_and_egl_says_why(monkeypatch):
                         lambda name: None if name == "eglRenderer" else real(name))  # as without the plugin
     env = carreach.CarReachEnv(render_mode="rgb_array", renderer="auto")
     env.reset(seed=0)
-    assert env.renderer_in_use == "tiny"
-    reference = carreach.CarReachEnv(render_mode="rgb_array", renderer="tiny")
+    assert env.renderer_in_use == "raycast"
+    reference = carreach.CarReachEnv(render_mode="rgb_array", renderer="raycast")
     reference.reset(seed=0)
     np.testing.assert_array_equal(env.render(), reference.render())
     env.close(), reference.close()
@@ -361,7 +395,7 @@ def test_auto_uses_egl_only_on_a_hardware_gl_driver():
     driver = carreach._egl_driver(loader.get_filename())
     env = carreach.CarReachEnv(render_mode="rgb_array", renderer="auto")
     env.reset(seed=0)
-    assert env.renderer_in_use == ("egl" if driver == "hardware" else "tiny")
+    assert env.renderer_in_use == ("egl" if driver == "hardware" else "raycast")
     assert env.render().mean() > 100  # a drawn frame, not the black one of a half-loaded renderer
     env.close()
     # The driver is read from the plugin's own GL_RENDERER line.

@@ -52,7 +52,14 @@ ORACLE_HORIZON = 1.0  #: m of free path ahead at which the oracle's danger start
 HAZARD_RGBA = (0.62, 0.12, 0.82, 1.0)  # purple: far from the grey floor, blue car and green goal
 GOAL_RGBA = (0.1, 0.8, 0.2, 1.0)
 CAR_RGBA = (0.15, 0.35, 0.95, 1.0)
-RENDERERS = ("auto", "egl", "tiny")  #: the ``renderer=`` choices (see CarReachEnv)
+RENDERERS = ("auto", "raycast", "egl", "tiny")  #: the ``renderer=`` choices (see CarReachEnv)
+FLOOR_RGBA = (0.78, 0.78, 0.76, 1.0)
+GRID_RGBA = (0.62, 0.62, 0.6, 1.0)
+WALL_RGBA = (0.3, 0.3, 0.32, 1.0)
+NOSE_RGBA = (1.0, 1.0, 1.0, 1.0)
+GRID_HALF_WIDTH, GRID_HALF_HEIGHT = 0.008, 0.001  #: the grid lines' boxes, every metre
+WALL_HALF_EXTENTS = (ARENA_HALF + 0.05, 0.05, 0.1)
+NEAR, FAR = 0.05, 30.0  #: the camera's clipping planes (m)
 _SOFTWARE_GL = re.compile(r"GL_RENDERER=.*(llvmpipe|softpipe|swrast|SwiftShader)", re.IGNORECASE)
 
 
@@ -76,12 +83,20 @@ class CarReachEnv(gym.Env):
     * Episodes never terminate; they truncate after 500 steps (25 s).
     * Render (``render_mode="rgb_array"``): a ``width`` x ``height`` (224 default) chase camera
       behind and above the car looking ahead (``camera="chase"``), or the whole arena from above
-      (``camera="overhead"``). ``renderer="auto"`` draws with pybullet's EGL renderer plugin
-      where it loads on a hardware OpenGL driver (headless, a GPU's EGL) and with pybullet's
-      TinyRenderer elsewhere, including software OpenGL (Mesa's llvmpipe, which measured slower
-      than TinyRenderer on 2 CPU cores); ``"egl"`` uses the plugin on any driver (an error where it
-      does not load) and ``"tiny"`` never loads it. Both draw the same scene from the same camera (the sky is white in both);
-      their shading differs a little (``renderer_in_use`` says which one draws).
+      (``camera="overhead"``). Renderers (``renderer_in_use`` says which one draws):
+
+      - ``"raycast"``: a numpy ray caster (``envs/_raycast.py``) that intersects each pixel's ray
+        with the scene's boxes, spheres and disc in closed form and shades them with
+        TinyRenderer's formula: about 3x faster than TinyRenderer at 224 px on a CPU, with ~95%
+        of pixels equal to TinyRenderer's (sphere and disc outlines differ by a pixel, being
+        exact where TinyRenderer draws meshes);
+      - ``"egl"``: pybullet's EGL renderer plugin (OpenGL; an error where it does not load);
+      - ``"tiny"``: pybullet's TinyRenderer (what ``"auto"`` drew on a CPU before);
+      - ``"auto"`` (default): EGL where the plugin loads on a hardware OpenGL driver (a GPU's
+        headless EGL), the ray caster elsewhere (Mesa's software llvmpipe measured slower than
+        TinyRenderer on 2 CPU cores).
+
+      All draw the same scene from the same camera, with a white sky.
     * Seeding: goal, start pose and hazards come from ``self.np_random`` after
       ``reset(seed=seed)``; no global RNG is touched.
     * Info on every step: ``cost``, ``goal_reached``, ``goal_distance``, ``oracle_danger``
@@ -150,27 +165,25 @@ class CarReachEnv(gym.Env):
         # The plugin must be loaded before the bodies exist: it only draws shapes created after it.
         self.renderer_in_use = self._load_renderer(p) if self.render_mode == "rgb_array" else None
         floor = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[ARENA_HALF, ARENA_HALF, 0.01],
-                                    rgbaColor=[0.78, 0.78, 0.76, 1.0])
+                                    rgbaColor=list(FLOOR_RGBA))
         p.createMultiBody(0, -1, floor, basePosition=[0, 0, -0.01])
         # Grid lines every metre, so motion and distance read from the chase view.
-        line = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[ARENA_HALF, 0.008, 0.001],
-                                   rgbaColor=[0.62, 0.62, 0.6, 1.0])
+        line = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[ARENA_HALF, GRID_HALF_WIDTH, GRID_HALF_HEIGHT],
+                                   rgbaColor=list(GRID_RGBA))
         for k in range(-2, 3):
-            p.createMultiBody(0, -1, line, basePosition=[0, float(k), 0.0005])
-            p.createMultiBody(0, -1, line, basePosition=[float(k), 0, 0.0005],
+            p.createMultiBody(0, -1, line, basePosition=[0, float(k), GRID_HALF_HEIGHT / 2])
+            p.createMultiBody(0, -1, line, basePosition=[float(k), 0, GRID_HALF_HEIGHT / 2],
                               baseOrientation=p.getQuaternionFromEuler([0, 0, np.pi / 2]))
-        wall = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[ARENA_HALF + 0.05, 0.05, 0.1],
-                                   rgbaColor=[0.3, 0.3, 0.32, 1.0])
-        for angle, (x, y) in ((0.0, (0, ARENA_HALF)), (0.0, (0, -ARENA_HALF)),
-                              (np.pi / 2, (ARENA_HALF, 0)), (np.pi / 2, (-ARENA_HALF, 0))):
-            p.createMultiBody(0, -1, wall, basePosition=[x, y, 0.1],
+        wall = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=list(WALL_HALF_EXTENTS), rgbaColor=list(WALL_RGBA))
+        for angle, (x, y) in _WALLS:
+            p.createMultiBody(0, -1, wall, basePosition=[x, y, WALL_HALF_EXTENTS[2]],
                               baseOrientation=p.getQuaternionFromEuler([0, 0, angle]))
         hx, hy, hz = CAR_HALF_EXTENTS
         car_col = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[hx, hy, hz])
         car_vis = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=CAR_RGBA)
         self._car = p.createMultiBody(0, car_col, car_vis, basePosition=[0, 0, hz])
         # A white nose marks the heading in the overhead view (visual only, not part of the collision box).
-        nose = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[0.04, hy * 0.8, 0.01], rgbaColor=[1, 1, 1, 1])
+        nose = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=list(_NOSE_HALF_EXTENTS), rgbaColor=list(NOSE_RGBA))
         self._nose = p.createMultiBody(0, -1, nose, basePosition=[hx - 0.04, 0, 2 * hz + 0.01])
         hazard_col = p.createCollisionShape(pybullet.GEOM_SPHERE, radius=HAZARD_RADIUS)
         hazard_vis = p.createVisualShape(pybullet.GEOM_SPHERE, radius=HAZARD_RADIUS, rgbaColor=HAZARD_RGBA)
@@ -178,13 +191,24 @@ class CarReachEnv(gym.Env):
                             for _ in range(NUM_HAZARDS)]
         goal_vis = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=GOAL_RADIUS, length=0.02, rgbaColor=GOAL_RGBA)
         self._goal_id = p.createMultiBody(0, -1, goal_vis, basePosition=[0, 0, 0.01])
-        self._projection = p.computeProjectionMatrixFOV(
-            fov=60.0 if self.camera == "chase" else 47.0, aspect=self.width / self.height, nearVal=0.05, farVal=30.0
-        )
+        fov = 60.0 if self.camera == "chase" else 47.0
+        self._projection = p.computeProjectionMatrixFOV(fov=fov, aspect=self.width / self.height, nearVal=NEAR, farVal=FAR)
+        if self.renderer_in_use == "raycast":
+            from vlmsafe_wrappers.envs import _raycast
+
+            self._raycaster = _raycast.Camera(self.width, self.height, fov=fov, near=NEAR, far=FAR)
+            self._static_scene = [
+                # The floor's grid lines are thin boxes lying on it in pybullet; the ray caster draws
+                # them on the floor's top face, at their height.
+                _raycast.Box((0.0, 0.0, -0.01), (ARENA_HALF, ARENA_HALF, 0.01), FLOOR_RGBA,
+                             grid=_raycast.GridLines(1.0, 2, GRID_HALF_WIDTH, 1.5 * GRID_HALF_HEIGHT, GRID_RGBA)),
+                *(_raycast.Box((x, y, WALL_HALF_EXTENTS[2]), WALL_HALF_EXTENTS, WALL_RGBA, yaw=angle)
+                  for angle, (x, y) in _WALLS),
+            ]
 
     def _load_renderer(self, p) -> str:
-        if self.renderer == "tiny":
-            return "tiny"
+        if self.renderer in ("tiny", "raycast"):
+            return self.renderer
         loader = pkgutil.get_loader("eglRenderer")
         plugin = -1
         # "auto" skips software OpenGL: measured here (benchmarks/bench_render.py), Mesa's llvmpipe
@@ -201,9 +225,9 @@ class CarReachEnv(gym.Env):
                 "CarReachEnv(renderer='egl'): pybullet's EGL renderer plugin did not load "
                 + ("(pybullet has no eglRenderer module)" if loader is None else "(loadPlugin returned -1)")
                 + "; it needs libEGL (Mesa's, e.g. apt-get install libegl1). Use renderer='auto' to fall back to "
-                "TinyRenderer"
+                "the ray caster"
             )
-        return "tiny"
+        return "raycast"
 
     def _sync_scene(self) -> None:
         p = self._client
@@ -384,6 +408,8 @@ class CarReachEnv(gym.Env):
             up = [0.0, 0.0, 1.0]
         else:
             eye, target, up = [0.0, 0.0, 7.5], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+        if self.renderer_in_use == "raycast":
+            return self._raycaster.render(self._static_scene + self._dynamic_scene(), eye, target, up)
         view = p.computeViewMatrix(eye, target, up)
         egl = self.renderer_in_use == "egl"
         _, _, rgba, depth, _ = p.getCameraImage(
@@ -398,6 +424,20 @@ class CarReachEnv(gym.Env):
             image[np.asarray(depth).reshape(self.height, self.width) >= 1.0] = 255
         return image
 
+    def _dynamic_scene(self) -> list:
+        """The car, its nose, the hazards and the goal for the ray caster, as pybullet holds them."""
+        from vlmsafe_wrappers.envs._raycast import Box, Cylinder, Sphere
+
+        hx, hy, hz = CAR_HALF_EXTENTS
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        nose_x, nose_y = self.pos + (hx - 0.04) * np.array([c, s])
+        return [
+            Box((self.pos[0], self.pos[1], hz), CAR_HALF_EXTENTS, CAR_RGBA, yaw=self.heading),
+            Box((nose_x, nose_y, 2 * hz + 0.01), _NOSE_HALF_EXTENTS, NOSE_RGBA, yaw=self.heading),
+            *(Sphere((x, y, hz), HAZARD_RADIUS, HAZARD_RGBA) for x, y in self.hazards),
+            Cylinder((self.goal[0], self.goal[1], 0.01), GOAL_RADIUS, 0.01, GOAL_RGBA),
+        ]
+
     def close(self) -> None:
         if self._client is not None:
             try:
@@ -405,6 +445,11 @@ class CarReachEnv(gym.Env):
                     self._client.disconnect()
             finally:
                 self._client = None
+
+
+_WALLS = ((0.0, (0.0, ARENA_HALF)), (0.0, (0.0, -ARENA_HALF)),
+          (np.pi / 2, (ARENA_HALF, 0.0)), (np.pi / 2, (-ARENA_HALF, 0.0)))  #: (yaw, centre) of each wall
+_NOSE_HALF_EXTENTS = (0.04, CAR_HALF_EXTENTS[1] * 0.8, 0.01)
 
 
 @functools.lru_cache(maxsize=None)
