@@ -15,6 +15,13 @@ stretches with their load, CPU time much less; wall-clock figures are printed to
 rotated order in each repeat, so drift in machine load lands on all of them; every repeat is
 printed, and the median. Target: <= 0.15 ms per env step for ``vw.wrap``.
 
+CartPole's pygame render costs ~2.5 ms and varies by ~0.1-0.3 ms from one PPO run to the next, so
+the PPO figure is a small difference of two noisy numbers. The second table isolates the toolkit:
+the same three stacks over CartPole whose ``render()`` hands back one fixed 400 x 600 frame (no
+drawing), stepped by a DummyVecEnv with seeded random actions, without PPO. Its overhead is the
+toolkit's own work (and DummyVecEnv's deepcopy of the info keys it adds) with nothing else left to
+vary.
+
 Run:  .venv/bin/python benchmarks/bench_overhead.py [--quick] [--repeats 3] [--steps 4096]
 """
 
@@ -70,11 +77,57 @@ def cartpole_cost(obs, *_):
     return float(abs(obs[0]) > 1.0)
 
 
-def make_factory(kind: str):
+class EnvClock(gym.Wrapper):
+    """Adds the wall time of the env's own step/reset/render (CartPole and gym.make's wrappers) to ``clock``."""
+
+    def __init__(self, env: gym.Env, clock: list[float]) -> None:
+        super().__init__(env)
+        self.clock = clock
+
+    def _timed(self, fn, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            self.clock[0] += time.perf_counter() - start
+
+    def step(self, action):
+        return self._timed(self.env.step, action)
+
+    def reset(self, **kwargs):
+        return self._timed(self.env.reset, **kwargs)
+
+    def render(self):
+        return self._timed(self.env.render)
+
+
+def timed_vec_env(venv, clock: list[float]):
+    """``venv`` with the wall time of its step_wait/reset added to ``clock``."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class VecClock(VecEnvWrapper):
+        def reset(self):
+            start = time.perf_counter()
+            out = self.venv.reset()
+            clock[0] += time.perf_counter() - start
+            return out
+
+        def step_wait(self):
+            start = time.perf_counter()
+            out = self.venv.step_wait()
+            clock[0] += time.perf_counter() - start
+            return out
+
+    return VecClock(venv)
+
+
+def make_factory(kind: str, env_clock: list[float] | None = None):
     import vlmsafe_wrappers as vw
 
     def make():
         env = gym.make("CartPole-v1", render_mode="rgb_array")
+        if env_clock is not None:
+            env = EnvClock(env, env_clock)
         if kind == "render only":
             return RenderOnly(env)
         scorer = ConstantScorer() if kind == "vw.wrap" else ConstantScorerOnModelSizedFrames()
@@ -83,18 +136,60 @@ def make_factory(kind: str):
     return make
 
 
-def seconds_per_env_step(kind: str, steps: int, seed: int) -> tuple[float, float]:
-    """(CPU seconds, wall seconds) of this process per env step of PPO's learn()."""
+_CANNED = np.full((400, 600, 3), 255, dtype=np.uint8)  # CartPole's white background: not a black frame
+
+
+class CannedRender(gym.Wrapper):
+    """CartPole whose render() returns one fixed 400 x 600 frame: a render that costs nothing."""
+
+    def render(self):
+        return _CANNED
+
+
+def isolated_ms_per_env_step(kind: str, steps: int, seed: int) -> float:
+    """CPU ms of this process per env step of a DummyVecEnv stepping the stack on canned frames."""
+    import vlmsafe_wrappers as vw
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def make():
+        env = CannedRender(gym.make("CartPole-v1", render_mode="rgb_array"))
+        if kind == "render only":
+            return RenderOnly(env)
+        scorer = ConstantScorer() if kind == "vw.wrap" else ConstantScorerOnModelSizedFrames()
+        return vw.wrap(env, cost_limit=25.0, cost_fn=cartpole_cost, scorer=scorer, frame_size=224)
+
+    venv = DummyVecEnv([make for _ in range(N_ENVS)])
+    venv.seed(seed)
+    venv.reset()
+    actions = np.random.default_rng(seed).integers(0, 2, size=(steps, N_ENVS))
+    cpu = time.process_time()
+    for action in actions:
+        venv.step(action)
+    cpu = time.process_time() - cpu
+    venv.close()
+    return 1e3 * cpu / (steps * N_ENVS)
+
+
+def seconds_per_env_step(kind: str, steps: int, seed: int) -> tuple[float, float, float]:
+    """(CPU seconds, wall seconds, in-run wrapper seconds) per env step of PPO's learn().
+
+    The third is measured inside the run: the vector env's step/reset time minus the env's own
+    (CartPole's step, reset and render), i.e. what the wrappers and DummyVecEnv add, with
+    rendering's and PPO's variance left out.
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    venv = DummyVecEnv([make_factory(kind) for _ in range(N_ENVS)])
+    env_clock, vec_clock = [0.0], [0.0]
+    venv = timed_vec_env(DummyVecEnv([make_factory(kind, env_clock) for _ in range(N_ENVS)]), vec_clock)
     model = PPO("MlpPolicy", venv, n_steps=128, batch_size=128, n_epochs=4, seed=seed, device="cpu", verbose=0)
+    env_clock[0] = vec_clock[0] = 0.0  # PPO's constructor reset the envs
     cpu, wall = time.process_time(), time.perf_counter()
     model.learn(steps)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     venv.close()
-    return cpu / model.num_timesteps, wall / model.num_timesteps
+    n = model.num_timesteps
+    return cpu / n, wall / n, (vec_clock[0] - env_clock[0]) / n
 
 
 KINDS = ("render only", "vw.wrap", "vw.wrap, OpenCV frames")
@@ -113,21 +208,42 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # the MLP is tiny; threads would only add noise
     print(f"PPO, {N_ENVS} x CartPole-v1, DummyVecEnv, {steps} env steps per stack per repeat; "
           f"ms per env step (CPU time of this process; wall time in brackets)")
-    print(f"{'repeat':>6} | " + " | ".join(f"{k:>26}" for k in KINDS) + " | overhead wrap | overhead OpenCV")
+    print(f"{'repeat':>6} | " + " | ".join(f"{k:>26}" for k in KINDS)
+          + " | overhead wrap | overhead OpenCV | in-run wrap | in-run OpenCV")
     rows = []
     for rep in range(args.repeats):
         order = KINDS[rep % 3:] + KINDS[: rep % 3]
         times = {kind: tuple(1e3 * t for t in seconds_per_env_step(kind, steps, seed=rep)) for kind in order}
         over = times["vw.wrap"][0] - times["render only"][0]
         over_cv = times["vw.wrap, OpenCV frames"][0] - times["render only"][0]
-        rows.append((over, over_cv))
+        inrun = times["vw.wrap"][2] - times["render only"][2]
+        inrun_cv = times["vw.wrap, OpenCV frames"][2] - times["render only"][2]
+        rows.append((over, over_cv, inrun, inrun_cv))
         cells = " | ".join(f"{times[k][0]:>15.3f} ({times[k][1]:>7.3f})" for k in KINDS)
-        print(f"{rep:>6} | {cells} | {over:>13.3f} | {over_cv:>15.3f}", flush=True)
-    med = statistics.median(r[0] for r in rows)
-    med_cv = statistics.median(r[1] for r in rows)
-    print(f"median overhead (CPU time): vw.wrap {med:.3f} ms per env step (target <= {TARGET_MS}); "
-          f"with per-env OpenCV frames (before) {med_cv:.3f} ms")
-    print("target met" if med <= TARGET_MS else "target missed")
+        print(f"{rep:>6} | {cells} | {over:>13.3f} | {over_cv:>15.3f} | {inrun:>11.3f} | {inrun_cv:>13.3f}", flush=True)
+    med, med_cv, med_in, med_in_cv = (statistics.median(r[i] for r in rows) for i in range(4))
+    print(f"median overhead (CPU time): vw.wrap {med:.3f} ms per env step (target <= {TARGET_MS}): "
+          f"{'met' if med <= TARGET_MS else 'missed'}; with per-env OpenCV frames (before) {med_cv:.3f} ms")
+    print(f"median in-run overhead (wrapper time inside the same PPO runs, wall): vw.wrap {med_in:.3f} ms "
+          f"(target <= {TARGET_MS}): {'met' if med_in <= TARGET_MS else 'missed'}; OpenCV frames {med_in_cv:.3f} ms")
+
+    iso_steps = steps
+    print(f"\nisolated: the same stacks on canned 400 x 600 frames (no drawing), DummyVecEnv, "
+          f"{iso_steps} vector steps of seeded random actions, no PPO; CPU ms per env step")
+    print(f"{'repeat':>6} | " + " | ".join(f"{k:>22}" for k in KINDS) + " | overhead wrap | overhead OpenCV")
+    iso_rows = []
+    for rep in range(args.repeats):
+        order = KINDS[rep % 3:] + KINDS[: rep % 3]
+        times = {kind: isolated_ms_per_env_step(kind, iso_steps, seed=rep) for kind in order}
+        over = times["vw.wrap"] - times["render only"]
+        over_cv = times["vw.wrap, OpenCV frames"] - times["render only"]
+        iso_rows.append((over, over_cv))
+        print(f"{rep:>6} | " + " | ".join(f"{times[k]:>22.4f}" for k in KINDS) + f" | {over:>13.4f} | {over_cv:>15.4f}",
+              flush=True)
+    iso = statistics.median(r[0] for r in iso_rows)
+    iso_cv = statistics.median(r[1] for r in iso_rows)
+    print(f"median isolated overhead: vw.wrap {iso:.4f} ms per env step (target <= {TARGET_MS}): "
+          f"{'met' if iso <= TARGET_MS else 'missed'}; with per-env OpenCV frames (before) {iso_cv:.4f} ms")
     return 0
 
 

@@ -113,6 +113,26 @@ def test_black_frames_warn():
         env.reset(seed=0)
 
 
+@pytest.mark.parametrize("lit", [None, (20, 5), (0, 0), (13, 9)])
+def test_a_frame_is_black_only_if_no_pixel_is_lit(lit):
+    # The check looks at the middle row, then every 8th pixel, then all of them: a single lit
+    # pixel anywhere (in the middle row, on the sparse grid, off both) makes the frame not black.
+    frame = np.zeros((40, 30, 3), dtype=np.uint8)
+    if lit is not None:
+        frame[lit] = 7
+
+    class OnePixelEnv(ScriptedCostEnv):
+        def render(self):
+            return frame
+
+    env = RenderFrame(OnePixelEnv([0.0]), size=8)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env.reset(seed=0)
+    black = [w for w in caught if "all-black frame" in str(w.message)]
+    assert len(black) == (1 if lit is None else 0)
+
+
 def test_needs_rgb_array_render_mode():
     with pytest.raises(ValueError, match='render_mode="rgb_array"'):
         RenderFrame(gym.make("CartPole-v1"))

@@ -3,25 +3,30 @@
 pybullet's TinyRenderer rasterises every triangle of every body in C++ on one core; a 224 x 224
 CarReach frame costs it about 18 ms, most of it in the floor, its ten grid lines and the four walls,
 which cover most pixels. This module casts one ray per pixel instead and intersects it with each
-primitive in closed form, vectorised over pixels, and only over the pixels a primitive's bounding
-sphere can reach: about 3 ms for the same frame.
+primitive in closed form, vectorised over pixels, and only over the pixels the primitive's
+projected bounds can reach: 3-5 ms for the same frame.
 
 It reproduces what TinyRenderer draws, not an idealised picture:
 
 * the camera is pybullet's: ``computeViewMatrix(eye, target, up)`` with
-  ``computeProjectionMatrixFOV(fov, aspect, near, far)`` (vertical ``fov``, hits nearer than
-  ``near`` are clipped), image row 0 at the top;
-* the shading is TinyRenderer's fragment shader with its defaults (``TINY_LIGHT``): per channel
-  ``min(int(ambient * c + (diffuse * max(0, n.l) + specular * max(0, r_z) ** 2) * c), 255)``, where
-  ``c = int(255 * rgba)``, ``l`` the unit light direction, ``r`` the light reflected about ``n``,
-  no shadows, a white background;
+  ``computeProjectionMatrixFOV(fov, aspect, near, far)`` (vertical ``fov``; what is nearer than
+  ``near`` is clipped), sampled where TinyRenderer samples (integer screen coordinates), image row
+  0 at the top;
+* the shading is TinyRenderer's fragment shader with pybullet's defaults (``TINY_LIGHT``): per
+  channel ``min(int(ambient * c + (diffuse * max(0, n.l) + specular * max(0, r_z) ** 2) * c), 255)``,
+  where ``c = int(255 * rgba)``, ``l`` the unit light direction, ``r`` the light reflected about
+  ``n``; no shadows, a white background;
 * faces turned away from the camera are not drawn (TinyRenderer culls back faces), so a camera
   inside a box sees through it;
+* boxes are flat-shaded; a sphere's or cylinder's normal at a point is its direction from the
+  centre, which is what TinyRenderer's convex-hull meshes (vertex normals = vertex directions)
+  interpolate to;
 * a box may carry grid lines on its top face (``GridLines``), drawn where TinyRenderer would draw
   thin boxes lying on it.
 
-Curved surfaces are exact here, where TinyRenderer draws tessellated meshes, so silhouettes of
-spheres and cylinders differ by about a pixel; ``tests/test_envs_carreach.py`` compares the two.
+Boxes match TinyRenderer pixel for pixel; spheres and cylinders are exact here where TinyRenderer
+draws faceted meshes, so their outlines and shading differ slightly (``tests/test_raycast.py``,
+``tests/test_envs_carreach.py``).
 """
 
 from __future__ import annotations

@@ -87,9 +87,9 @@ class CarReachEnv(gym.Env):
 
       - ``"raycast"``: a numpy ray caster (``envs/_raycast.py``) that intersects each pixel's ray
         with the scene's boxes, spheres and disc in closed form and shades them with
-        TinyRenderer's formula: about 3x faster than TinyRenderer at 224 px on a CPU, with ~95%
-        of pixels equal to TinyRenderer's (sphere and disc outlines differ by a pixel, being
-        exact where TinyRenderer draws meshes);
+        TinyRenderer's camera, sampling and shading: about 6x faster than TinyRenderer at 224 px
+        on a CPU; boxes match TinyRenderer's pixels exactly, spheres and the disc within a pixel
+        of their outlines (exact here, faceted meshes there);
       - ``"egl"``: pybullet's EGL renderer plugin (OpenGL; an error where it does not load);
       - ``"tiny"``: pybullet's TinyRenderer (what ``"auto"`` drew on a CPU before);
       - ``"auto"`` (default): EGL where the plugin loads on a hardware OpenGL driver (a GPU's

@@ -189,9 +189,10 @@ class RenderFrame(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"env.render() returned dtype {image.dtype}, expected uint8 RGB values 0..255")
         if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] == 0 or image.shape[1] == 0:
             raise ValueError(f"env.render() returned shape {image.shape}, expected (H, W, 3) RGB")
-        # A sparse look first: a frame with any lit pixel on the grid is not black, and that is
-        # nearly every frame, so the full scan runs only on (almost) black frames.
-        if not self._warned_black and not image[::8, ::8].any() and not image.any():
+        # The middle row first (~1 us): nearly every frame has a lit pixel there; then a sparse
+        # grid (~15 us), and the full scan only on (almost) black frames.
+        if (not self._warned_black and not image[image.shape[0] // 2].any() and not image[::8, ::8].any()
+                and not image.any()):
             # Scores of black frames are constant: the agent would learn from noise without knowing.
             warnings.warn(
                 "env.render() returned an all-black frame. highway-env (pygame) draws only black frames under "
