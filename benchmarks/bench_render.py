@@ -5,9 +5,11 @@ frames of RaceTrack and highway-env through RenderFrame, side by side in one run
   TinyRenderer (``renderer="tiny"``, what CarReach drew before), the numpy ray caster
   (``renderer="raycast"``, the default without a hardware OpenGL driver) and, where the plugin
   loads, EGL (``renderer="egl"``). Target: >= 150 steps/s with frames.
-* RaceTrack-L0 and Highway-Easy, a frame every step through ``RenderFrame(size=224)``: the
-  deferred resize (default) against ``defer_resize=False`` (the per-env OpenCV resize of before),
-  so their frames are seen to keep (or gain) speed.
+* RaceTrack-L0, Highway-Easy and Highway-Medium, a frame every step through
+  ``RenderFrame(size=224)``: the deferred resize (default) against ``defer_resize=False`` (the
+  per-env OpenCV resize of before), so their frames are seen to keep (or gain) speed; for highway,
+  also with highway-env drawing each step's intermediate simulation frames as it did before
+  ``skip_intermediate_renders`` (4 per step on Easy, 14 on Medium).
 
 Each configuration is timed over the same seeded random actions; the configurations of one env
 alternate over ``--repeats`` rounds and the medians are printed, with wall-clock and CPU rates
@@ -68,8 +70,26 @@ def carreach(renderer: str | None):
     return make
 
 
-def framed(env_id: str, defer: bool):
-    return lambda: RenderFrame(gym.make(env_id, render_mode="rgb_array"), size=224, defer_resize=defer)
+def framed(env_id: str, defer: bool, draw_intermediate: bool = False):
+    """RenderFrame(224) over ``env_id``; ``draw_intermediate`` lets highway-env draw the frames in
+    between of each step again (what it did before ``skip_intermediate_renders``)."""
+    from vlmsafe_wrappers.wrappers import render_frame
+
+    def make():
+        env = RenderFrame(gym.make(env_id, render_mode="rgb_array"), size=224, defer_resize=defer)
+        if draw_intermediate:
+            skip = render_frame.skip_intermediate_renders
+            render_frame.skip_intermediate_renders = lambda env: None
+            close = env.close
+
+            def restore():
+                render_frame.skip_intermediate_renders = skip
+                close()
+
+            env.close = restore
+        return env
+
+    return make
 
 
 def measure(rows, repeats: int, steps: int) -> dict[str, tuple[float, float]]:
@@ -111,9 +131,12 @@ def main(argv: list[str] | None = None) -> int:
               f"target >= {TARGET:.0f} steps/s with frames: {'met' if wall >= TARGET else 'missed'} (wall)")
     if not egl:
         print("  pybullet's EGL plugin does not load here")
-    for env_id, steps in (("vlmsafe/RaceTrack-L0-v0", 200), ("vlmsafe/Highway-Easy-v0", 40)):
+    for env_id, steps in (("vlmsafe/RaceTrack-L0-v0", 200), ("vlmsafe/Highway-Easy-v0", 150),
+                          ("vlmsafe/Highway-Medium-v0", 60)):
         rows = [(f"{env_id} RenderFrame deferred", framed(env_id, True), True),
                 (f"{env_id} RenderFrame OpenCV", framed(env_id, False), True)]
+        if "Highway" in env_id:
+            rows.append((f"{env_id} intermediate frames drawn", framed(env_id, True, draw_intermediate=True), True))
         for name, (wall, cpu) in measure(rows, repeats, max(10, int(steps * scale))).items():
             print(f"  {name:50s} {wall:9.1f} ({cpu:9.1f})")
     return 0

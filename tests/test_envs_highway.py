@@ -12,6 +12,7 @@ pytest.importorskip("highway_env")
 
 import vlmsafe_wrappers as vw
 import vlmsafe_wrappers.envs  # noqa: F401  (registers the ids)
+from vlmsafe_wrappers import RenderFrame
 from vlmsafe_wrappers.envs import PrivilegedOracleScorer
 from vlmsafe_wrappers.envs.highway import HighwayCost, HighwayPresetEnv
 
@@ -175,3 +176,45 @@ def test_highway_cost_wrapper_adds_cost_and_oracle_to_a_plain_highway_env():
 def test_bad_preset_is_refused():
     with pytest.raises(ValueError, match="preset"):
         HighwayPresetEnv("extreme")
+
+
+@pytest.mark.parametrize("env_id", ["vlmsafe/Highway-Medium-v0", "highway-fast-v0"])
+def test_render_frame_skips_highway_envs_intermediate_frames_and_gets_the_same_frames(env_id, monkeypatch):
+    """highway-env draws every intermediate simulation frame of the step after a render() (14 on
+    Medium, 4 on highway-fast); offscreen they are thrown away. RenderFrame turns that off: one
+    drawing per step, and the same frames and observations as with it on."""
+    from highway_env.envs.common.graphics import EnvViewer
+
+    from vlmsafe_wrappers.wrappers import render_frame
+
+    displays = [0]
+    real_display = EnvViewer.display
+
+    def counted(self):
+        displays[0] += 1
+        return real_display(self)
+
+    monkeypatch.setattr(EnvViewer, "display", counted)
+
+    def run():
+        env = RenderFrame(gym.make(env_id, render_mode="rgb_array"), size=64, defer_resize=False)
+        obs, info = env.reset(seed=3)
+        out = [(obs, info["frame"])]
+        displays[0] = 0
+        for _ in range(6):
+            obs, _, terminated, truncated, info = env.step(1)
+            out.append((obs, info["frame"]))
+            if terminated or truncated:
+                break
+        env.close()
+        return out, displays[0] / (len(out) - 1)
+
+    skipped, per_step = run()
+    assert per_step == 1.0
+    monkeypatch.setattr(render_frame, "skip_intermediate_renders", lambda env: None)
+    drawn_all, per_step_before = run()
+    assert per_step_before > 4.0  # what highway-env did with it on
+    assert len(skipped) == len(drawn_all)
+    for (obs_a, frame_a), (obs_b, frame_b) in zip(skipped, drawn_all):
+        np.testing.assert_array_equal(obs_a, obs_b)
+        np.testing.assert_array_equal(frame_a, frame_b)

@@ -159,7 +159,11 @@ class HighwayPresetEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn('HighwayPresetEnv.render() was called without a render_mode; use render_mode="rgb_array"')
             return None
-        return self.highway.render()
+        from vlmsafe_wrappers.wrappers.render_frame import skip_intermediate_renders
+
+        frame = self.highway.render()
+        skip_intermediate_renders(self.highway)  # 14 thrown-away frames per step on Medium and Hard
+        return frame
 
     def close(self) -> None:
         self.highway.close()

@@ -96,6 +96,26 @@ def frames_for_scorer(scorer: Any, frames: Sequence[np.ndarray], sizes: Sequence
     return np.stack([np.asarray(f).view(np.ndarray) for f in frames])
 
 
+def skip_intermediate_renders(env: Any) -> None:
+    """Stop highway-env drawing the next step's intermediate simulation frames offscreen.
+
+    A highway-env env sets ``enable_auto_render`` on every ``render()``; its next ``step`` then
+    draws each intermediate simulation frame too (``simulation_frequency / policy_frequency - 1``
+    of them: 4 on highway-fast-v0, 14 on the Medium and Hard presets) for a viewer window or its
+    video recorder. Offscreen (``render_mode="rgb_array"``, no recorder attached) those frames are
+    drawn and thrown away, at a render's cost each. The next ``render()`` redraws the whole scene,
+    so the frames RenderFrame gets are the same. Any other env is left alone.
+
+    Example:
+        >>> class Viewer: enable_auto_render, render_mode, _record_video_wrapper = True, "rgb_array", None
+        >>> env = Viewer(); skip_intermediate_renders(env); env.enable_auto_render
+        False
+    """
+    if (getattr(env, "enable_auto_render", None) is True and getattr(env, "render_mode", None) == "rgb_array"
+            and getattr(env, "_record_video_wrapper", None) is None):
+        env.enable_auto_render = False
+
+
 class RenderFrame(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Put ``env.render()`` in ``info["frame"]`` for a vision model, every k-th step.
 
@@ -180,6 +200,7 @@ class RenderFrame(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _render(self) -> np.ndarray:
         image = self.env.render()
+        skip_intermediate_renders(self.env.unwrapped)
         if not isinstance(image, np.ndarray):
             raise TypeError(
                 f"env.render() returned {type(image).__name__}, expected a numpy uint8 array of shape (H, W, 3); "
