@@ -5,6 +5,8 @@ for the ``module:`` prefix, also in a subprocess with ``tests`` on ``PYTHONPATH`
 environment variable ``VLMSAFE_TEST_SIGNAL_AT_STEP=N`` the first env instance of the process
 that reaches its N-th step sends SIGTERM to its process, once; without it the env is CarReach.
 A test can then stop training at a known step, which a signal from outside cannot hit exactly.
+With ``VLMSAFE_TEST_CRASH_AT_STEP=N`` that env raises ``SimulatedCrash`` at its N-th step instead:
+training dies there without writing a checkpoint, as after a SIGKILL.
 """
 
 from __future__ import annotations
@@ -16,7 +18,12 @@ import gymnasium as gym
 
 ENV_ID = "helpers_checkpoint:tests/SignallingCarReach-v0"
 SIGNAL_AT_ENV = "VLMSAFE_TEST_SIGNAL_AT_STEP"
+CRASH_AT_ENV = "VLMSAFE_TEST_CRASH_AT_STEP"
 _sent = False
+
+
+class SimulatedCrash(RuntimeError):
+    """Raised by the env at ``VLMSAFE_TEST_CRASH_AT_STEP``."""
 
 
 class SignalAtStep(gym.Wrapper):
@@ -26,6 +33,8 @@ class SignalAtStep(gym.Wrapper):
         super().__init__(env)
         at = os.environ.get(SIGNAL_AT_ENV)
         self.signal_at = int(at) if at else None
+        crash = os.environ.get(CRASH_AT_ENV)
+        self.crash_at = int(crash) if crash else None
         self.steps = 0
 
     def step(self, action):
@@ -35,6 +44,9 @@ class SignalAtStep(gym.Wrapper):
         if self.signal_at is not None and self.steps == self.signal_at and not _sent:
             _sent = True
             os.kill(os.getpid(), signal.SIGTERM)
+        if self.crash_at is not None and self.steps == self.crash_at and not _sent:
+            _sent = True
+            raise SimulatedCrash(f"simulated crash at env step {self.steps}")
         return out
 
 

@@ -101,6 +101,39 @@ def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(t
     assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
 
 
+def _tensorboard_scalars(run, tag):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    events.Reload()
+    return [(e.step, e.value) for e in events.Scalars(tag)]
+
+
+@pytest.mark.slow
+def test_tensorboard_shows_each_step_once_after_a_crash_past_the_last_checkpoint(tmp_path, monkeypatch, uninterrupted):
+    # Checkpoints every 100 steps; the env crashes in the 4th rollout (env steps 151..200), after the
+    # row of step 150 was logged: the resumed run starts from step 100 and logs 150 again.
+    cfg = dataclasses.replace(_config(), checkpoint_every=100)
+    monkeypatch.setenv(helpers_checkpoint.CRASH_AT_ENV, "85")
+    monkeypatch.setattr(helpers_checkpoint, "_sent", False)
+    with pytest.raises(helpers_checkpoint.SimulatedCrash):
+        train(cfg, tmp_path / "crashed", progress_bar=False)
+    run = tmp_path / "crashed"
+    assert [s for s, _ in _tensorboard_scalars(run, "safety/lambda")] == [50, 100, 150]
+    assert [c.step for c in CheckpointStore(run / "checkpoints").complete()] == [100]
+    monkeypatch.delenv(helpers_checkpoint.CRASH_AT_ENV)
+
+    train(cfg, run, progress_bar=False, resume=True)
+    assert len(list(run.glob("events.out.tfevents.*"))) == 2  # one file per segment
+    whole = uninterrupted("ppolag")
+    for tag in ("safety/lambda", "safety/ep_cost_mean", "train/value_loss"):
+        got, expected = _tensorboard_scalars(run, tag), _tensorboard_scalars(whole, tag)
+        steps = [s for s, _ in got]
+        # train/* is recorded after a row's dump, so it first shows in the row of step 100.
+        assert steps == ([100, 150, 200] if tag.startswith("train/") else [50, 100, 150, 200]), tag
+        assert got == expected, tag  # the crashed segment's step 150 is hidden, the resumed one's shown
+
+
 @pytest.mark.slow
 def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path, uninterrupted):
     whole = uninterrupted("ppolag")

@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import KVWriter, Logger, filter_excluded_keys
+from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
 
 from vlmsafe_wrappers.fileio import atomic_write_text
 
@@ -143,6 +143,32 @@ class AppendCSVOutputFormat(KVWriter):
     def close(self) -> None:
         if not self.file.closed:
             self.file.close()
+
+
+class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
+    """SB3's TensorBoard writer that hides what an interrupted segment logged after the checkpoint.
+
+    A run killed after a row was logged but before the next checkpoint resumes from that
+    checkpoint and logs those steps again; progress.csv is cut back (``truncate_csv``), and here
+    TensorBoard's ``purge_step`` does the same for the event files: events of earlier files whose
+    step is >= ``purge_step`` are dropped when TensorBoard reads the folder. A resumed run passes
+    the checkpoint's step + 1 (the checkpoint's own row was written before it and is kept).
+
+    Example:
+        >>> import pathlib, tempfile
+        >>> folder = tempfile.mkdtemp()
+        >>> writer = ResumingTensorBoardOutputFormat(folder, purge_step=101)  # resuming from step 100
+        >>> writer.write({"safety/lambda": 0.5}, {"safety/lambda": None}, step=150); writer.close()
+        >>> len(list(pathlib.Path(folder).glob("events.out.tfevents.*")))
+        1
+    """
+
+    def __init__(self, folder: str, purge_step: int | None = None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        # Not super().__init__: it would open a second writer (and event file) without purge_step.
+        self.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
+        self._is_closed = False
 
 
 class ContinuingLogger(Logger):

@@ -572,11 +572,11 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
         >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
     """
     from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.logger import make_output_format
 
     from vlmsafe_wrappers.sb3.checkpoint import (CheckpointCallback, CheckpointStore, StopSignals,
                                                  TrainingInterrupted, capture_state, checkpoint_files, restore_state)
-    from vlmsafe_wrappers.sb3.logs import AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback, truncate_csv
+    from vlmsafe_wrappers.sb3.logs import (AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback,
+                                           ResumingTensorBoardOutputFormat, truncate_csv)
 
     run = RunDir(out)
     store = CheckpointStore(run.checkpoints, keep=keep_checkpoints)
@@ -630,7 +630,8 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     progress_csv = AppendCSVOutputFormat(run.progress)
     iterations = 0 if state is None else state["iterations"]
     elapsed = 0.0 if state is None else state["elapsed_s"]
-    logger = ContinuingLogger(str(run.root), [progress_csv, make_output_format("tensorboard", str(run.root))],
+    tensorboard = ResumingTensorBoardOutputFormat(str(run.root), purge_step=None if checkpoint is None else start + 1)
+    logger = ContinuingLogger(str(run.root), [progress_csv, tensorboard],
                               offsets={"time/iterations": iterations, "time/time_elapsed": int(elapsed)})
     training.model.set_logger(logger)
     if state is not None:
