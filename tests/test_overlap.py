@@ -147,3 +147,27 @@ def test_build_training_refuses_overlap_where_scores_cannot_be_put_right():
     with pytest.raises(ValueError, match="scorer='oracle' has no model"):
         build_training(TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle",
                                    overlap=True, n_steps=16, timesteps=16), progress=False)
+
+
+@pytest.mark.parametrize("device, cores, warns", [("cpu", 2, True), ("cpu", 16, False), ("cuda:0", 2, False)])
+def test_overlap_with_the_model_on_a_small_cpu_warns_that_it_gains_nothing(monkeypatch, device, cores, warns):
+    import warnings
+
+    from vlmsafe_wrappers.sb3 import training as training_module
+    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+
+    class OnDevice(FrameStatsScorer):
+        pass
+
+    scorer = OnDevice()
+    scorer.device = device  # where a CLIPScorer says its model runs; nothing runs there in this test
+    monkeypatch.setattr(training_module.os, "cpu_count", lambda: cores)
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", timesteps=16, n_steps=8, n_envs=1,
+                      overlap=True, frame_size=32, critic="penalized", train_seeds=[0, 1])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        training = build_training(cfg, scorer=scorer, progress=False)
+    training.venv.close()
+    said = [w for w in caught if "gains nothing here" in str(w.message)]
+    assert len(said) == (1 if warns else 0)
+

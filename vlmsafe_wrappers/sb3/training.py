@@ -434,6 +434,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         _check_overlap(cfg, method, scorer_kind)
     if scorer is not None:
         venv = VecVLMScore(venv, scorer, gate, overlap=cfg.overlap)
+        if cfg.overlap:
+            _warn_if_overlap_cannot_gain(scorer)
     if method.shape_reward or method.shape_cost:
         venv = VecVLMShaping(venv, lambda_r=method.hyper["lambda_r"], lambda_c=method.hyper.get("lambda_c", 0.5),
                              gated=method.gate, shape_cost=method.shape_cost)
@@ -465,6 +467,20 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
 
         callback = OverlappedScoring(callback)  # runs the callback on each step once its scores landed
     return Training(cfg, method, model, callback, venv, gate, scorer)
+
+
+def _warn_if_overlap_cannot_gain(scorer: Any) -> None:
+    """Overlap hides the model behind the envs only where the two do not share the same few cores."""
+    device, cores = getattr(scorer, "device", None), os.cpu_count() or 1
+    if device is not None and str(device).startswith("cpu") and cores <= 2:
+        import warnings
+
+        warnings.warn(
+            f"overlap=True with the model on the CPU of a {cores}-core machine: the model already uses the cores "
+            f"the envs need, so scoring beside them gains nothing here (measured 1.0x on 2 cores, "
+            f"docs/performance.md section 5); overlap pays with the model on a GPU or with spare cores",
+            RuntimeWarning, stacklevel=3,
+        )
 
 
 def _check_overlap(cfg: TrainConfig, method: Method, scorer_kind: str) -> None:
