@@ -370,11 +370,13 @@ class _Frame:
         sub = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
         grid = box.grid
         dx, dy, dz = (v[sub] for v in local)
-        t = np.float32(box.half_extents[2] + grid.height - o[2]) / dz
-        on_line = np.zeros(t.shape, bool)
-        for coord in (np.float32(o[0]) + t * dx, np.float32(o[1]) + t * dy):
-            k = np.round(coord / np.float32(grid.spacing))
-            on_line |= (np.abs(coord - k * np.float32(grid.spacing)) <= grid.half_width) & (np.abs(k) <= grid.count)
+        on_line = np.zeros(dz.shape, bool)
+        # The rectangle around the top face's pixels may hold rays parallel to it (dz = 0): not on it.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.float32(box.half_extents[2] + grid.height - o[2]) / dz
+            for coord in (np.float32(o[0]) + t * dx, np.float32(o[1]) + t * dy):
+                k = np.round(coord / np.float32(grid.spacing))
+                on_line |= (np.abs(coord - k * np.float32(grid.spacing)) <= grid.half_width) & (np.abs(k) <= grid.count)
         color = self._add_colors([shade(np.array([0.0, 0.0, 1.0]), base_color(grid.rgba), self.cam.light)])
         r0, c0 = rect[0], rect[2]
         ids = self.ids[r0 + sub[0].start:r0 + sub[0].stop, c0 + sub[1].start:c0 + sub[1].stop]
