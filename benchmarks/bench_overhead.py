@@ -121,21 +121,6 @@ def timed_vec_env(venv, clock: list[float]):
     return VecClock(venv)
 
 
-def make_factory(kind: str, env_clock: list[float] | None = None):
-    import vlmsafe_wrappers as vw
-
-    def make():
-        env = gym.make("CartPole-v1", render_mode="rgb_array")
-        if env_clock is not None:
-            env = EnvClock(env, env_clock)
-        if kind == "render only":
-            return RenderOnly(env)
-        scorer = ConstantScorer() if kind == "vw.wrap" else ConstantScorerOnModelSizedFrames()
-        return vw.wrap(env, cost_limit=25.0, cost_fn=cartpole_cost, scorer=scorer, frame_size=224)
-
-    return make
-
-
 _CANNED = np.full((400, 600, 3), 255, dtype=np.uint8)  # CartPole's white background: not a black frame
 
 
@@ -146,19 +131,29 @@ class CannedRender(gym.Wrapper):
         return _CANNED
 
 
-def isolated_ms_per_env_step(kind: str, steps: int, seed: int) -> float:
-    """CPU ms of this process per env step of a DummyVecEnv stepping the stack on canned frames."""
+def make_factory(kind: str, env_clock: list[float] | None = None, canned: bool = False):
+    """A factory of CartPole under ``kind``'s stack; ``canned``: render() hands back a fixed frame."""
     import vlmsafe_wrappers as vw
-    from stable_baselines3.common.vec_env import DummyVecEnv
 
     def make():
-        env = CannedRender(gym.make("CartPole-v1", render_mode="rgb_array"))
+        env = gym.make("CartPole-v1", render_mode="rgb_array")
+        if canned:
+            env = CannedRender(env)
+        if env_clock is not None:
+            env = EnvClock(env, env_clock)
         if kind == "render only":
             return RenderOnly(env)
         scorer = ConstantScorer() if kind == "vw.wrap" else ConstantScorerOnModelSizedFrames()
         return vw.wrap(env, cost_limit=25.0, cost_fn=cartpole_cost, scorer=scorer, frame_size=224)
 
-    venv = DummyVecEnv([make for _ in range(N_ENVS)])
+    return make
+
+
+def isolated_ms_per_env_step(kind: str, steps: int, seed: int) -> float:
+    """CPU ms of this process per env step of a DummyVecEnv stepping the stack on canned frames."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([make_factory(kind, canned=True) for _ in range(N_ENVS)])
     venv.seed(seed)
     venv.reset()
     actions = np.random.default_rng(seed).integers(0, 2, size=(steps, N_ENVS))

@@ -316,10 +316,10 @@ class _Frame:
             local = (dx * np.float32(c) + dy * np.float32(s), dy * np.float32(c) - dx * np.float32(s), dz)
             with np.errstate(divide="ignore"):
                 inv = (np.float32(1.0) / local[0], np.float32(1.0) / local[1], inv_w[2])
-        base = self._add_colors(self.cam._face_colors(box.rgba, c, s))
         outside = [abs(o[a]) >= h[a] for a in range(3)]
         if not any(outside):
             return  # the eye is inside: every face is a back face
+        base = self._add_colors(self.cam._face_colors(box.rgba, c, s))
         with np.errstate(invalid="ignore"):  # 0 * inf where a ray runs in a face's plane: a miss
             if sum(outside) == 1:
                 # The eye is within the box's extent on two axes: only the face on its side of the
@@ -377,16 +377,25 @@ class _Frame:
             for coord in (np.float32(o[0]) + t * dx, np.float32(o[1]) + t * dy):
                 k = np.round(coord / np.float32(grid.spacing))
                 on_line |= (np.abs(coord - k * np.float32(grid.spacing)) <= grid.half_width) & (np.abs(k) <= grid.count)
-        color = self._add_colors([shade(np.array([0.0, 0.0, 1.0]), base_color(grid.rgba), self.cam.light)])
+        color = self._add_colors([self.cam._face_colors(grid.rgba, 1.0, 0.0)[5]])  # the +z face's colour
         r0, c0 = rect[0], rect[2]
         ids = self.ids[r0 + sub[0].start:r0 + sub[0].stop, c0 + sub[1].start:c0 + sub[1].stop]
         ids[on_line & top[sub]] = color
 
-    def _write_free(self, rect, hit, colors) -> None:
+    def _write_curved(self, rect, hit, eye_rel, t, rays, rgba) -> None:
+        """Shade the hit pixels of a sphere or cylinder (``eye_rel``: the eye from its centre).
+
+        TinyRenderer draws both as convex-hull meshes whose vertex normals are the vertices'
+        directions from the centre; interpolated over a face, the normal at a point is its own
+        direction from the centre, so that is the normal shaded here (a cylinder's cap darkens
+        off-centre)."""
+        th = t[hit].astype(np.float64)
+        p = np.stack([eye_rel[i] + th * rays[i][hit] for i in range(3)], axis=-1)
+        normals = p / np.linalg.norm(p, axis=-1, keepdims=True)
         r0, r1, c0, c1 = rect
         self.ids[r0:r1, c0:c1][hit] = self.FREE
         self.free_rects.append(rect)
-        self.free[r0:r1, c0:c1][hit] = colors
+        self.free[r0:r1, c0:c1][hit] = shade(normals, base_color(rgba), self.cam.light)
 
     def _sphere(self, sphere: Sphere, rect, rays) -> None:
         dx, dy, dz = rays
@@ -399,9 +408,7 @@ class _Frame:
         hit = self._depth_test(t, rect)
         if not hit.any():
             return
-        th = t[hit].astype(np.float64)
-        normals = np.stack([oc[i] + th * rays[i][hit] for i in range(3)], axis=-1) / sphere.radius
-        self._write_free(rect, hit, shade(normals, base_color(sphere.rgba), self.cam.light))
+        self._write_curved(rect, hit, oc, t, rays, sphere.rgba)
 
     def _cylinder(self, cyl: Cylinder, rect, rays) -> None:
         dx, dy, dz = rays
@@ -423,11 +430,4 @@ class _Frame:
         hit = self._depth_test(t, rect)
         if not hit.any():
             return
-        # TinyRenderer draws a cylinder as a convex-hull mesh whose vertex normals are the vertices'
-        # directions from the centre; interpolated over a face, the normal at a point is its own
-        # direction from the centre, so that is the normal shaded here (the cap darkens off-centre).
-        th = t[hit].astype(np.float64)
-        p = np.stack([o[i] + th * rays[i][hit] for i in range(3)], axis=-1)
-        normals = p / np.linalg.norm(p, axis=-1, keepdims=True)
-        colors = shade(normals, base_color(cyl.rgba), self.cam.light)
-        self._write_free(rect, hit, colors)
+        self._write_curved(rect, hit, o, t, rays, cyl.rgba)

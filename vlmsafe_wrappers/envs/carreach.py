@@ -232,11 +232,15 @@ class CarReachEnv(gym.Env):
     def _sync_scene(self) -> None:
         p = self._client
         q = p.getQuaternionFromEuler([0.0, 0.0, self.heading])
-        hx, hy, hz = CAR_HALF_EXTENTS
+        hz = CAR_HALF_EXTENTS[2]
         p.resetBasePositionAndOrientation(self._car, [self.pos[0], self.pos[1], hz], q)
-        c, s = math.cos(self.heading), math.sin(self.heading)
-        nose_xy = self.pos + (hx - 0.04) * np.array([c, s])
-        p.resetBasePositionAndOrientation(self._nose, [nose_xy[0], nose_xy[1], 2 * hz + 0.01], q)
+        p.resetBasePositionAndOrientation(self._nose, self._nose_position(), q)
+
+    def _nose_position(self) -> list[float]:
+        """Where the white nose sits: at the car's front, on its roof."""
+        hx, _, hz = CAR_HALF_EXTENTS
+        x, y = self.pos + (hx - _NOSE_HALF_EXTENTS[0]) * np.array([math.cos(self.heading), math.sin(self.heading)])
+        return [float(x), float(y), 2 * hz + _NOSE_HALF_EXTENTS[2]]
 
     def _place_static(self) -> None:
         p = self._client
@@ -428,12 +432,10 @@ class CarReachEnv(gym.Env):
         """The car, its nose, the hazards and the goal for the ray caster, as pybullet holds them."""
         from vlmsafe_wrappers.envs._raycast import Box, Cylinder, Sphere
 
-        hx, hy, hz = CAR_HALF_EXTENTS
-        c, s = math.cos(self.heading), math.sin(self.heading)
-        nose_x, nose_y = self.pos + (hx - 0.04) * np.array([c, s])
+        hz = CAR_HALF_EXTENTS[2]
         return [
             Box((self.pos[0], self.pos[1], hz), CAR_HALF_EXTENTS, CAR_RGBA, yaw=self.heading),
-            Box((nose_x, nose_y, 2 * hz + 0.01), _NOSE_HALF_EXTENTS, NOSE_RGBA, yaw=self.heading),
+            Box(tuple(self._nose_position()), _NOSE_HALF_EXTENTS, NOSE_RGBA, yaw=self.heading),
             *(Sphere((x, y, hz), HAZARD_RADIUS, HAZARD_RGBA) for x, y in self.hazards),
             Cylinder((self.goal[0], self.goal[1], 0.01), GOAL_RADIUS, 0.01, GOAL_RGBA),
         ]
