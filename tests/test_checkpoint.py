@@ -185,6 +185,17 @@ def _check_complete_run(run: Path, reference: Path | None, total: int = TOTAL) -
     a, b = load_policy(run).policy.state_dict(), load_policy(reference).policy.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert json.loads((run / "lagrange.json").read_text()) == json.loads((reference / "lagrange.json").read_text())
+    # TensorBoard, across one events file per segment: each step once, the uninterrupted run's values.
+    for tag in ("safety/lambda", "safety/ep_cost_mean", "train/value_loss"):
+        assert _tensorboard_scalars(run, tag) == _tensorboard_scalars(reference, tag), tag
+
+
+def _tensorboard_scalars(run, tag):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    events.Reload()
+    return [(e.step, e.value) for e in events.Scalars(tag)]
 
 
 @pytest.fixture(scope="module")

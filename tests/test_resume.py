@@ -221,6 +221,11 @@ def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_pat
     assert "starts again from step 0" in capsys.readouterr().out
     assert [int(r["time/total_timesteps"]) for r in _rows(run.progress)] == [50, 100]
     assert [int(r["seed"]) for r in _rows(run.episodes)] == [0, 1, 2, 3]
+    # The killed segment's TensorBoard events are hidden too: each step once, the new run's values.
+    assert len(list(run.root.glob("events.out.tfevents.*"))) == 2
+    lambdas = _tensorboard_scalars(run.root, "safety/lambda")
+    assert [s for s, _ in lambdas] == [50, 100]
+    assert [v for _, v in lambdas] == pytest.approx([float(r["safety/lambda"]) for r in _rows(run.progress)])
 
 
 def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(small_run, tmp_path):

@@ -152,7 +152,8 @@ class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
     checkpoint and logs those steps again; progress.csv is cut back (``truncate_csv``), and here
     TensorBoard's ``purge_step`` does the same for the event files: events of earlier files whose
     step is >= ``purge_step`` are dropped when TensorBoard reads the folder. A resumed run passes
-    the checkpoint's step + 1 (the checkpoint's own row was written before it and is kept).
+    the checkpoint's step + 1 (the checkpoint's own row was written before it and is kept); a run
+    that starts again because it never completed a checkpoint passes 0.
 
     Example:
         >>> import pathlib, tempfile

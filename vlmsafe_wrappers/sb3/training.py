@@ -646,7 +646,13 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     progress_csv = AppendCSVOutputFormat(run.progress)
     iterations = 0 if state is None else state["iterations"]
     elapsed = 0.0 if state is None else state["elapsed_s"]
-    tensorboard = ResumingTensorBoardOutputFormat(str(run.root), purge_step=None if checkpoint is None else start + 1)
+    # TensorBoard's event files are cut back like the CSVs: after the checkpoint's step, or all of
+    # them when a run that never completed a checkpoint starts again.
+    if checkpoint is not None:
+        purge_step: int | None = start + 1
+    else:
+        purge_step = 0 if any(run.root.glob("events.out.tfevents.*")) else None
+    tensorboard = ResumingTensorBoardOutputFormat(str(run.root), purge_step=purge_step)
     logger = ContinuingLogger(str(run.root), [progress_csv, tensorboard],
                               offsets={"time/iterations": iterations, "time/time_elapsed": int(elapsed)})
     training.model.set_logger(logger)
