@@ -42,7 +42,12 @@ _EPS = 1e-12
 
 @dataclasses.dataclass(frozen=True)
 class Light:
-    """TinyRenderer's directional light and shading coefficients (pybullet's defaults, z up)."""
+    """TinyRenderer's directional light and shading coefficients (pybullet's defaults, z up).
+
+    Example:
+        >>> TINY_LIGHT.unit().round(3).tolist()
+        [-0.432, 0.259, 0.864]
+    """
 
     direction: tuple[float, float, float] = (-50.0, 30.0, 100.0)
     ambient: float = 0.6
@@ -65,6 +70,10 @@ class GridLines:
     A line every ``spacing`` metres from the box's centre, ``count`` either side of it (and one
     through it), along x and along y, each ``half_width`` wide either side and ``height`` above
     the face, running the box's whole length.
+
+    Example:
+        >>> grid = GridLines(spacing=1.0, count=2, half_width=0.008, height=0.0015, rgba=(0.6, 0.6, 0.6, 1.0))
+        >>> floor = Box((0, 0, -0.01), (3, 3, 0.01), (0.78, 0.78, 0.76, 1.0), grid=grid)  # 5 lines each way
     """
 
     spacing: float
@@ -76,7 +85,11 @@ class GridLines:
 
 @dataclasses.dataclass(frozen=True)
 class Box:
-    """A box turned by ``yaw`` (rad) about the vertical axis through ``center``."""
+    """A box turned by ``yaw`` (rad) about the vertical axis through ``center``, flat-shaded.
+
+    Example:
+        >>> car = Box(center=(0.0, 0.0, 0.06), half_extents=(0.2, 0.1, 0.06), rgba=(0.15, 0.35, 0.95, 1.0), yaw=0.5)
+    """
 
     center: tuple[float, float, float]
     half_extents: tuple[float, float, float]
@@ -87,6 +100,12 @@ class Box:
 
 @dataclasses.dataclass(frozen=True)
 class Sphere:
+    """A sphere, shaded with its exact normals (TinyRenderer's interpolate to the same).
+
+    Example:
+        >>> hazard = Sphere(center=(1.0, 2.0, 0.06), radius=0.3, rgba=(0.62, 0.12, 0.82, 1.0))
+    """
+
     center: tuple[float, float, float]
     radius: float
     rgba: tuple[float, float, float, float]
@@ -94,7 +113,11 @@ class Sphere:
 
 @dataclasses.dataclass(frozen=True)
 class Cylinder:
-    """An upright (z-axis) cylinder of ``radius``, ``half_length`` above and below ``center``."""
+    """An upright (z-axis) cylinder of ``radius``, ``half_length`` above and below ``center``.
+
+    Example:
+        >>> goal = Cylinder(center=(0.5, -1.0, 0.01), radius=0.3, half_length=0.01, rgba=(0.1, 0.8, 0.2, 1.0))
+    """
 
     center: tuple[float, float, float]
     radius: float
@@ -106,12 +129,22 @@ Primitive = Box | Sphere | Cylinder
 
 
 def base_color(rgba: Sequence[float]) -> np.ndarray:
-    """The 8-bit colour TinyRenderer shades: its white texel times rgba, truncated."""
+    """The 8-bit colour TinyRenderer shades: its white texel times rgba, truncated.
+
+    Example:
+        >>> base_color((0.78, 0.78, 0.76, 1.0)).tolist()
+        [198.0, 198.0, 193.0]
+    """
     return np.floor(255.0 * np.asarray(rgba[:3], dtype=np.float64)).astype(np.float64)
 
 
 def shade(normals: np.ndarray, color: np.ndarray, light: Light = TINY_LIGHT) -> np.ndarray:
-    """TinyRenderer's fragment colour for unit ``normals`` (..., 3) of a surface of ``color``: uint8."""
+    """TinyRenderer's fragment colour for unit ``normals`` (..., 3) of a surface of ``color``: uint8.
+
+    Example:
+        >>> shade(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]), base_color((0.78, 0.78, 0.76, 1.0))).tolist()
+        [[186, 186, 181], [126, 126, 123]]
+    """
     lx, ly, lz = light.unit()
     n_dot_l = normals[..., 0] * lx + normals[..., 1] * ly + normals[..., 2] * lz
     reflected_z = 2.0 * n_dot_l * normals[..., 2] - lz
