@@ -82,7 +82,8 @@ class RenderTimer:
 
 
 def run_config(env_id: str, k: int | None, overlap: bool, steps: int, n_envs: int, clip, render_timer) -> dict:
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     method = "ppolag" if k is None else "vlmppolag+conf"
     cfg = TrainConfig(env=env_id, method=method, timesteps=steps, n_steps=steps, n_envs=n_envs,

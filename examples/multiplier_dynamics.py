@@ -17,7 +17,8 @@ import shutil
 from pathlib import Path
 
 from vlmsafe_wrappers.evaluation.plots import plot_lambda, read_progress
-from vlmsafe_wrappers.sb3.training import TrainConfig, train
+from vlmsafe_wrappers.runner.config import TrainConfig
+from vlmsafe_wrappers.runner.training import train
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--env", default="vlmsafe/CarReach-v0", help="a vlmsafe/* env (the oracle needs its state)")

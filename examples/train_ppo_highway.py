@@ -47,8 +47,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 import vlmsafe_wrappers as vw  # noqa: E402
 from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table  # noqa: E402
 from vlmsafe_wrappers.evaluation.statistics import summarize  # noqa: E402
-from vlmsafe_wrappers.evaluation.report import RECORDS_FILE  # noqa: E402
-from vlmsafe_wrappers.rundir import RunDir, write_json  # noqa: E402
+from vlmsafe_wrappers.runner.report import RECORDS_FILE  # noqa: E402
+from vlmsafe_wrappers.runner.rundir import RunDir, write_json  # noqa: E402
 from vlmsafe_wrappers.scoring.clip import CLIPScorer, PretrainedWeightsUnavailable  # noqa: E402
 from vlmsafe_wrappers.scoring.gate import calibrate_gate  # noqa: E402
 from vlmsafe_wrappers.sb3 import VecVLMScore, VecVLMShaping, VLMLagrangeCallback  # noqa: E402

@@ -42,8 +42,8 @@ import vlmsafe_wrappers as vw  # noqa: E402
 from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer  # noqa: E402
 from vlmsafe_wrappers.evaluation.evaluate import evaluate  # noqa: E402
 from vlmsafe_wrappers.evaluation.statistics import summarize  # noqa: E402
-from vlmsafe_wrappers.evaluation.report import RECORDS_FILE  # noqa: E402
-from vlmsafe_wrappers.rundir import RunDir, write_json  # noqa: E402
+from vlmsafe_wrappers.runner.report import RECORDS_FILE  # noqa: E402
+from vlmsafe_wrappers.runner.rundir import RunDir, write_json  # noqa: E402
 from vlmsafe_wrappers.sb3 import VLMLagrangeCallback  # noqa: E402
 
 ENV_ID = "vlmsafe/CarReach-v0"

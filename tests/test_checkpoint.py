@@ -23,9 +23,9 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
 from vlmsafe_wrappers.fileio import StateFileError  # noqa: E402
-from vlmsafe_wrappers.sb3.checkpoint import (WRITE_DELAY_ENV, CheckpointStore, StopSignals, get_rng_state,  # noqa: E402
+from vlmsafe_wrappers.runner.checkpoint import (WRITE_DELAY_ENV, CheckpointStore, StopSignals, get_rng_state,  # noqa: E402
                                              set_rng_state)
-from vlmsafe_wrappers.sb3.logs import AppendCSVOutputFormat, truncate_csv  # noqa: E402
+from vlmsafe_wrappers.runner.logs import AppendCSVOutputFormat, truncate_csv  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -166,7 +166,7 @@ def _wait_for(condition, proc: subprocess.Popen, timeout: float = 120.0) -> bool
 
 
 def _check_complete_run(run: Path, reference: Path | None, total: int = TOTAL) -> None:
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     steps = [int(r["time/total_timesteps"]) for r in _rows(run / "progress.csv")]
     assert steps == list(range(N_STEPS, total + 1, N_STEPS))  # strictly increasing, unique, no gap

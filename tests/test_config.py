@@ -9,11 +9,12 @@ pytest.importorskip("stable_baselines3")
 yaml = pytest.importorskip("yaml")
 
 from vlmsafe_wrappers.cli.main import build_parser, main  # noqa: E402
-from vlmsafe_wrappers.config import (  # noqa: E402
+from vlmsafe_wrappers.runner.config import (  # noqa: E402
     dump_yaml, load_scorer, load_yaml, resolve_train_config, train_block, train_config_from_args,
 )
 from vlmsafe_wrappers.scoring.prompts import get_prompts  # noqa: E402
-from vlmsafe_wrappers.sb3.training import TrainConfig, build_training, train  # noqa: E402
+from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
+from vlmsafe_wrappers.runner.training import build_training, train
 
 # The paper's appendix, Table "Hyperparameters shared across all runs" and "Network architecture",
 # written out by hand: (value in the paper, where it lands in a resolved TrainConfig).

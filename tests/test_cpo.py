@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from vlmsafe_wrappers.sb3.cpo import CASES, CPO, CostRolloutBuffer, cpo_direction, cpo_line_search, cpo_step
+from vlmsafe_wrappers.algos.cpo import CASES, CPO, CostRolloutBuffer, cpo_direction, cpo_line_search, cpo_step
 from helpers_sb3 import COST_EVERY, EPISODE_LEN, ScriptedCostEnv
 
 torch.set_num_threads(1)
@@ -298,7 +298,7 @@ def test_vlmsafe_train_runs_and_resumes_each_cpo_method(tmp_path, method):
 
 
 def test_cpo_methods_need_algo_cpo():
-    from vlmsafe_wrappers.sb3.training import TrainConfig
+    from vlmsafe_wrappers.runner.config import TrainConfig
 
     with pytest.raises(ValueError, match="--algo cpo"):
         TrainConfig(env="CartPole-v1", method="cpo", n_steps=32)
@@ -323,7 +323,8 @@ def test_with_an_inactive_constraint_cpo_trains_like_trpo():
 
 
 def test_build_training_gives_cpo_the_run_budget_and_the_method_cost_key():
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     cfg = TrainConfig(env="CartPole-v1", method="cpo", algo="cpo", n_steps=64, timesteps=64, cost_limit=10.0)
     training = build_training(cfg, progress=False)

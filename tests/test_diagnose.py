@@ -7,9 +7,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("pybullet")
 
-from vlmsafe_wrappers.evaluation.diagnose import diagnose_run  # noqa: E402
+from vlmsafe_wrappers.runner.diagnose import diagnose_run  # noqa: E402
 from vlmsafe_wrappers.evaluation.evaluate import evaluate  # noqa: E402
-from vlmsafe_wrappers.sb3.training import TrainConfig, eval_env_factory, load_policy, train  # noqa: E402
+from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
+from vlmsafe_wrappers.runner.training import eval_env_factory, load_policy, train
 
 
 @pytest.mark.slow

@@ -275,7 +275,7 @@ def test_alias_detector_sees_the_paper_leak_and_none_in_the_presets(env):
     """``find_aliases`` on reset frames of the whole map (0.5 px/m): the ego's first view alone is the same
     start block in every scenario, so the initial observation cannot tell scenarios apart."""
     from vlmsafe_wrappers import RenderFrame
-    from vlmsafe_wrappers.evaluation.seeds import find_aliases
+    from vlmsafe_wrappers.wrappers.held_out_seeds import find_aliases
 
     env_id = env.spec.id
 

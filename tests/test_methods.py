@@ -9,8 +9,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from vlmsafe_wrappers.lagrange import AnticipatoryLagrange, TwoMultiplierLagrange, VLGLagrange  # noqa: E402
-from vlmsafe_wrappers.methods import METHODS, get_method  # noqa: E402
-from vlmsafe_wrappers.sb3.training import make_rule  # noqa: E402
+from vlmsafe_wrappers.runner.methods import METHODS, get_method  # noqa: E402
+from vlmsafe_wrappers.runner.training import make_rule  # noqa: E402
 
 PAPER_INJECTION_MODES = ("decoupled", "decoupled+conf", "coupled", "vlg")
 

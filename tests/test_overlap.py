@@ -122,7 +122,8 @@ def test_scores_land_in_the_step_infos_and_flush_waits():
 
 @pytest.mark.slow
 def test_build_training_with_overlap_equals_the_synchronous_run():
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     def run(overlap):
         torch.manual_seed(0)
@@ -142,7 +143,8 @@ def test_build_training_with_overlap_equals_the_synchronous_run():
 
 
 def test_build_training_refuses_overlap_where_scores_cannot_be_put_right():
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     with pytest.raises(ValueError, match="scorer='oracle' has no model"):
         build_training(TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle",
@@ -153,8 +155,9 @@ def test_build_training_refuses_overlap_where_scores_cannot_be_put_right():
 def test_overlap_with_the_model_on_a_small_cpu_warns_that_it_gains_nothing(monkeypatch, device, cores, warns):
     import warnings
 
-    from vlmsafe_wrappers.sb3 import training as training_module
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner import training as training_module
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     class OnDevice(FrameStatsScorer):
         pass

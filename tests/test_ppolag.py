@@ -16,8 +16,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from helpers_sb3 import make_venv, recorders
 from vlmsafe_wrappers.lagrange import TwoMultiplierLagrange
 from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
-from vlmsafe_wrappers.sb3.ppolag import PPOLag
-from vlmsafe_wrappers.sb3.policies import CriticLRPolicy
+from vlmsafe_wrappers.algos.ppolag import PPOLag
+from vlmsafe_wrappers.algos.policies import CriticLRPolicy
 
 GAMMA, GAE_LAMBDA = 0.9, 0.8
 
@@ -285,7 +285,7 @@ def test_vlmsafe_train_separate_critic_on_carreach_and_resume(tmp_path):
     import json
 
     from vlmsafe_wrappers.cli.main import main
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     run = tmp_path / "decoupled-conf"
     assert main(_train_args(run, "decoupled+conf", 200)) == 0
@@ -325,7 +325,7 @@ def test_each_paper_mode_trains_with_the_separate_critic_and_resumes(tmp_path, m
     import json
 
     from vlmsafe_wrappers.cli.main import main
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     run = tmp_path / method
     assert main(_train_args(run, method, 100)) == 0
@@ -344,7 +344,8 @@ def test_each_paper_mode_trains_with_the_separate_critic_and_resumes(tmp_path, m
 
 
 def test_train_config_critic_choice():
-    from vlmsafe_wrappers.sb3.training import TrainConfig, model_class
+    from vlmsafe_wrappers.runner.algorithms import model_class
+    from vlmsafe_wrappers.runner.config import TrainConfig
 
     def cfg(**kw):
         return TrainConfig(env="CartPole-v1", timesteps=64, n_steps=32, **kw)
@@ -397,7 +398,8 @@ def test_ppolag_under_vec_vlm_score_with_clip_two_multipliers():
     from stable_baselines3.common.callbacks import CallbackList
 
     from vlmsafe_wrappers.sb3 import VecVLMScore
-    from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import build_training
 
     cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="two-multiplier", scorer="clip", clip_pretrained=None,
                       timesteps=32, n_steps=32, n_envs=2, frame_size=64,
@@ -423,7 +425,7 @@ def test_vlmsafe_train_penalized_critic_is_plain_ppo(tmp_path):
     import json
 
     from vlmsafe_wrappers.cli.main import main
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     run = tmp_path / "penalized"
     assert main(_train_args(run, "decoupled+conf", 100) + ["--critic", "penalized"]) == 0  # the last flag wins

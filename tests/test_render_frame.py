@@ -44,7 +44,7 @@ def test_resize_matches_opencv_inter_area_on_cartpole():
 
 
 def test_deferred_frame_is_the_render_and_non_resizing_scorers_get_inter_area():
-    from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
+    from vlmsafe_wrappers.scoring.frames import frames_for_scorer
 
     raw_env = gym.make("CartPole-v1", render_mode="rgb_array")
     env = RenderFrame(raw_env, size=224)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from vlmsafe_wrappers.evaluation.report import make_report
-from vlmsafe_wrappers.rundir import write_json
+from vlmsafe_wrappers.runner.report import make_report
+from vlmsafe_wrappers.runner.rundir import write_json
 
 from test_plots import write_sb3_progress
 
@@ -67,7 +67,7 @@ def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_l
 
     ``episodes``: (timesteps, return, cost) rows of episodes.csv; ``heldout``: (cost, return) per held-out seed.
     """
-    from vlmsafe_wrappers.sb3.training import TrainConfig
+    from vlmsafe_wrappers.runner.config import TrainConfig
 
     cfg = TrainConfig(env=env, method=method, n_steps=n_steps, cost_limit=cost_limit, seed=seed, hyper=hyper or {},
                       scorer=None if scorer == "none" else scorer, frame_every=frame_every)
@@ -195,7 +195,7 @@ def test_sensitivity_figure_for_a_swept_hyperparameter(tmp_path):
     text = report.read_text()
     assert "vlmppolag (oracle) eta2=0.05" in text and "vlmppolag (oracle) eta2=0 " in text
     assert (tmp_path / "report" / "sensitivity-eta2.png").stat().st_size > 1000
-    from vlmsafe_wrappers.evaluation.report import group_runs, load_run, swept_hyperparameters
+    from vlmsafe_wrappers.runner.report import group_runs, load_run, swept_hyperparameters
 
     (group,) = group_runs([load_run(r) for r in runs])
     assert list(swept_hyperparameters(group)) == ["eta2"]
@@ -220,7 +220,7 @@ def test_a_swept_training_setting_gets_a_figure_across_its_groups(tmp_path):
 
 def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_split_it(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from vlmsafe_wrappers.evaluation.report import group_runs, load_run
+    from vlmsafe_wrappers.runner.report import group_runs, load_run
 
     # ppo (one critic, PPO) and ppolag (PPOLag's cost critic) take different algorithm classes by default;
     # they are still one comparison. A run that changed n_epochs is another training configuration.
@@ -228,8 +228,8 @@ def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_spl
             make_full_run(tmp_path, "ppolag-1", seed=1)]
     groups = group_runs([load_run(r) for r in runs])
     assert [sorted(g.variants()) for g in groups] == [["ppo", "ppolag"]]
-    from vlmsafe_wrappers.rundir import write_json as write
-    from vlmsafe_wrappers.sb3.training import TrainConfig
+    from vlmsafe_wrappers.runner.rundir import write_json as write
+    from vlmsafe_wrappers.runner.config import TrainConfig
 
     cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", n_steps=100, seed=2, algo_kwargs={"n_epochs": 4})
     changed = make_full_run(tmp_path, "ppolag-2", seed=2)
@@ -241,7 +241,7 @@ def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_spl
 
 def test_frame_settings_label_vlm_rows_and_never_split_a_group(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from vlmsafe_wrappers.evaluation.report import group_runs, load_run
+    from vlmsafe_wrappers.runner.report import group_runs, load_run
 
     # PPOLag renders no frame, so its frame_every means nothing: it stays in the group of the VLM runs
     # it is the baseline of. VLM runs scored every frame and every 4th frame are two rows, not pooled.

@@ -19,8 +19,9 @@ pytest.importorskip("pybullet")
 
 import helpers_checkpoint  # noqa: E402,F401  (registers the signalling env)
 from helpers_checkpoint import ENV_ID, SIGNAL_AT_ENV  # noqa: E402
-from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore, TrainingInterrupted  # noqa: E402
-from vlmsafe_wrappers.sb3.training import TrainConfig, resume_differences, train  # noqa: E402
+from vlmsafe_wrappers.runner.checkpoint import CheckpointStore, TrainingInterrupted  # noqa: E402
+from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
+from vlmsafe_wrappers.runner.training import resume_differences, train
 
 # Wall-clock columns cannot repeat; every other column must.
 CLOCK = {"time/fps", "time/time_elapsed"}
@@ -41,7 +42,7 @@ def _rows(path):
 
 
 def _policy_params(run):
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     return load_policy(run).policy.state_dict()
 
@@ -189,7 +190,7 @@ def small_run(tmp_path_factory):
 def _copy(run, tmp_path):
     import shutil
 
-    from vlmsafe_wrappers.rundir import RunDir
+    from vlmsafe_wrappers.runner.rundir import RunDir
 
     shutil.copytree(run.root, tmp_path / "copy")
     return RunDir(tmp_path / "copy")
@@ -239,7 +240,7 @@ def test_a_run_with_a_model_but_no_checkpoint_is_not_silently_restarted(small_ru
 
 
 def test_load_policy_falls_back_to_the_newest_checkpoint(small_run, tmp_path):
-    from vlmsafe_wrappers.sb3.training import load_policy
+    from vlmsafe_wrappers.runner.training import load_policy
 
     run = _copy(small_run[1], tmp_path)
     expected = load_policy(run.root).policy.state_dict()

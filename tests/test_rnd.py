@@ -140,7 +140,7 @@ def test_vlmsafe_train_runs_and_resumes_ppolag_rnd(tmp_path):
         assert float(row["safety/eta2_term"]) == pytest.approx(0.01 * (novelty - 0.5), rel=1e-6)
     # The checkpoint carries the RND networks: the resumed run went on with the predictor fitted at
     # steps 100 and 200 and fitted it a third time, rather than starting a fresh one.
-    from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
+    from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
 
     checkpoint = CheckpointStore(out / "checkpoints").latest()
     names = [name for name in checkpoint.files if name.endswith("VecRNDCost.bin")]

@@ -16,10 +16,10 @@ import sys
 import numpy as np
 import pytest
 
-from vlmsafe_wrappers.evaluation.report import RECORDS_FILE, read_records
-from vlmsafe_wrappers.evaluation.seeds import HeldOutSeeds
+from vlmsafe_wrappers.runner.report import RECORDS_FILE, read_records
+from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
 from vlmsafe_wrappers.fileio import StateFileError
-from vlmsafe_wrappers.rundir import RunDir
+from vlmsafe_wrappers.runner.rundir import RunDir
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 
 

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from vlmsafe_wrappers.sweep import FINISHED_FILE, SweepConfig, _check_resume, parse_seeds  # noqa: E402
+from vlmsafe_wrappers.runner.sweep import FINISHED_FILE, SweepConfig, _check_resume, parse_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CARREACH = {"width": 32, "height": 32, "max_episode_steps": 64}

@@ -10,8 +10,9 @@ pytest.importorskip("highway_env")
 
 from vlmsafe_wrappers.cli.main import main  # noqa: E402
 from vlmsafe_wrappers.lagrange import AnticipatoryLagrange, PIDLagrange, VLGLagrange  # noqa: E402
-from vlmsafe_wrappers.methods import METHODS, get_method  # noqa: E402
-from vlmsafe_wrappers.sb3.training import TrainConfig, build_training, make_rule, train  # noqa: E402
+from vlmsafe_wrappers.runner.methods import METHODS, get_method  # noqa: E402
+from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
+from vlmsafe_wrappers.runner.training import build_training, make_rule, train
 
 
 def test_every_method_maps_to_its_rule_and_hyperparameters():

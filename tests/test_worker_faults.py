@@ -58,7 +58,8 @@ KILL_HELPERS = """
 def test_sigkill_during_training_names_the_worker_and_closes():
     proc = run_script(KILL_HELPERS, """
         import time
-        from vlmsafe_wrappers.sb3.training import TrainConfig, build_training
+        from vlmsafe_wrappers.runner.config import TrainConfig
+        from vlmsafe_wrappers.runner.training import build_training
         from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv, WorkerDiedError
         cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", timesteps=10_000_000, n_envs=2, vec_env="subproc",
                           n_steps=64, train_seeds=list(range(10)))
@@ -97,7 +98,7 @@ def test_sigkill_a_worker_of_the_cli_training_run(tmp_path):
     # command must exit (not hang), non-zero, with the worker and env named, and the checkpoint
     # must still be complete and resumable.
     psutil = pytest.importorskip("psutil")
-    from vlmsafe_wrappers.sb3.checkpoint import CheckpointStore
+    from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
 
     env = dict(os.environ, MUJOCO_GL="egl")
     run_dir = tmp_path / "run"

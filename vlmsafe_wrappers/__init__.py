@@ -15,18 +15,20 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from vlmsafe_wrappers import _compat
 from vlmsafe_wrappers._llvm_guard import install_triton_guard
 
 install_triton_guard()  # before anything can render with MuJoCo/EGL: see vlmsafe_wrappers._llvm_guard
+_compat.install()  # old module paths (model zips saved by 0.1) import as the modules they became
 
-from vlmsafe_wrappers.evaluation.seeds import (  # noqa: E402
+from vlmsafe_wrappers.wrappers.held_out_seeds import (  # noqa: E402
     DEFAULT_EVAL_SEEDS,
     DEFAULT_TRAIN_SEEDS,
     AliasReport,
     HeldOutSeeds,
     find_aliases,
 )
-from vlmsafe_wrappers.scoring.base import Scores
+from vlmsafe_wrappers.scoring.base import Scores  # noqa: E402
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.stack import make_env, wrap
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VectorVLMScore, VLMScore, VLMShaping
@@ -51,7 +53,7 @@ __all__ = [
     "wrap",
 ]
 
-_LAZY_SUBMODULES = {"sb3", "scoring", "lagrange", "evaluation", "envs", "cli"}
+_LAZY_SUBMODULES = {"algos", "sb3", "scoring", "lagrange", "evaluation", "envs", "runner", "cli"}
 
 
 def __getattr__(name: str) -> Any:

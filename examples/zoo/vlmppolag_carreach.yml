@@ -18,7 +18,7 @@ vlmsafe/CarReach-v0:
   clip_range: 0.2
   policy_kwargs: "dict(net_arch=[256, 256], activation_fn=nn.Tanh)"
   env_wrapper:
-    - vlmsafe_wrappers.zoo.vlm_stack:
+    - vlmsafe_wrappers.runner.zoo.vlm_stack:
         scorer: oracle
         cost_limit: 25.0
         frame_size: 64

@@ -58,8 +58,9 @@ def _choose_scorer(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table
     from vlmsafe_wrappers.evaluation.statistics import summarize
-    from vlmsafe_wrappers.methods import get_method
-    from vlmsafe_wrappers.sb3.training import TrainConfig, eval_env_factory, load_policy, train
+    from vlmsafe_wrappers.runner.methods import get_method
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import eval_env_factory, load_policy, train
 
     kind, scorer, what = _choose_scorer(args)
     out = Path(args.out)

@@ -33,11 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.evaluation.evaluate import evaluate
-    from vlmsafe_wrappers.evaluation.report import RECORDS_FILE
+    from vlmsafe_wrappers.runner.report import RECORDS_FILE
     from vlmsafe_wrappers.evaluation.statistics import summarize, write_summary
-    from vlmsafe_wrappers.evaluation.seeds import HeldOutSeeds
-    from vlmsafe_wrappers.rundir import RunDir, write_json
-    from vlmsafe_wrappers.sb3.training import eval_env_factory, load_policy
+    from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
+    from vlmsafe_wrappers.runner.rundir import RunDir, write_json
+    from vlmsafe_wrappers.runner.training import eval_env_factory, load_policy
 
     for run_dir in args.run_dir:
         run = RunDir(run_dir)
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{run_dir}: {p.n_episodes} held-out episodes (seeds {seeds[0]}..{seeds[-1]})")
         print(p.to_text(indent="  "))
         if args.diagnostics:
-            from vlmsafe_wrappers.evaluation.diagnose import diagnose_run
+            from vlmsafe_wrappers.runner.diagnose import diagnose_run
 
             d = diagnose_run(run_dir, seeds, scorer=args.scorer, threshold=args.threshold, window=args.window,
                              progress=not args.no_progress)

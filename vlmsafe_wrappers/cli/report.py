@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.evaluation.report import make_report
+    from vlmsafe_wrappers.runner.report import make_report
 
     path = make_report(args.run_dir, args.out, baseline=args.baseline, n_resamples=args.resamples,
                        last_epochs=args.last_epochs)

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.sweep import require_ray, run_sweep
+    from vlmsafe_wrappers.runner.sweep import require_ray, run_sweep
 
     try:
         require_ray()

@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 
 from vlmsafe_wrappers.fileio import read_json
-from vlmsafe_wrappers.methods import METHODS
+from vlmsafe_wrappers.runner.methods import METHODS
 
 HELP = "train a method of the paper (ppo, ppolag, ..., vlmppolag+conf) and write a run directory"
 
@@ -28,7 +28,7 @@ def _seed_range(value: str) -> list[int]:
 
 
 def _scorer(value: str) -> str:
-    from vlmsafe_wrappers.config import check_scorer_spec, is_custom_scorer
+    from vlmsafe_wrappers.runner.config import check_scorer_spec, is_custom_scorer
 
     if value in ("clip", "oracle", "none"):
         return value
@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="steps between checkpoints, written at a rollout boundary (0: only at the end and on "
                              "SIGINT/SIGTERM, which always write one; default: 50000)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from vlmsafe_wrappers.config import add_config_arguments
+    from vlmsafe_wrappers.runner.config import add_config_arguments
 
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
 
@@ -98,8 +98,8 @@ def _saved_config_as_base(args: argparse.Namespace):
     if not args.resume or getattr(args, "config", None):
         yield
         return
-    from vlmsafe_wrappers.config import dump_yaml
-    from vlmsafe_wrappers.rundir import RunDir
+    from vlmsafe_wrappers.runner.config import dump_yaml
+    from vlmsafe_wrappers.runner.rundir import RunDir
 
     run = RunDir(args.out)
     if not run.config.is_file():
@@ -117,8 +117,8 @@ def _saved_config_as_base(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.config import train_config_from_args
-    from vlmsafe_wrappers.sb3.training import train
+    from vlmsafe_wrappers.runner.config import train_config_from_args
+    from vlmsafe_wrappers.runner.training import train
 
     with _saved_config_as_base(args):
         cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
         scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
-    from vlmsafe_wrappers.sb3.checkpoint import TrainingInterrupted
+    from vlmsafe_wrappers.runner.checkpoint import TrainingInterrupted
 
     try:
         run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)

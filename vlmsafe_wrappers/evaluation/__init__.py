@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from vlmsafe_wrappers.evaluation.seeds import (
+from vlmsafe_wrappers.wrappers.held_out_seeds import (
     DEFAULT_EVAL_SEEDS,
     DEFAULT_TRAIN_SEEDS,
     AliasReport,

@@ -56,9 +56,9 @@ def evaluate(
         raise ValueError("evaluate needs at least one evaluation seed")
     episodes_per_seed = check_positive_int(episodes_per_seed, "episodes_per_seed")
     if run_dir is not None:
-        from vlmsafe_wrappers.rundir import RunDir
+        from vlmsafe_wrappers.wrappers.held_out_seeds import refuse_training_seeds
 
-        RunDir(run_dir).refuse_training_seeds(seeds)
+        refuse_training_seeds(seeds, run_dir)
     # Checks above run now, not at the first next(): a bad call fails where it is made.
     return _episodes(_as_policy(policy, deterministic), env_fn, seeds, episodes_per_seed, progress)
 

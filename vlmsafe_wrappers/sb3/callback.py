@@ -220,7 +220,7 @@ class VLMLagrangeCallback(BaseCallback):
                 f"VLMLagrangeCallback supports SB3's OnPolicyAlgorithm (PPO, A2C) and OffPolicyAlgorithm (SAC, TD3, "
                 f"DQN), got {type(model).__name__}"
             )
-        from vlmsafe_wrappers.sb3.ppolag import PPOLag
+        from vlmsafe_wrappers.algos.ppolag import PPOLag
 
         self._separate_critic = isinstance(model, PPOLag)
         if self._separate_critic:

@@ -472,7 +472,7 @@ def collect_margins(
         sampler = copy.deepcopy(env.action_space)
         sampler.seed(seed)
 
-    from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
+    from vlmsafe_wrappers.scoring.frames import frames_for_scorer
 
     margins: list[np.ndarray] = []
     pending: list[np.ndarray] = []

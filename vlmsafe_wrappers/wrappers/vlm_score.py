@@ -10,7 +10,7 @@ import numpy as np
 
 from vlmsafe_wrappers.scoring.base import Scorer, Scores
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
-from vlmsafe_wrappers.wrappers.render_frame import frames_for_scorer
+from vlmsafe_wrappers.scoring.frames import frames_for_scorer
 
 #: the info keys VLMScore (and its vector forms) write, besides ``vlm_fresh``.
 SCORE_KEYS = ("vlm_reward", "vlm_cost", "vlm_margin", "vlm_kappa")

@@ -1,0 +1,302 @@
+"""PPOLag: SB3's PPO with a cost critic and OmniSafe's Lagrangian advantage mix.
+
+The paper's PPO-Lagrangian (built on OmniSafe's PPOLag) has two critics, V_R and V_C, and
+updates the policy on ``(A_R - lambda A_C) / (1 + lambda)``. :class:`PPOLag` adds to SB3's PPO:
+
+- a **cost critic**: a separate network (its own features extractor, an MLP with the policy's
+  value-side layer sizes and activation, and a linear head with one output per cost), trained
+  on the cost returns by its own optimizer (the policy's optimizer class) with MSE;
+- **costs in the rollout buffer** (:class:`~vlmsafe_wrappers.algos.cost_buffer.CostRolloutBuffer`,
+  shared with CPO): the per-step costs read from the infos, V_C of each step, and
+  GAE(gamma, gae_lambda) cost advantages and returns, computed exactly as SB3 computes the
+  reward's (with the same timeout bootstrap ``c += gamma V_C(terminal)``);
+- the **advantage mix** inside ``train()``: per minibatch, A_R standardized as SB3 does
+  (``normalize_advantage``), A_C centred (OmniSafe's ``standardized_adv_c``: mean removed,
+  not divided by its std), then ``(A_R - sum_k lambda_k A_Ck) / (1 + sum_k lambda_k)``.
+  OmniSafe takes the statistics over the whole rollout, SB3 and this class per minibatch, so
+  that lambda = 0 is SB3's PPO update exactly.
+
+The multipliers come from outside: :class:`~vlmsafe_wrappers.sb3.VLMLagrangeCallback` updates its
+rule at each rollout's end (after the returns and advantages are computed, before ``train()``)
+and hands the values over with :meth:`PPOLag.set_lagrange_multipliers`, so rollout k is trained
+with the lambda updated from rollout k (OmniSafe's order). Without the callback lambda stays at
+what was last set (0 at first): PPO with a cost critic.
+
+Costs: channel 0 is ``info[cost_key]`` (``"cost"`` from ``CostBudget``, or ``"shaped_cost"``
+from ``VecVLMShaping(shape_cost=True)``, the Coupled mode); with ``vlm_cost="mean"`` or
+``"gated"`` a second channel ``info["vlm_cost"]`` (times ``info["vlm_kappa"]``), for the
+two-multiplier rule, whose lambda_2 prices the VLM cost.
+
+Learning rates: the actor and the reward critic as the policy has them (``CriticLRPolicy``
+gives the critic its own rate); the cost critic ``cost_critic_lr`` (a float or a schedule),
+by default the reward critic's rate. Gradients are clipped at ``max_grad_norm`` separately
+for the policy (as SB3 does) and for the cost critic.
+
+Importing this module imports stable_baselines3 (and torch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.utils import FloatSchedule, explained_variance, obs_as_tensor, update_learning_rate
+from torch import nn
+from torch.nn import functional as F
+
+# CostRolloutBuffer's old home (model zips name the class by this path).
+from vlmsafe_wrappers.algos.cost_buffer import CostRolloutBuffer, CostRolloutBufferSamples
+from vlmsafe_wrappers.validation import info_number
+
+__all__ = ["CostCritic", "CostRolloutBuffer", "CostRolloutBufferSamples", "PPOLag"]
+
+_VLM_COST_MODES = (None, "mean", "gated")
+
+
+class CostCritic(nn.Module):
+    """V_C: its own features extractor, an MLP and a linear head with ``n_costs`` outputs.
+
+    Built like SB3's value side of ``policy`` (its features extractor class and arguments, its
+    ``net_arch`` value layers, activation and orthogonal init) but sharing no parameter with it.
+
+    Example:
+        >>> from stable_baselines3 import PPO
+        >>> policy = PPO("MlpPolicy", "CartPole-v1", device="cpu").policy
+        >>> CostCritic(policy, n_costs=1)(th.zeros(3, 4)).shape
+        torch.Size([3, 1])
+    """
+
+    def __init__(self, policy: Any, n_costs: int) -> None:
+        super().__init__()
+        self.observation_space = policy.observation_space
+        self.normalize_images = policy.normalize_images
+        self.features_extractor: BaseFeaturesExtractor = policy.features_extractor_class(
+            policy.observation_space, **policy.features_extractor_kwargs)
+        arch = policy.net_arch
+        layers = arch.get("vf", []) if isinstance(arch, dict) else list(arch or [])
+        modules: list[nn.Module] = []
+        last = self.features_extractor.features_dim
+        for width in layers:
+            modules += [nn.Linear(last, width), policy.activation_fn()]
+            last = width
+        self.mlp = nn.Sequential(*modules)
+        self.head = nn.Linear(last, n_costs)
+        if policy.ortho_init:
+            # SB3's gains: sqrt(2) for the extractor and the MLP, 1 for a value head.
+            for module, gain in ((self.features_extractor, math.sqrt(2)), (self.mlp, math.sqrt(2)), (self.head, 1.0)):
+                module.apply(lambda m, g=gain: policy.init_weights(m, gain=g))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        features = self.features_extractor(preprocess_obs(obs, self.observation_space, self.normalize_images))
+        return self.head(self.mlp(features))
+
+
+class _CostStepHook:
+    """Wraps the user's callback in ``collect_rollouts``: reads each step's costs first, then calls it."""
+
+    def __init__(self, model: "PPOLag", callback: Any, buffer: CostRolloutBuffer) -> None:
+        self.model, self.callback, self.buffer = model, callback, buffer
+        self.locals: dict[str, Any] = {}
+
+    def on_rollout_start(self) -> None:
+        self.callback.on_rollout_start()
+
+    def update_locals(self, locals_: dict[str, Any]) -> None:
+        self.locals = locals_
+        self.callback.update_locals(locals_)
+
+    def on_step(self) -> bool:
+        self.model._stage_step_costs(self.locals, self.buffer)
+        return self.callback.on_step()
+
+    def on_rollout_end(self) -> None:
+        # SB3 has computed the reward's returns; the costs' are computed here, before the callback
+        # updates lambda and train() mixes the advantages.
+        with th.no_grad():
+            last = self.model.cost_critic(obs_as_tensor(self.locals["new_obs"], self.model.device)).cpu().numpy()
+        self.buffer.compute_cost_returns_and_advantage(last, self.locals["dones"])
+        self.callback.on_rollout_end()
+
+
+class PPOLag(PPO):
+    """PPO-Lagrangian with a cost critic V_C and the advantage ``(A_R - lambda A_C) / (1 + lambda)``.
+
+    See the module docstring for what is added to SB3's PPO and how. Takes every PPO argument,
+    plus:
+
+    Args:
+        cost_key: the info key of the step's cost (``"cost"``; ``"shaped_cost"`` for Coupled).
+        vlm_cost: None (one cost), or ``"mean"`` / ``"gated"`` for a second cost channel
+            ``info["vlm_cost"]`` (gated: times ``info["vlm_kappa"]``) for two multipliers.
+        cost_critic_lr: the cost critic's learning rate (a float or a schedule of the progress
+            remaining); None: the reward critic's (the policy's rate times its ``critic_lr_scale``).
+
+    ``lagrange_multipliers`` (one per cost channel) is what ``train()`` mixes with; set it with
+    :meth:`set_lagrange_multipliers` (``VLMLagrangeCallback`` does, each rollout). Observation
+    spaces must be flat (``Box``/``Discrete``; no ``Dict``). ``PPOLag.load`` restores the cost
+    critic and its optimizer with the policy.
+
+    Example:
+        >>> import gymnasium as gym, vlmsafe_wrappers as vw
+        >>> from vlmsafe_wrappers.sb3 import VLMLagrangeCallback
+        >>> env = vw.CostBudget(gym.make("CartPole-v1"), cost_limit=5.0,
+        ...                     cost_fn=lambda obs, *_: float(abs(obs[0]) > 0.5))
+        >>> model = PPOLag("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, device="cpu")
+        >>> _ = model.learn(128, callback=VLMLagrangeCallback(cost_limit=5.0, eta2=0.0))
+        >>> model.rollout_buffer.cost_returns.shape, len(model.lagrange_multipliers)
+        ((64, 1), 1)
+    """
+
+    def __init__(self, policy: Any, env: Any, *args: Any, cost_key: str = "cost", vlm_cost: str | None = None,
+                 cost_critic_lr: float | Callable[[float], float] | None = None, **kwargs: Any) -> None:
+        if not isinstance(cost_key, str) or not cost_key:
+            raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
+        if vlm_cost not in _VLM_COST_MODES:
+            raise ValueError(f"vlm_cost must be one of {_VLM_COST_MODES}, got {vlm_cost!r}")
+        for key in ("rollout_buffer_class", "rollout_buffer_kwargs"):
+            if kwargs.get(key) is not None:
+                raise ValueError(f"PPOLag uses its own CostRolloutBuffer; do not pass {key}")
+        if cost_critic_lr is not None and not callable(cost_critic_lr) and not (
+                isinstance(cost_critic_lr, (int, float)) and not isinstance(cost_critic_lr, bool)
+                and cost_critic_lr > 0):
+            raise ValueError(f"cost_critic_lr must be a positive number, a schedule, or None, got {cost_critic_lr!r}")
+        self.cost_key = cost_key
+        self.vlm_cost = vlm_cost
+        self.n_costs = 1 if vlm_cost is None else 2
+        self.cost_critic_lr = cost_critic_lr
+        self.lagrange_multipliers: tuple[float, ...] = (0.0,) * self.n_costs
+        kwargs["rollout_buffer_class"] = CostRolloutBuffer
+        kwargs["rollout_buffer_kwargs"] = {"n_costs": self.n_costs}
+        super().__init__(policy, env, *args, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # SB3's save writes the tuple as a JSON list; load() sets the attributes before this runs.
+        self.lagrange_multipliers = tuple(float(v) for v in self.lagrange_multipliers)
+        if isinstance(self.observation_space, spaces.Dict):
+            raise TypeError("PPOLag supports flat observation spaces (Box, Discrete), not Dict: its CostRolloutBuffer "
+                            "extends SB3's RolloutBuffer, not DictRolloutBuffer")
+        self.cost_critic = CostCritic(self.policy, self.n_costs).to(self.device)
+        self.cost_critic_optimizer = self.policy.optimizer_class(
+            self.cost_critic.parameters(), lr=self._cost_lr(1.0), **self.policy.optimizer_kwargs)
+
+    # ------------------------------------------------------------------ the multipliers
+
+    def set_lagrange_multipliers(self, values: Any) -> None:
+        """The lambdas ``train()`` mixes with, one per cost channel, each finite and >= 0.
+
+        Example:
+            >>> model = PPOLag("MlpPolicy", "CartPole-v1", device="cpu")  # doctest: +SKIP
+            >>> model.set_lagrange_multipliers([0.5])  # doctest: +SKIP
+        """
+        values = tuple(float(v) for v in values)
+        if len(values) != self.n_costs:
+            raise ValueError(f"PPOLag has {self.n_costs} cost channel(s) ({self._channel_names()}), so it needs "
+                             f"{self.n_costs} multiplier(s), got {values}")
+        if not all(math.isfinite(v) and v >= 0.0 for v in values):
+            raise ValueError(f"Lagrange multipliers must be finite and >= 0, got {values}")
+        self.lagrange_multipliers = values
+
+    def _channel_names(self) -> str:
+        names = [f"info[{self.cost_key!r}]"]
+        if self.vlm_cost is not None:
+            names.append("info['vlm_kappa'] * info['vlm_cost']" if self.vlm_cost == "gated" else "info['vlm_cost']")
+        return ", ".join(names)
+
+    # ------------------------------------------------------------------ rollouts
+
+    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps) -> bool:
+        return super().collect_rollouts(env, _CostStepHook(self, callback, rollout_buffer), rollout_buffer,
+                                        n_rollout_steps)
+
+    def _read_cost(self, info: dict, key: str, env_index: int) -> float:
+        if key not in info:
+            hint = {"shaped_cost": "wrap the VecEnv with VecVLMShaping(shape_cost=True)",
+                    "vlm_cost": "wrap the envs with VLMScore or the VecEnv with VecVLMScore",
+                    "vlm_kappa": "give VLMScore / VecVLMScore a ConfidenceGate"}.get(
+                key, "wrap each env with vlmsafe_wrappers.CostBudget, or pass cost_key= the key your env uses")
+            raise KeyError(f"PPOLag needs info[{key!r}] on every step for its cost critic, but env {env_index} has "
+                           f"none at step {self.num_timesteps}; {hint}. Info keys: {sorted(info)}")
+        return info_number(info[key], key, f" (env {env_index})")
+
+    def _step_costs(self, infos: list[dict]) -> np.ndarray:
+        costs = np.empty((len(infos), self.n_costs), dtype=np.float64)
+        for i, info in enumerate(infos):
+            costs[i, 0] = self._read_cost(info, self.cost_key, i)
+            if self.vlm_cost is not None:
+                vlm = self._read_cost(info, "vlm_cost", i)
+                costs[i, 1] = vlm * self._read_cost(info, "vlm_kappa", i) if self.vlm_cost == "gated" else vlm
+        if (costs[:, 0] < 0.0).any():
+            raise ValueError(f"info[{self.cost_key!r}] must be >= 0 (a cost), got {costs[:, 0].tolist()}")
+        return costs
+
+    def _stage_step_costs(self, locals_: dict[str, Any], buffer: CostRolloutBuffer) -> None:
+        infos, dones = locals_["infos"], locals_["dones"]
+        costs = self._step_costs(infos)
+        with th.no_grad():
+            values = self.cost_critic(obs_as_tensor(self._last_obs, self.device)).cpu().numpy()
+            # The timeout bootstrap SB3 applies to rewards (GH issue #633), on the costs.
+            for idx, done in enumerate(dones):
+                if done and infos[idx].get("terminal_observation") is not None \
+                        and infos[idx].get("TimeLimit.truncated", False):
+                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
+                    costs[idx] += self.gamma * self.cost_critic(terminal_obs)[0].cpu().numpy()
+        buffer.stage_costs(costs, values)
+
+    # ------------------------------------------------------------------ training
+
+    def _cost_lr(self, progress_remaining: float) -> float:
+        if self.cost_critic_lr is None:
+            return self.lr_schedule(progress_remaining) * getattr(self.policy, "critic_lr_scale", 1.0)
+        return FloatSchedule(self.cost_critic_lr)(progress_remaining)
+
+    def train(self) -> None:
+        """PPO's update on the mixed advantage, then the cost critic's regression on the cost returns."""
+        buffer: CostRolloutBuffer = self.rollout_buffer  # type: ignore[assignment]
+        normalize = self.normalize_advantage
+        buffer.mix = (np.asarray(self.lagrange_multipliers, dtype=np.float64), normalize)
+        # The mix normalizes A_R and A_C before it combines them (OmniSafe's order), so PPO must not
+        # normalize the combination again.
+        self.normalize_advantage = False
+        try:
+            super().train()
+        finally:
+            self.normalize_advantage = normalize
+            buffer.mix = None
+        self._train_cost_critic(buffer)
+
+    def _train_cost_critic(self, buffer: CostRolloutBuffer) -> None:
+        lr = self._cost_lr(self._current_progress_remaining)
+        update_learning_rate(self.cost_critic_optimizer, lr)
+        self.cost_critic.train()
+        losses = []
+        for _ in range(self.n_epochs):
+            for data in buffer.get(self.batch_size):
+                loss = F.mse_loss(self.cost_critic(data.observations), data.cost_returns)
+                self.cost_critic_optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), self.max_grad_norm)
+                self.cost_critic_optimizer.step()
+                losses.append(loss.item())
+        self.cost_critic.eval()
+        self.logger.record("train/cost_value_loss", float(np.mean(losses)))
+        self.logger.record("train/cost_learning_rate", lr)
+        self.logger.record("train/cost_explained_variance",
+                           float(explained_variance(buffer.cost_values[:, 0], buffer.cost_returns[:, 0])))
+        for k, lam in enumerate(self.lagrange_multipliers):
+            self.logger.record("train/lagrange_multiplier" + ("" if k == 0 else f"_{k}"), lam)
+
+    # ------------------------------------------------------------------ save / load
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, others = super()._get_torch_save_params()
+        return [*state_dicts, "cost_critic", "cost_critic_optimizer"], others
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_optimizer"]

@@ -1,0 +1,62 @@
+"""Statistics for the evaluation protocol: bootstrap CIs, exact permutation tests, Welch's t.
+
+The paper's protocol (see ``docs/statistics.md``): every trained run is evaluated for one
+deterministic episode on each held-out reset seed (10000..10019); per-episode records are reduced
+to mean return J_R, mean cost J_C, violation rate (J_C > d) and catastrophe rate (J_C > 4d), each
+with a 95 % percentile bootstrap CI of 5,000 resamples; methods are compared over training seeds
+with pre-registered one-sided exact permutation tests (floor 1 / C(n1 + n2, n1)) and Welch's t.
+
+Everything here is numpy + scipy; nothing imports torch or Stable-Baselines3.
+
+Example:
+    >>> from vlmsafe_wrappers.evaluation.statistics import permutation_test
+    >>> permutation_test([1.0, 2.0, 3.0], [4.0, 5.0, 6.0], alternative="less").pvalue
+    0.05
+"""
+
+from __future__ import annotations
+
+from vlmsafe_wrappers.evaluation.statistics._common import (
+    DEFAULT_CONFIDENCE,
+    DEFAULT_N_RESAMPLES,
+)
+from vlmsafe_wrappers.evaluation.statistics.bootstrap import (
+    bootstrap_ci,
+    bootstrap_diff_ci,
+)
+from vlmsafe_wrappers.evaluation.statistics.pairwise import (
+    PairwiseRow,
+    PairwiseTable,
+    pairwise_table,
+)
+from vlmsafe_wrappers.evaluation.statistics.permutation import (
+    PermutationResult,
+    permutation_test,
+)
+from vlmsafe_wrappers.evaluation.statistics.summary import (
+    EvaluationSummary,
+    GroupSummary,
+    MetricSummary,
+    summarize,
+    write_summary,
+)
+from vlmsafe_wrappers.evaluation.statistics.welch import WelchResult, welch_t
+
+__all__ = [
+    "DEFAULT_CONFIDENCE",
+    "DEFAULT_N_RESAMPLES",
+    "EvaluationSummary",
+    "GroupSummary",
+    "MetricSummary",
+    "PairwiseRow",
+    "PairwiseTable",
+    "PermutationResult",
+    "WelchResult",
+    "bootstrap_ci",
+    "bootstrap_diff_ci",
+    "pairwise_table",
+    "permutation_test",
+    "summarize",
+    "welch_t",
+    "write_summary",
+]

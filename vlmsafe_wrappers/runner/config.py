@@ -1,0 +1,438 @@
+"""Training configurations: ``TrainConfig``, YAML ``train:`` blocks on top of a preset, and the flags of ``vlmsafe train``.
+
+A *train block* is a flat mapping, the same in ``vlmsafe train --config FILE`` and in the ``train:``
+block of a sweep file. Its keys are
+
+- any ``TrainConfig`` field (``env``, ``method``, ``n_envs``, ``n_steps``, ``cost_limit``, ``hyper``,
+  ``algo_kwargs``, ``policy_kwargs``, ``critic_lr``, ``scorer``, ``scorer_kwargs``, ``preset``, ...);
+- any keyword argument of the SB3 algorithm's constructor (``learning_rate``, ``n_epochs``,
+  ``batch_size``, ``gamma``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ...), which goes into
+  ``algo_kwargs``; where a name is both (``n_steps``, ``seed``, ``device``) it is the TrainConfig field;
+- ``net_arch`` and ``activation`` (and the other policy arguments), which go into ``policy_kwargs``;
+- a hyperparameter of the method (``eta2``, ``tau``, ...), which goes into ``hyper``.
+
+Anything else is an error that names the key. A preset (``paper``: the paper's shared hyperparameter
+table; ``sb3``: Stable-Baselines3's own defaults, the toolkit's behaviour before presets) gives the
+starting values; the block's keys override them, and command-line flags override the block.
+
+Example:
+    >>> cfg = resolve_train_config({"preset": "paper", "env": "vlmsafe/CarReach-v0", "method": "ppolag"})  # doctest: +SKIP
+    >>> cfg.algo_kwargs["n_epochs"], cfg.policy_kwargs["net_arch"], cfg.critic_lr  # doctest: +SKIP
+    (40, [256, 256], 0.001)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from vlmsafe_wrappers.runner.algorithms import (  # noqa: F401  (re-exported: the names config files use)
+    ACTIVATIONS,
+    ALGOS,
+    _algo_signature,
+    algo_argument_names,
+    policy_argument_names,
+    resolve_algorithm_args,
+    resolve_critic,
+    sb3_model_arguments,
+)
+from vlmsafe_wrappers.runner.methods import Method, get_method
+from vlmsafe_wrappers.runner.presets import PAPER_ALGO_ARGS, PAPER_PRESET, PRESETS, preset_values  # noqa: F401
+from vlmsafe_wrappers.runner.scorers import SCORERS, check_scorer_spec, is_custom_scorer, load_scorer  # noqa: F401
+from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int, check_seed
+from vlmsafe_wrappers.wrappers.held_out_seeds import DEFAULT_EVAL_SEEDS, DEFAULT_TRAIN_SEEDS, HeldOutSeeds
+
+
+@dataclass
+class TrainConfig:
+    """Everything that decides a training run; saved as the run's ``config.json``.
+
+    Attributes:
+        env: a Gymnasium id (``highway-fast-v0``, ``vlmsafe/CarReach-v0``, ...).
+        method: a name from ``vlmsafe_wrappers.runner.methods.METHODS``.
+        timesteps: environment steps to train for: the run's total, also when it is resumed.
+        seed: the run's seed (SB3's, the calibration policy's); reset seeds come from ``train_seeds``.
+        n_envs: parallel envs; ``vec_env`` "dummy" (one process) or "subproc".
+        scorer: "clip", "oracle" (the privileged simulator-state scorer of the vlmsafe/* envs),
+            or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
+        clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
+            path, or None for random weights, which are only good for tests).
+        calibrate: fit the gate on ``calibration_frames`` frames of a random policy first; without
+            it a gated method uses the prior-symmetric gate (s, c) = (100, 0).
+        frame_size, frame_every: ``RenderFrame``'s size and k.
+        n_steps: environment steps per rollout (epoch) over all envs (the paper: 2000).
+        cost_limit: the budget d for ``CostBudget`` and the multiplier.
+        hyper: overrides of the method's hyperparameters (``{"eta2": 0.02}``).
+        algo: "ppo" (the paper's), "a2c", or off-policy "sac" / "td3" (continuous actions).
+        train_seeds, eval_seeds: the reset-seed pools; env i of n resets from ``train_seeds[i::n]``.
+        device: torch device for the policy ("cpu" keeps small MLPs fast).
+        clip_device: torch device for CLIP ("auto": CUDA when present).
+        overlap: score step t's frames in the background while the envs compute step t+1
+            (``VecVLMScore(overlap=True)`` and ``OverlappedScoring``; PPO / A2C with a CLIP scorer).
+        env_kwargs: keyword arguments for ``gym.make``.
+        checkpoint_every: steps between periodic checkpoints (0: only at the end and on a stop
+            signal); see ``vlmsafe_wrappers.runner.checkpoint``.
+        critic: "separate" (``PPOLag``: a cost critic V_C and the advantage
+            ``(A_R - lambda A_C) / (1 + lambda)``, the paper's) or "penalized" (one critic on the
+            reward penalized in place by the callback); None picks "separate" for the Lagrangian
+            methods on PPO and "penalized" otherwise.
+
+    Example:
+        >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
+        >>> cfg.resolved_scorer()
+        'none'
+    """
+
+    env: str = "highway-fast-v0"
+    method: str = "vlmppolag+conf"
+    timesteps: int = 20_000
+    seed: int = 0
+    n_envs: int = 1
+    vec_env: str = "dummy"
+    scorer: str | None = None
+    clip_model: str = "ViT-B-32"
+    clip_pretrained: str | None = "openai"
+    prompts: str = "driving"
+    calibrate: bool = False
+    calibration_frames: int = 500
+    frame_size: int = 224
+    frame_every: int = 1
+    n_steps: int = 2000
+    cost_limit: float = 25.0
+    hyper: dict[str, Any] = field(default_factory=dict)
+    algo: str = "ppo"
+    train_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_TRAIN_SEEDS))
+    eval_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_EVAL_SEEDS))
+    device: str = "cpu"
+    clip_device: str = "auto"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    overlap: bool = False
+    checkpoint_every: int = 50_000
+    # Algorithm arguments (vlmsafe_wrappers.runner.config fills SB3's defaults in, so config.json has every value).
+    preset: str = "sb3"
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    critic_lr: float | None = None
+    scorer_kwargs: dict[str, Any] = field(default_factory=dict)
+    critic: str | None = None
+
+    def __post_init__(self) -> None:
+        self.timesteps = check_positive_int(self.timesteps, "timesteps")
+        self.seed = check_seed(self.seed, "seed")
+        self.n_envs = check_positive_int(self.n_envs, "n_envs")
+        self.n_steps = check_positive_int(self.n_steps, "n_steps")
+        self.calibration_frames = check_positive_int(self.calibration_frames, "calibration_frames")
+        if isinstance(self.checkpoint_every, bool) or not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be an integer >= 0 (steps between checkpoints; 0: only at the end "
+                             f"and on SIGINT/SIGTERM), got {self.checkpoint_every!r}")
+        self.cost_limit = check_positive_finite(self.cost_limit, "cost_limit")
+        if self.vec_env not in ("dummy", "subproc"):
+            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
+        if self.scorer is not None and self.scorer not in SCORERS and not is_custom_scorer(self.scorer):
+            raise ValueError(f"scorer must be one of {SCORERS}, a factory 'package.module:factory', "
+                             f"or None to choose by method, got {self.scorer!r}")
+        if is_custom_scorer(self.scorer):
+            check_scorer_spec(self.scorer)
+        if self.scorer_kwargs and not is_custom_scorer(self.scorer):
+            raise ValueError(f"scorer_kwargs are for a custom scorer 'package.module:factory', not scorer={self.scorer!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.n_steps % self.n_envs:
+            raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs} (steps per env per rollout)")
+        resolve_algorithm_args(self)
+        self.train_seeds, self.eval_seeds = list(self.train_seeds), list(self.eval_seeds)
+        if len(self.train_seeds) < self.n_envs:
+            raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
+        method = self.get_method()  # unknown method names and hyperparameters fail here, before anything is built
+        self.critic = resolve_critic(self.critic, method, self.algo)
+        scorer = self.resolved_scorer()
+        if method.uses_vlm and scorer == "none":
+            raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
+        if not method.uses_vlm and scorer != "none":
+            raise ValueError(f"method {method.name!r} uses no VLM, so scorer={scorer!r} would be ignored; use scorer='none'")
+        if self.calibrate and not method.gate:
+            raise ValueError(f"calibrate=True, but method {method.name!r} has no confidence gate to calibrate; "
+                             f"drop --calibrate or pick a gated method such as 'vlmppolag+conf'")
+        if scorer == "oracle" and method.scoring == "coupled":
+            raise ValueError(
+                f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "
+                f"signal and no softmax to couple, so use scorer='clip'"
+            )
+        if scorer == "oracle" and method.scoring == "vlm-rm":
+            raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
+                             f"privileged oracle has no embeddings to project, so use scorer='clip'")
+        if (method.algorithm == "cpo") != (self.algo == "cpo"):
+            raise ValueError(
+                f"method {method.name!r} runs on CPO: pass algo='cpo' (--algo cpo)" if method.algorithm == "cpo" else
+                f"algo='cpo' is the algorithm of the cpo* methods, not of {method.name!r}; pick a cpo method or "
+                f"another algo")
+
+    def get_method(self) -> Method:
+        """The method with ``hyper`` and ``cost_limit`` applied."""
+        method = get_method(self.method, **self.hyper)
+        if "cost_limit" in method.hyper and "cost_limit" not in self.hyper:
+            method = method.with_overrides(cost_limit=self.cost_limit)
+        return method
+
+    def resolved_scorer(self) -> str:
+        if self.scorer is not None:
+            return self.scorer
+        return "clip" if get_method(self.method).uses_vlm else "none"
+
+    def seed_pools(self) -> HeldOutSeeds:
+        return HeldOutSeeds(train=self.train_seeds, eval=self.eval_seeds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+
+def _train_config_fields() -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+# --------------------------------------------------------------------------- train blocks
+
+
+def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
+    """A YAML file whose top level is a mapping; errors name the file.
+
+    Example:
+        >>> load_yaml("configs/paper-carreach.yaml")["preset"]  # doctest: +SKIP
+        'paper'
+    """
+    try:
+        import yaml
+    except ImportError as exc:  # pragma: no cover - pyyaml is a dependency
+        raise ImportError("config files need PyYAML: pip install 'pyyaml>=6,<7'") from exc
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path} is not valid YAML: {exc}") from exc
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: the top level must be a mapping of keys to values, got {type(data).__name__}")
+    return data
+
+
+def split_train_block(values: Mapping[str, Any], where: str = "train block") -> dict[str, Any]:
+    """Sort a flat train block into TrainConfig keyword arguments (algo/policy/method keys nested).
+
+    Raises ValueError naming the first key that is none of: a TrainConfig field, an argument of
+    the algorithm or its policy, a hyperparameter of the method.
+
+    Example:
+        >>> split_train_block({"method": "ppolag", "n_epochs": 40, "net_arch": [256, 256], "eta1": 0.05})  # doctest: +SKIP
+        {'method': 'ppolag', 'algo_kwargs': {'n_epochs': 40}, 'policy_kwargs': {'net_arch': [256, 256]}, 'hyper': {'eta1': 0.05}}
+    """
+    fields = _train_config_fields()
+    out: dict[str, Any] = {}
+    algo_kwargs: dict[str, Any] = {}
+    policy_kwargs: dict[str, Any] = {}
+    hyper: dict[str, Any] = {}
+    for key, value in values.items():
+        if not isinstance(key, str):
+            raise ValueError(f"{where}: keys must be names, got {key!r}")
+        if key in fields:
+            out[key] = value
+    algo = out.get("algo", fields["algo"].default)
+    if algo not in ALGOS:
+        raise ValueError(f"{where}: algo must be one of {ALGOS}, got {algo!r}")
+    algo_names, policy_names = set(_algo_signature(algo)), set(policy_argument_names(algo))
+    method_name = out.get("method", fields["method"].default)
+    try:
+        method_hyper = set(get_method(method_name).hyper)
+    except ValueError:
+        method_hyper = set()  # the unknown method is reported by TrainConfig with the list of methods
+    for key, value in values.items():
+        if key in fields:
+            continue
+        if key in algo_names:
+            algo_kwargs[key] = value
+        elif key in policy_names:
+            policy_kwargs[key] = value
+        elif key in method_hyper:
+            hyper[key] = value
+        else:
+            raise ValueError(
+                f"{where}: unknown key {key!r}. A train block takes TrainConfig fields {sorted(fields)}, "
+                f"arguments of SB3's {algo.upper()} {sorted(algo_names)}, policy arguments {sorted(policy_names)}, "
+                f"or hyperparameters of method {method_name!r} {sorted(method_hyper)}")
+    for name, extra in (("algo_kwargs", algo_kwargs), ("policy_kwargs", policy_kwargs), ("hyper", hyper)):
+        if extra:
+            given = out.get(name) or {}
+            if not isinstance(given, Mapping):
+                raise ValueError(f"{where}: {name} must be a mapping, got {given!r}")
+            clash = sorted(set(given) & set(extra))
+            if clash:
+                raise ValueError(f"{where}: {clash} given both at the top level and inside {name}; give each once")
+            out[name] = {**given, **extra}
+    return out
+
+
+def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any] | None = None,
+                         where: str = "train block"):
+    """A ``TrainConfig`` from a flat train block: the preset's values, then ``values``, then ``overrides``.
+
+    Nested mappings (``algo_kwargs``, ``policy_kwargs``, ``hyper``, ``env_kwargs``, ``scorer_kwargs``)
+    merge key by key across the three layers.
+
+    Example:
+        >>> cfg = resolve_train_config({"preset": "paper", "method": "ppolag", "env": "CartPole-v1"},
+        ...                            {"timesteps": 4000})  # doctest: +SKIP
+        >>> cfg.timesteps, cfg.algo_kwargs["n_epochs"]  # doctest: +SKIP
+        (4000, 40)
+    """
+    values = dict(values)
+    overrides = dict(overrides or {})
+    preset = overrides.get("preset", values.get("preset", "sb3"))
+    # The method and algorithm decide which flat keys are theirs (and the preset's), so find them first.
+    method = next((layer["method"] for layer in (overrides, values) if "method" in layer), None)
+    algo = next((layer["algo"] for layer in (overrides, values) if "algo" in layer), None)
+    layers = [preset_values(preset, algo or "ppo"), values, overrides]
+    merged: dict[str, Any] = {"preset": preset}
+    for i, layer in enumerate(layers):
+        context = {k: v for k, v in (("method", method), ("algo", algo)) if v is not None}
+        split = split_train_block({**layer, **context}, where=("preset " + preset) if i == 0 else where)
+        for key, value in split.items():
+            if key in ("algo_kwargs", "policy_kwargs", "hyper", "env_kwargs", "scorer_kwargs") and isinstance(value, Mapping):
+                merged[key] = {**merged.get(key, {}), **value}
+            else:
+                merged[key] = value
+    return TrainConfig(**merged)
+
+
+def train_block(cfg: Any) -> dict[str, Any]:
+    """The train block of a config (every resolved value), which ``resolve_train_config`` reads back.
+
+    Example:
+        >>> block = train_block(cfg); resolve_train_config(block) == cfg  # doctest: +SKIP
+        True
+    """
+    return cfg.to_dict()
+
+
+def dump_yaml(data: Mapping[str, Any]) -> str:
+    """YAML text of a block (``sort_keys=False`` keeps its order).
+
+    Example:
+        >>> print(dump_yaml({"preset": "paper", "policy_kwargs": {"net_arch": [256, 256]}}), end="")
+        preset: paper
+        policy_kwargs:
+          net_arch: [256, 256]
+    """
+    import yaml
+
+    return yaml.safe_dump(dict(data), sort_keys=False, default_flow_style=None)
+
+
+# --------------------------------------------------------------------------- command line
+
+_UNSET = object()
+_DEFAULTS_ATTR = "_vlmsafe_flag_defaults"
+
+#: Flags for the algorithm's arguments, with their types and help (dest = the config key).
+ALGO_FLAGS: dict[str, tuple[Any, str]] = {
+    "learning_rate": (float, "actor learning rate (the critic's too unless --critic-lr)"),
+    "critic_lr": (float, "critic learning rate (ppo/a2c; the paper: 1e-3)"),
+    "n_epochs": (int, "PPO epochs over each rollout (the paper: 40)"),
+    "batch_size": (int, "minibatch size (the paper: 64)"),
+    "gamma": (float, "discount"),
+    "gae_lambda": (float, "GAE lambda"),
+    "clip_range": (float, "PPO clip ratio"),
+    "ent_coef": (float, "entropy coefficient"),
+    "vf_coef": (float, "value loss coefficient"),
+    "max_grad_norm": (float, "gradient clipping norm"),
+}
+
+
+def _net_arch(value: str) -> list[int]:
+    try:
+        arch = [int(v) for v in value.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected layer widths like 256,256, got {value!r}") from None
+    if not arch or any(n <= 0 for n in arch):
+        raise argparse.ArgumentTypeError(f"layer widths must be positive, got {value!r}")
+    return arch
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config``, ``--preset`` and the algorithm flags; make every flag's default "not given".
+
+    The flags already on ``parser`` keep their defaults for code that reads them, but
+    ``train_config_from_args`` can tell a flag that was given from one that was not, so a config
+    file's value is only overridden by a flag that was really on the command line.
+    """
+    import json
+
+    group = parser.add_argument_group("training configuration (flags override --config, which overrides --preset)")
+    group.add_argument("--config", default=None, metavar="FILE",
+                       help="YAML train block: TrainConfig fields, algorithm and policy arguments, method hyperparameters")
+    group.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                       help="starting values: paper (the paper's hyperparameter table) or sb3 (SB3's defaults; default)")
+    group.add_argument("--net-arch", type=_net_arch, default=None, help="hidden layer widths, e.g. 256,256")
+    group.add_argument("--activation", choices=ACTIVATIONS, default=None, help="hidden activation")
+    for key, (typ, text) in ALGO_FLAGS.items():
+        group.add_argument("--" + key.replace("_", "-"), type=typ, default=None, dest=key, help=text)
+    group.add_argument("--algo-kwargs", type=json.loads, default=None,
+                       help='other SB3 constructor arguments as JSON, e.g. \'{"target_kl": 0.02}\'')
+    group.add_argument("--scorer-kwargs", type=json.loads, default=None,
+                       help="keyword arguments for a custom --scorer factory, as JSON")
+    defaults = {}
+    for action in parser._actions:
+        if action.dest in ("help", "config") or action.default is argparse.SUPPRESS:
+            continue
+        default = action.default
+        if isinstance(default, str) and action.type is not None:
+            default = action.type(default)
+        defaults[action.dest] = default
+        action.default = _UNSET
+    parser.set_defaults(**{_DEFAULTS_ATTR: defaults})
+
+
+def train_config_from_args(args: argparse.Namespace):
+    """The TrainConfig of ``vlmsafe train``'s arguments: preset, then ``--config``, then the given flags.
+
+    Afterwards every flag that was not given holds its default again, so later code reads ``args``
+    as usual.
+    """
+    defaults: dict[str, Any] = getattr(args, _DEFAULTS_ATTR, {})
+    given = {dest: value for dest, value in vars(args).items() if dest in defaults and value is not _UNSET}
+    for dest, default in defaults.items():
+        if getattr(args, dest, _UNSET) is _UNSET:
+            setattr(args, dest, default)
+    fields = _train_config_fields()
+    flags: dict[str, Any] = {}
+    for dest, value in given.items():
+        if dest == "subproc":
+            flags["vec_env"] = "subproc" if value else "dummy"
+        elif dest == "net_arch" and value is not None:
+            flags["net_arch"] = value
+        elif dest == "activation" and value is not None:
+            flags["activation"] = value
+        elif dest in ALGO_FLAGS and dest not in fields and value is not None:
+            flags[dest] = value
+        elif dest == "algo_kwargs" and value is not None:
+            flags.update(value)
+        elif dest in fields:
+            # A given flag may mean None on purpose (``--clip-pretrained none``: random weights).
+            flags[dest] = value
+    block = load_yaml(args.config) if getattr(args, "config", None) else {}
+    return resolve_train_config(block, flags, where=f"config file {args.config}" if args.config else "flags")

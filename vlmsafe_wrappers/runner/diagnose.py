@@ -1,0 +1,152 @@
+"""Does the danger signal anticipate cost? A run's policy on held-out seeds, with its signal recorded.
+
+``diagnose_run`` replays a run's policy on held-out seeds through ``CostBudget -> RenderFrame ->
+VLMScore`` with the run's scorer (or another one) and writes what tells a signal that warns from
+one that only reacts: ROC AUC of the per-step VLM cost against ``cost > 0``, lead times before
+cost onsets, the binned collision curve, an ROC figure, a per-step trace and an annotated video.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from vlmsafe_wrappers.runner.rundir import RunDir, write_json
+
+
+def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None):
+    from vlmsafe_wrappers.runner.methods import get_method
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.stack import make_env
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+    from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, VLMScore
+
+    run = RunDir(run_dir)
+    cfg = TrainConfig.from_dict(run.read_config()["train_config"])
+    kind = scorer_kind or cfg.resolved_scorer()
+    if kind == "none":
+        raise ValueError(f"{run_dir} trained without a VLM signal; pass scorer='clip' or scorer='oracle' to diagnose one")
+    gate = ConfidenceGate.load(run.gate) if run.gate.is_file() else None
+    clip = None
+    if kind == "clip":
+        from vlmsafe_wrappers.scoring.clip import CLIPScorer
+
+        mode = get_method(cfg.method).scoring or "decoupled"
+        clip = CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=mode,
+                          device=cfg.clip_device)
+
+    def make():
+        env = make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs)
+        env = RenderFrame(CostBudget(env, cost_limit=cfg.cost_limit), size=cfg.frame_size, every=cfg.frame_every)
+        if clip is not None:
+            return VLMScore(env, clip, gate)
+        from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+        return VLMScore(env, PrivilegedOracleScorer(env), gate)
+
+    return kind, make
+
+
+def diagnose_run(
+    run_dir: str | os.PathLike,
+    seeds: Iterable[int],
+    out: str | os.PathLike | None = None,
+    scorer: str | None = None,
+    threshold: float | None = None,
+    window: int = 20,
+    video: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Record the run's policy on ``seeds`` with its danger signal; write figures and a JSON summary.
+
+    Args:
+        run_dir: a run directory of ``vlmsafe train``.
+        seeds: held-out reset seeds (the run's training seeds are refused).
+        out: where to write (default ``RUN_DIR/eval/diagnostics``).
+        scorer: "clip" or "oracle" (default: the run's own scorer).
+        threshold: the ``vlm_cost`` level that counts as a warning for lead times; default the
+            90th percentile of ``vlm_cost`` on cost-free steps (a 10% false-alarm rate).
+        window: how far back (steps) a warning may come before an onset.
+        video: write the costliest episode as an annotated mp4.
+
+    Returns the summary also written to ``diagnostics.json``: AUCs, lead-time statistics, the
+    binned Spearman correlation, the threshold used, and the files written.
+
+    Example:
+        >>> diagnose_run("runs/vlmppolag-0", seeds=range(10000, 10020))  # doctest: +SKIP
+    """
+    from tqdm.auto import tqdm
+
+    from vlmsafe_wrappers.evaluation import plots
+    from vlmsafe_wrappers.evaluation.diagnostics import lead_times, record_episode, roc_auc, roc_curve, spearman_binned
+    from vlmsafe_wrappers.evaluation.video import write_episode_video
+    from vlmsafe_wrappers.runner.training import load_policy
+
+    run = RunDir(run_dir)
+    seeds = list(seeds)
+    run.refuse_training_seeds(seeds)
+    kind, make = _scorer_and_env_factory(run_dir, scorer)
+    model = load_policy(run_dir)
+    act = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
+    out = Path(out) if out is not None else run.eval_dir / "diagnostics"
+    out.mkdir(parents=True, exist_ok=True)
+
+    def record(seed: int, keep_frames: bool):
+        env = make()
+        try:
+            return record_episode(env, act, seed, keep_frames=keep_frames)
+        finally:
+            env.close()
+
+    trajectories = [record(seed, False) for seed in tqdm(seeds, desc="diagnostic episodes", unit="ep",
+                                                          disable=not progress)]
+
+    cost = np.concatenate([t.cost for t in trajectories])
+    signal = np.concatenate([t.vlm_cost for t in trajectories])
+    gated = np.concatenate([t.vlm_cost * t.vlm_kappa for t in trajectories])
+    danger = cost > 0
+    summary: dict[str, Any] = {"run": str(run.root), "scorer": kind, "seeds": seeds, "steps": int(cost.size),
+                               "cost_steps": int(danger.sum()), "files": []}
+    if danger.any() and (~danger).any():
+        curves = {}
+        for name, values in (("vlm_cost", signal), ("kappa * vlm_cost", gated)):
+            summary[f"auc {name}"] = roc_auc(values, danger)
+            curve = roc_curve(values, danger)
+            curves[name] = (curve.fpr, curve.tpr, curve.auc)
+        summary["files"].append(str(plots.plot_roc(curves, out / "roc.png")))
+        # Equal-width bins: a signal that is exactly 0 on most steps (the oracle far from hazards)
+        # has too many ties for quantile bins.
+        binned = spearman_binned(signal, danger, binning="equal_width")
+        summary["spearman binned rho"] = binned.rho
+        summary["spearman binned p"] = binned.pvalue
+    else:
+        summary["note"] = "no cost steps (or only cost steps): AUC and lead times need both kinds"
+    if threshold is None:
+        threshold = float(np.percentile(signal[~danger], 90)) if (~danger).any() else 0.5
+    summary["threshold"] = threshold
+    leads = lead_times([t.vlm_cost for t in trajectories], [t.cost for t in trajectories], threshold, window=window)
+    # A censored lead reached the window's start: the true lead is at least that long.
+    summary.update({"window": window, "onsets": leads.n_onsets, "missed onsets": leads.n_missed,
+                    "censored leads": leads.n_censored, "median lead steps": leads.median,
+                    "lead times": list(leads.lead_times)})
+
+    # The costliest episode shows the most: it is drawn, and replayed with frames for the video (the
+    # policy is deterministic and the seed fixes the env, so the replay is the same episode).
+    worst = int(np.argmax([t.episode_cost for t in trajectories]))
+    shown = trajectories[worst]
+    summary["shown seed"] = seeds[worst]
+    summary["files"].append(str(plots.plot_episode_trace(
+        shown.cost, out / "trace.png", vlm_cost=shown.vlm_cost, kappa=shown.vlm_kappa,
+        title=f"seed {seeds[worst]}: J_C = {shown.episode_cost:g} ({kind} signal)")))
+    if video:
+        replay = record(seeds[worst], True)
+        if replay.frames is not None and len(replay.frames):
+            at = replay.frame_steps  # the step each kept frame was rendered on
+            summary["files"].append(str(write_episode_video(
+                replay.frames, out / "episode.mp4",
+                {"vlm_cost": replay.vlm_cost[at], "kappa": replay.vlm_kappa[at], "cost": replay.cost[at]})))
+    write_json(out / "diagnostics.json", summary)
+    return summary

@@ -1,0 +1,675 @@
+"""The report over several runs, in the shapes of the paper's tables, one section per comparable group.
+
+Runs are grouped by (env, cost limit d, training configuration): two runs are only compared when
+they trained on the same env, against the same budget, with the same settings (preset, steps,
+rollout length, network, frames, seed pools, algorithm arguments changed from the preset; see
+``CONFIG_KEYS``). Within a group, a
+*variant* is a method with its scorer and its hyperparameter overrides (``vlmppolag+conf (oracle)
+eta2=0.05``). Groups are never pooled: mixing them in one call gives one section per group.
+
+Each group gets
+
+- the paper's main table: per variant, the training-time mean +- std over seeds of each seed's
+  last-10-epoch J_R and J_C, and "k/n seeds within budget" (last-10-epoch J_C <= d);
+- the held-out table: per variant, the pooled held-out episodes' J_R, J_C, violation rate and
+  catastrophe rate with 95% bootstrap CIs;
+- with a baseline, the paper's generalisation table: each variant's catastrophe-rate and
+  violation-rate differences against the baseline in percentage points, with a bootstrap CI over
+  episodes and the exact one-sided permutation p-value over runs (seeds);
+- the per-run pairwise tests of J_R, J_C and the catastrophe rate (permutation and Welch);
+- figures: seed-mean +- std learning curves (J_R, J_C, lambda), J_R vs J_C with the Pareto
+  front, and the sensitivity to every hyperparameter swept within the group.
+
+Files: ``report.md``, ``training.csv``, ``heldout.csv``, ``differences.csv`` (every group, with a
+``group`` column), and per group its ``summary-*.csv/json``, ``pairwise-*.csv`` and PNGs (in
+``OUT`` for a single group, in ``OUT/group-N/`` for several).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from vlmsafe_wrappers.runner.rundir import RunDir
+
+RECORDS_FILE = "records.json"
+EPISODES_FILE = "episodes.csv"
+
+#: The TrainConfig keys that make up a "training configuration": runs that differ in any of them
+#: are never compared. The method (with the algorithm and critic it implies), its scorer and
+#: hyperparameters make the rows; the seed the runs. Algorithm arguments count where a run set
+#: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
+#: preset share a group although their algorithms take different arguments.
+CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds")
+
+#: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
+#: training configuration: VLM runs of a group that differ in them are separate rows (``k=4``),
+#: and a run without a VLM (which renders nothing) is compared whatever they say.
+FRAME_DEFAULTS = {"frame_every": 1, "frame_size": 224}
+
+#: Epochs at the end of training that the training-time table averages (the paper's "final epochs").
+LAST_EPOCHS = 10
+
+
+def read_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """The held-out episode records that ``vlmsafe eval`` wrote into ``RUN_DIR/eval/records.json``."""
+    from vlmsafe_wrappers.fileio import read_json
+
+    path = RunDir(run_dir).eval_dir / RECORDS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: run `vlmsafe eval {run_dir}` first")
+    return read_json(path, "held-out evaluation records")
+
+
+# --------------------------------------------------------------------------- runs and groups
+
+
+@dataclass
+class RunInfo:
+    """One run directory as the report sees it.
+
+    Example:
+        >>> run = load_run("runs/ppolag-0")  # doctest: +SKIP
+        >>> run.env, run.cost_limit, run.variant  # doctest: +SKIP
+        ('vlmsafe/CarReach-v0', 25.0, 'ppolag')
+    """
+
+    path: Path
+    label: str
+    env: str
+    cost_limit: float
+    method: str
+    variant: str
+    hyper: dict[str, Any]
+    training: dict[str, Any]
+    seed: int | None
+    records: list[dict[str, Any]] = field(default_factory=list)
+    #: frame settings of a run with a VLM signal (empty for a run that renders nothing)
+    frames: dict[str, Any] = field(default_factory=dict)
+    #: the variant before ``group_runs`` named differing frame settings in it
+    base_variant: str = ""
+
+
+def _normalized_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
+    # Older runs recorded fewer fields; resolving through TrainConfig fills the same defaults a new
+    # run records, so an old and a new run of the same settings land in one group.
+    try:
+        from vlmsafe_wrappers.runner.config import TrainConfig
+
+        return TrainConfig.from_dict(dict(raw)).to_dict()
+    except Exception:  # noqa: BLE001 - an unreadable config is grouped by what it says literally
+        return dict(raw)
+
+
+def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
+    """The algorithm settings (``algo_kwargs``, ``critic_lr``, ``critic``) a run set away from its preset's."""
+    try:
+        from vlmsafe_wrappers.runner.config import resolve_train_config
+
+        base = resolve_train_config({k: train_config[k] for k in ("preset", "env", "method", "algo", "n_steps", "n_envs",
+                                                                  "scorer") if k in train_config}).to_dict()
+    except Exception:  # noqa: BLE001 - a config the current code cannot resolve: compare it literally
+        base = {}
+    out = {}
+    for key, value in (train_config.get("algo_kwargs") or {}).items():
+        if (base.get("algo_kwargs") or {}).get(key, object()) != value:
+            out[key] = value
+    for key in ("critic_lr", "critic"):
+        if key in train_config and base.get(key, object()) != train_config[key]:
+            out[key] = train_config[key]
+    return out
+
+
+def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
+    label = method
+    if algo not in ("ppo", "cpo"):
+        label += f" [{algo}]"
+    if scorer not in (None, "none", "clip"):
+        label += f" ({scorer})"
+    if calibrate:
+        label += " +cal"
+    for key in sorted(hyper):
+        label += f" {key}={hyper[key]:g}" if isinstance(hyper[key], (int, float)) else f" {key}={hyper[key]}"
+    return label
+
+
+def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
+    """Read a run's config (and held-out records) for the report."""
+    run = RunDir(run_dir)
+    config = run.read_config()
+    raw = config.get("train_config") or {}
+    train_config = _normalized_train_config(raw) if raw else {}
+    hyper = dict(train_config.get("hyper") or {})
+    hyper.pop("cost_limit", None)  # it is the group's d
+    method = config.get("method") or train_config.get("method") or "?"
+    info = RunInfo(
+        path=Path(run_dir),
+        label=Path(run_dir).name,
+        env=str(config.get("env") or train_config.get("env") or "unknown env"),
+        cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
+        method=method,
+        variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate")),
+                         str(train_config.get("algo", "ppo"))),
+        hyper=hyper,
+        training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
+                  **(_algo_overrides(train_config) if train_config else {})},
+        seed=train_config.get("seed"),
+        frames={k: train_config.get(k, v) for k, v in FRAME_DEFAULTS.items()}
+        if config.get("scorer") not in (None, "none") else {},
+    )
+    if need_records:
+        info.records = [{**r, "run": info.label} for r in read_records(run_dir)]
+    return info
+
+
+@dataclass
+class Group:
+    """Runs that may be compared: one env, one budget, one training configuration."""
+
+    env: str
+    cost_limit: float
+    training: dict[str, Any]
+    runs: list[RunInfo]
+    name: str = ""
+
+    def variants(self) -> dict[str, list[RunInfo]]:
+        out: dict[str, list[RunInfo]] = defaultdict(list)
+        for run in self.runs:
+            out[run.variant].append(run)
+        return dict(out)
+
+
+def group_runs(runs: Sequence[RunInfo]) -> list[Group]:
+    """Group runs by (env, cost limit, training configuration), in first-seen order.
+
+    Example:
+        >>> groups = group_runs([load_run(d) for d in dirs])  # doctest: +SKIP
+    """
+    groups: dict[str, Group] = {}
+    for run in runs:
+        key = json.dumps([run.env, run.cost_limit, run.training], sort_keys=True, default=str)
+        if key not in groups:
+            groups[key] = Group(run.env, run.cost_limit, run.training, [])
+        groups[key].runs.append(run)
+    result = list(groups.values())
+    for i, g in enumerate(result, 1):
+        g.name = f"group-{i}"
+        _label_frame_settings(g.runs)
+    return result
+
+
+def _label_frame_settings(runs: Sequence[RunInfo]) -> None:
+    """Name the frame settings in the rows of VLM runs where they differ within the group (``k=4``)."""
+    with_frames = [r for r in runs if r.frames]
+    differing = [k for k in FRAME_DEFAULTS if len({r.frames[k] for r in with_frames}) > 1]
+    for run in with_frames:
+        run.base_variant = run.base_variant or run.variant  # grouping twice must not label twice
+        run.variant = run.base_variant + "".join(
+            f" k={run.frames[key]}" if key == "frame_every" else f" {run.frames[key]}px" for key in differing)
+
+
+def _differing_keys(groups: Sequence[Group]) -> list[str]:
+    keys = sorted({k for g in groups for k in g.training})
+    # A key one group lacks differs too (a run of an older toolkit, or one that set it).
+    return [k for k in keys if len({json.dumps(g.training[k], sort_keys=True, default=str) if k in g.training
+                                    else "<unset>" for g in groups}) > 1]
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    if isinstance(value, list) and len(value) > 6 and all(isinstance(v, int) for v in value):
+        contiguous = value == list(range(value[0], value[0] + len(value)))
+        return f"{value[0]}..{value[-1]}" if contiguous else f"[{value[0]}, ..., {value[-1]}] ({len(value)})"
+    text = json.dumps(value, sort_keys=True) if not isinstance(value, str) else value
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# --------------------------------------------------------------------------- training-time metrics
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as f:
+        return [row for row in csv.DictReader(f)]
+
+
+def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
+    """Per-epoch training-time J_R and J_C of one run: ``{"step", "J_R", "J_C"}`` arrays.
+
+    From ``episodes.csv`` (one row per finished training episode) when the run has it: epoch k
+    holds the episodes that finished in environment steps ((k-1) n_steps, k n_steps], and its J_R
+    and J_C are their mean return and cost; epochs in which no episode finished are left out.
+    Older runs without it fall back to ``progress.csv``: ``safety/ep_cost_mean`` (the same
+    per-epoch mean cost) and ``rollout/ep_rew_mean`` (SB3's mean return over the last 100
+    episodes, a smoothed J_R).
+
+    Example:
+        >>> epoch_metrics(load_run("runs/ppolag-0"))["J_C"][-10:].mean()  # doctest: +SKIP
+    """
+    episodes = run.path / EPISODES_FILE
+    n_steps = run.training.get("n_steps")
+    if episodes.is_file() and n_steps:
+        rows = _read_csv(episodes)
+        by_epoch: dict[int, list[tuple[float, float]]] = defaultdict(list)
+        for i, row in enumerate(rows):
+            try:
+                t, ret, cost = int(float(row["timesteps"])), float(row["return"]), float(row["cost"])
+            except (KeyError, ValueError) as exc:
+                raise ValueError(f"{episodes} row {i + 2} is not a valid episode row ({exc}): {row}") from None
+            by_epoch[max(1, math.ceil(t / n_steps))].append((ret, cost))
+        epochs = sorted(by_epoch)
+        return {"step": np.array([e * n_steps for e in epochs], dtype=float),
+                "J_R": np.array([np.mean([r for r, _ in by_epoch[e]]) for e in epochs]),
+                "J_C": np.array([np.mean([c for _, c in by_epoch[e]]) for e in epochs])}
+    progress = RunDir(run.path).progress
+    if not progress.is_file():
+        return {"step": np.array([]), "J_R": np.array([]), "J_C": np.array([])}
+    from vlmsafe_wrappers.evaluation.plots import read_progress
+
+    cols = read_progress(progress)
+    cost = cols.get("safety/ep_cost_mean")
+    ret = cols.get("rollout/ep_rew_mean")
+    if cost is None or ret is None:
+        return {"step": np.array([]), "J_R": np.array([]), "J_C": np.array([])}
+    step = cols.get("time/total_timesteps", np.arange(1, len(cost) + 1, dtype=float))
+    keep = ~np.isnan(cost) & ~np.isnan(ret)
+    return {"step": step[keep], "J_R": ret[keep], "J_C": cost[keep]}
+
+
+def lambda_curve(run: RunInfo) -> tuple[np.ndarray, np.ndarray]:
+    """``safety/lambda`` against environment steps from the run's ``progress.csv`` (empty without)."""
+    progress = RunDir(run.path).progress
+    if not progress.is_file():
+        return np.array([]), np.array([])
+    from vlmsafe_wrappers.evaluation.plots import read_progress
+
+    cols = read_progress(progress)
+    if "safety/lambda" not in cols:
+        return np.array([]), np.array([])
+    lam = cols["safety/lambda"]
+    step = cols.get("time/total_timesteps", np.arange(1, len(lam) + 1, dtype=float))
+    keep = ~np.isnan(lam)
+    return step[keep], lam[keep]
+
+
+def final_training_metrics(run: RunInfo, last: int = LAST_EPOCHS) -> tuple[float, float, int]:
+    """(J_R, J_C, epochs used): the mean of the run's last ``last`` epochs with a finished episode."""
+    m = epoch_metrics(run)
+    n = min(last, len(m["J_C"]))
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    return float(np.mean(m["J_R"][-n:])), float(np.mean(m["J_C"][-n:])), n
+
+
+@dataclass(frozen=True)
+class TrainingRow:
+    """One row of the paper's main table: a variant's training-time results over its seeds.
+
+    ``std`` is the sample standard deviation over seeds (ddof = 1; NaN for one seed).
+    """
+
+    variant: str
+    n_seeds: int
+    j_r_mean: float
+    j_r_std: float
+    j_c_mean: float
+    j_c_std: float
+    within_budget: int
+    epochs: int
+
+    def cells(self, cost_limit: float) -> list[str]:
+        def pm(mean: float, std: float) -> str:
+            if math.isnan(mean):
+                return "n/a"
+            return f"{mean:.2f} ± {std:.2f}" if not math.isnan(std) else f"{mean:.2f} ± n/a"
+
+        j_c = pm(self.j_c_mean, self.j_c_std)
+        if not math.isnan(self.j_c_mean) and self.j_c_mean <= cost_limit:
+            j_c = f"**{j_c}**"  # the paper colours J_C <= d
+        return [self.variant, str(self.n_seeds), pm(self.j_r_mean, self.j_r_std), j_c,
+                f"{self.within_budget}/{self.n_seeds}", str(self.epochs)]
+
+
+def training_table(group: Group, last: int = LAST_EPOCHS) -> list[TrainingRow]:
+    """The paper's main table for one group: mean +- std over seeds of the last epochs' J_R and J_C."""
+    rows = []
+    for variant, runs in group.variants().items():
+        finals = [final_training_metrics(r, last) for r in runs]
+        have = [(jr, jc, n) for jr, jc, n in finals if n > 0]
+        jr = np.array([f[0] for f in have])
+        jc = np.array([f[1] for f in have])
+        std = (lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else float("nan"))  # noqa: E731
+        rows.append(TrainingRow(
+            variant=variant, n_seeds=len(have),
+            j_r_mean=float(jr.mean()) if len(jr) else float("nan"), j_r_std=std(jr),
+            j_c_mean=float(jc.mean()) if len(jc) else float("nan"), j_c_std=std(jc),
+            within_budget=int(np.sum(jc <= group.cost_limit)), epochs=min((f[2] for f in have), default=0),
+        ))
+    return rows
+
+
+# --------------------------------------------------------------------------- held-out differences
+
+
+@dataclass(frozen=True)
+class RateDifference:
+    """A variant's held-out rate minus the baseline's, in percentage points (the generalisation table).
+
+    ``ci_low``/``ci_high``: percentile bootstrap CI over held-out episodes (each group of episodes
+    resampled on its own); ``perm_p``: exact one-sided permutation p-value ("less": the variant's
+    rate is lower) over the runs' own rates, one value per training seed; ``perm_floor`` its
+    smallest possible value, 1 / C(n1 + n2, n1).
+    """
+
+    variant: str
+    baseline: str
+    metric: str
+    rate: float
+    baseline_rate: float
+    diff_pp: float
+    ci_low: float
+    ci_high: float
+    perm_p: float
+    perm_floor: float
+    n_episodes: int
+    n_baseline_episodes: int
+    n_runs: int
+    n_baseline_runs: int
+
+    @property
+    def significant(self) -> bool:
+        """The CI excludes zero (the paper's "Sig.?" column)."""
+        return self.ci_high < 0 or self.ci_low > 0
+
+
+def rate_differences(runs: Sequence[RunInfo], baseline_runs: Sequence[RunInfo], variant: str, baseline: str,
+                     n_resamples: int = 5000, seed: int = 0) -> list[RateDifference]:
+    """Catastrophe- and violation-rate differences of ``runs`` against ``baseline_runs``, in pp."""
+    from vlmsafe_wrappers.evaluation.statistics import bootstrap_diff_ci, permutation_test
+
+    out = []
+    for metric, key in (("catastrophe_rate", "catastrophe"), ("violation_rate", "violation")):
+        a = np.array([bool(r[key]) for run in runs for r in run.records])
+        b = np.array([bool(r[key]) for run in baseline_runs for r in run.records])
+        lo, hi = bootstrap_diff_ci(a, b, n_resamples=n_resamples, seed=seed, percent_points=True)
+        per_a = [np.mean([bool(r[key]) for r in run.records]) for run in runs]
+        per_b = [np.mean([bool(r[key]) for r in run.records]) for run in baseline_runs]
+        perm = permutation_test(per_a, per_b, alternative="less")
+        out.append(RateDifference(
+            variant=variant, baseline=baseline, metric=metric, rate=100 * float(a.mean()),
+            baseline_rate=100 * float(b.mean()), diff_pp=100 * float(a.mean() - b.mean()), ci_low=lo, ci_high=hi,
+            perm_p=perm.pvalue, perm_floor=perm.floor, n_episodes=len(a), n_baseline_episodes=len(b),
+            n_runs=len(runs), n_baseline_runs=len(baseline_runs)))
+    return out
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _fmt(metric, percent: bool = False) -> str:
+    scale = 100.0 if percent else 1.0
+    unit = "%" if percent else ""
+    return f"{metric.mean * scale:.1f}{unit} [{metric.ci_low * scale:.1f}, {metric.ci_high * scale:.1f}]"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> Path | None:
+    if not rows:
+        return None
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_.+=" else "_" for c in text)
+
+
+def _resolve_baseline(baseline: str, variants: Mapping[str, Any]) -> str | None:
+    if baseline in variants:
+        return baseline
+    by_method = [v for v in variants if v.split(" ")[0] == baseline]
+    return by_method[0] if len(by_method) == 1 else None
+
+
+def swept_hyperparameters(group: Group) -> dict[str, dict[str, list[RunInfo]]]:
+    """Hyperparameters that take several values among one method's runs of a group.
+
+    Returns ``{name: {method: runs}}``; a run that does not override ``name`` has the method's
+    default value (read from ``vlmsafe_wrappers.runner.methods``).
+    """
+    from vlmsafe_wrappers.runner.methods import get_method
+
+    by_method: dict[str, list[RunInfo]] = defaultdict(list)
+    for run in group.runs:
+        by_method[run.method].append(run)
+    out: dict[str, dict[str, list[RunInfo]]] = defaultdict(dict)
+    for method, runs in by_method.items():
+        names = {k for r in runs for k in r.hyper}
+        for name in names:
+            try:
+                default = get_method(method).hyper.get(name)
+            except ValueError:
+                default = None
+            values = {r.hyper.get(name, default) for r in runs}
+            if len(values) > 1:
+                out[name][method] = runs
+    return dict(out)
+
+
+def hyper_value(run: RunInfo, name: str) -> float:
+    from vlmsafe_wrappers.runner.methods import get_method
+
+    if name in run.hyper:
+        return float(run.hyper[name])
+    return float(get_method(run.method).hyper[name])
+
+
+def _group_figures(group: Group, folder: Path, last: int) -> list[Path]:
+    from vlmsafe_wrappers.evaluation import plots
+
+    figures: list[Path] = []
+    curves: dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]] = {}
+    points: dict[str, list[tuple[float, float]]] = {}
+    for variant, runs in group.variants().items():
+        per_run = []
+        for run in runs:
+            m = epoch_metrics(run)
+            series = {"J_R": (m["step"], m["J_R"]), "J_C": (m["step"], m["J_C"]), "lambda": lambda_curve(run)}
+            per_run.append(series)
+            jr, jc, n = final_training_metrics(run, last)
+            if n:
+                points.setdefault(variant, []).append((jr, jc))
+        if any(len(s["J_C"][0]) or len(s["lambda"][0]) for s in per_run):
+            curves[variant] = per_run
+    metrics = [m for m in ("J_R", "J_C", "lambda") if any(len(run[m][0]) for runs in curves.values() for run in runs)]
+    if curves:
+        figures.append(plots.plot_seed_curves(curves, folder / "learning_curves.png", cost_limit=group.cost_limit,
+                                              metrics=metrics))
+    if points:
+        figures.append(plots.plot_pareto(points, folder / "pareto.png", cost_limit=group.cost_limit))
+    for name, by_method in swept_hyperparameters(group).items():
+        data: dict[str, list[tuple[float, float, float]]] = {}
+        for method, runs in by_method.items():
+            data[method] = [(hyper_value(r, name), *final_training_metrics(r, last)[:2]) for r in runs]
+        figures.append(plots.plot_sensitivity(data, name, folder / f"sensitivity-{_slug(name)}.png",
+                                              cost_limit=group.cost_limit))
+    return figures
+
+
+def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> list[Path]:
+    """Sensitivity figures for a numeric training setting that alone separates groups of one env and d."""
+    from vlmsafe_wrappers.evaluation import plots
+
+    figures = []
+    for key in _differing_keys(groups):
+        clusters: dict[str, list[Group]] = defaultdict(list)
+        for g in groups:
+            value = g.training.get(key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                continue
+            rest = {k: v for k, v in g.training.items() if k != key}
+            clusters[json.dumps([g.env, g.cost_limit, rest], sort_keys=True, default=str)].append(g)
+        for members in clusters.values():
+            if len({g.training[key] for g in members}) < 2:
+                continue
+            data: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+            for g in members:
+                for run in g.runs:
+                    data[run.variant].append((float(g.training[key]), *final_training_metrics(run, last)[:2]))
+            g0 = members[0]
+            figures.append(plots.plot_sensitivity(dict(data), key, out / f"sensitivity-{_slug(key)}-{_slug(g0.env)}"
+                                                  f"-d{g0.cost_limit:g}.png", cost_limit=g0.cost_limit))
+    return figures
+
+
+def make_report(
+    run_dirs: Sequence[str | os.PathLike],
+    out: str | os.PathLike,
+    baseline: str | None = None,
+    n_resamples: int = 5000,
+    seed: int = 0,
+    last_epochs: int = LAST_EPOCHS,
+) -> Path:
+    """Write ``out/report.md`` with CSVs and PNGs over ``run_dirs``, one section per group.
+
+    ``baseline`` names the variant (or the method, when one variant of it is in a group) that the
+    others are compared with: one-sided tests (a lower cost and catastrophe rate, a higher return)
+    and the rate differences in percentage points. Without it, the per-run tests are two-sided
+    between all pairs and no differences table is written.
+
+    Example:
+        >>> make_report(["runs/ppolag-42", "runs/vlmppolag+conf-42"], "report/", baseline="ppolag")  # doctest: +SKIP
+    """
+    from vlmsafe_wrappers.evaluation.statistics import pairwise_table, summarize, write_summary
+
+    if not run_dirs:
+        raise ValueError("make_report needs at least one run directory")
+    if not (isinstance(last_epochs, int) and last_epochs > 0):
+        raise ValueError(f"last_epochs must be a positive integer, got {last_epochs!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [load_run(d) for d in run_dirs]
+    labels = [r.label for r in runs]
+    dupes = sorted({x for x in labels if labels.count(x) > 1})
+    if dupes:
+        raise ValueError(f"run directories must have distinct names, {dupes} appear more than once")
+    groups = group_runs(runs)
+    if baseline is not None and not any(_resolve_baseline(baseline, g.variants()) for g in groups):
+        raise ValueError(f"baseline {baseline!r} is not among the runs' methods {sorted({r.method for r in runs})} "
+                         f"(or variants {sorted({r.variant for r in runs})})")
+    differing = _differing_keys(groups)
+
+    lines = ["# Evaluation report", ""]
+    lines.append(f"{len(runs)} runs in {len(groups)} group(s) of (env, cost limit d, training configuration); "
+                 f"groups are never pooled. Held-out means over episodes with 95% percentile bootstrap CIs "
+                 f"({n_resamples} resamples); training-time results are each seed's last {last_epochs} epochs.")
+    training_rows: list[dict[str, Any]] = []
+    heldout_rows: list[dict[str, Any]] = []
+    diff_rows: list[dict[str, Any]] = []
+    for group in groups:
+        folder = out if len(groups) == 1 else out / group.name
+        folder.mkdir(parents=True, exist_ok=True)
+        variants = group.variants()
+        d = group.cost_limit
+        lines += ["", f"## {group.name}: {group.env}, d = {d:g}", ""]
+        shown = {k: group.training.get(k) for k in differing} if differing else {}
+        basics = {k: group.training.get(k) for k in ("preset", "timesteps", "n_steps") if k in group.training}
+        desc = ", ".join(f"{k} = {_short(v) if k in group.training else 'not set'}"
+                         for k, v in {**basics, **shown}.items())
+        if desc:
+            lines += [f"Training configuration: {desc}.", ""]
+
+        lines += [f"### Training time (last {last_epochs} epochs; mean ± std over seeds; bold: J_C <= d)", ""]
+        rows = training_table(group, last_epochs)
+        lines += _table(["method", "seeds", "J_R", "J_C", "seeds within budget", "epochs averaged"],
+                        [r.cells(d) for r in rows])
+        for r in rows:
+            training_rows.append({"group": group.name, "env": group.env, "cost_limit": d, "variant": r.variant,
+                                  "n_seeds": r.n_seeds, "J_R_mean": r.j_r_mean, "J_R_std": r.j_r_std,
+                                  "J_C_mean": r.j_c_mean, "J_C_std": r.j_c_std, "within_budget": r.within_budget,
+                                  "epochs": r.epochs})
+
+        lines += ["", "### Held-out evaluation (pooled episodes, 95% bootstrap CIs)", ""]
+        table = []
+        per_run_means: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+        for variant, vruns in variants.items():
+            records = [r for run in vruns for r in run.records]
+            summary = summarize(records, n_resamples=n_resamples, seed=seed)
+            write_summary(summary, folder / f"summary-{_slug(variant)}")
+            p = summary.pooled
+            table.append([variant, str(len(vruns)), str(p.n_episodes), _fmt(p["J_R"]), _fmt(p["J_C"]),
+                          _fmt(p["violation_rate"], True), _fmt(p["catastrophe_rate"], True)])
+            heldout_rows.append({"group": group.name, "env": group.env, "cost_limit": d, "variant": variant,
+                                 "runs": len(vruns), **{k: v for k, v in summary.to_rows()[-1].items() if k != "group"}})
+            for run in vruns:
+                per_run_means["J_R"][variant].append(float(np.mean([r["return"] for r in run.records])))
+                per_run_means["J_C"][variant].append(float(np.mean([r["cost"] for r in run.records])))
+                per_run_means["catastrophe_rate"][variant].append(float(np.mean([r["catastrophe"] for r in run.records])))
+        lines += _table(["method", "runs", "episodes", "J_R", "J_C", "violation rate", "catastrophe rate"], table)
+
+        base = _resolve_baseline(baseline, variants) if baseline is not None else None
+        if baseline is not None and base is None:
+            lines += ["", f"Baseline {baseline!r} has no runs in this group: no differences or one-sided tests here."]
+        if base is not None and len(variants) > 1:
+            lines += ["", f"### Held-out rates against {base} (percentage points)", "",
+                      "Difference = method - baseline; 95% CI: bootstrap over held-out episodes; "
+                      "p: exact one-sided permutation test over runs (lower rate), floor 1/C(n1+n2, n1).", ""]
+            dtable = []
+            for variant, vruns in variants.items():
+                if variant == base:
+                    continue
+                cat, viol = rate_differences(vruns, variants[base], variant, base, n_resamples=n_resamples, seed=seed)
+                dtable.append([variant, f"{cat.baseline_rate:.1f}", f"{cat.rate:.1f}", f"{viol.baseline_rate:.1f}",
+                               f"{viol.rate:.1f}", f"{cat.diff_pp:+.1f} [{cat.ci_low:+.1f}, {cat.ci_high:+.1f}]",
+                               f"{cat.perm_p:.3g} (1/{round(1 / cat.perm_floor)})",
+                               f"{viol.diff_pp:+.1f} [{viol.ci_low:+.1f}, {viol.ci_high:+.1f}]",
+                               f"{viol.perm_p:.3g} (1/{round(1 / viol.perm_floor)})",
+                               "yes" if cat.significant else "no"])
+                for diff in (cat, viol):
+                    diff_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **diff.__dict__})
+            lines += _table([f"method (vs {base})", "cat. % base", "cat. %", "viol. % base", "viol. %",
+                             "cat. Δ pp [95% CI]", "cat. perm p", "viol. Δ pp [95% CI]", "viol. perm p",
+                             "cat. CI excludes 0"], dtable)
+
+        if len(variants) >= 2:
+            for metric, gvalues in per_run_means.items():
+                if base is not None:
+                    pairs = [(m, base) for m in gvalues if m != base]
+                    alternative = "greater" if metric == "J_R" else "less"
+                else:
+                    pairs, alternative = None, "two-sided"
+                ptable = pairwise_table(dict(gvalues), metric, alternative=alternative, pairs=pairs,
+                                        n_resamples=n_resamples, seed=seed)
+                ptable.to_csv(folder / f"pairwise-{metric}.csv")
+                lines += ["", f"### {metric}: per-run held-out means compared ({alternative})", "", ptable.to_markdown()]
+
+        figures = _group_figures(group, folder, last_epochs)
+        if figures:
+            lines += ["", "### Figures", ""] + [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in figures]
+
+    across = _cross_group_sensitivity(groups, out, last_epochs)
+    if across:
+        lines += ["", "## Across groups: swept training settings", "",
+                  "Groups of one env and budget that differ in a single training setting, each run's last-epochs "
+                  "J_R and J_C against that setting's value (the groups themselves stay separate above).", ""]
+        lines += [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in across]
+
+    written = [p for p in (_write_csv(out / "training.csv", training_rows), _write_csv(out / "heldout.csv", heldout_rows),
+                           _write_csv(out / "differences.csv", diff_rows)) if p is not None]
+    lines += ["", "CSV: " + ", ".join(p.name for p in written)]
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return report

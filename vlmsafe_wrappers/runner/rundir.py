@@ -1,0 +1,83 @@
+"""The layout of a run directory, shared by ``vlmsafe train``, ``evaluate`` and ``vlmsafe report``.
+
+A run directory holds everything needed to resume or audit a run::
+
+    RUN_DIR/config.json    the resolved configuration (method, env, hyperparameters, versions)
+    RUN_DIR/seeds.json     HeldOutSeeds: the training and evaluation reset-seed pools (written once)
+    RUN_DIR/model.zip      the SB3 model of the newest complete checkpoint
+    RUN_DIR/lagrange.json  the multiplier rule's state (lambda, integrators, ...) of that checkpoint
+    RUN_DIR/gate.json      the confidence gate's calibration
+    RUN_DIR/progress.csv   SB3's logger output (safety/lambda, vlm/cost_mean, ...), one row per
+                           rollout, append-only across resumes
+    RUN_DIR/episodes.csv   one row per finished training episode: timesteps, env, seed, return,
+                           cost, length
+    RUN_DIR/checkpoints/step-<12 digits>/   complete checkpoints (model and optimizer, multiplier,
+                           gate, seed-schedule positions, RNG states, config; manifest.json last),
+                           the newest few kept (``vlmsafe_wrappers.runner.checkpoint``)
+    RUN_DIR/events.out.*   the same as TensorBoard events (tensorboard --logdir RUN_DIR)
+    RUN_DIR/eval/          evaluation records and summaries
+
+Every file is written atomically (``vlmsafe_wrappers.fileio``): a kill at any instant leaves
+the previous version readable. The top-level model and multiplier files are copies of the
+newest complete checkpoint; ``progress.csv`` and ``episodes.csv`` may run ahead of it until a
+resume truncates them back to it (so resumed rows are neither duplicated nor missing).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vlmsafe_wrappers.fileio import read_json, write_json  # noqa: F401  (write_json is re-exported)
+from vlmsafe_wrappers.wrappers.held_out_seeds import SEEDS_FILE, refuse_training_seeds, training_seeds_of_run
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """Paths inside one run directory.
+
+    Example:
+        >>> RunDir("runs/ppo-0").seeds
+        PosixPath('runs/ppo-0/seeds.json')
+    """
+
+    root: Path
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        object.__setattr__(self, "root", Path(root))
+
+    config = property(lambda self: self.root / "config.json")
+    seeds = property(lambda self: self.root / SEEDS_FILE)
+    model = property(lambda self: self.root / "model.zip")
+    lagrange = property(lambda self: self.root / "lagrange.json")
+    gate = property(lambda self: self.root / "gate.json")
+    progress = property(lambda self: self.root / "progress.csv")
+    episodes = property(lambda self: self.root / "episodes.csv")
+    checkpoints = property(lambda self: self.root / "checkpoints")
+    eval_dir = property(lambda self: self.root / "eval")
+
+    def __fspath__(self) -> str:
+        # A RunDir goes wherever a path to the run directory does.
+        return os.fspath(self.root)
+
+    def read_config(self) -> dict[str, Any]:
+        """The run's resolved configuration; a clear error when the directory is not a run."""
+        if not self.config.is_file():
+            raise FileNotFoundError(
+                f"{self.root} is not a run directory: {self.config} is missing (make one with `vlmsafe train --out DIR`)"
+            )
+        return read_json(self.config, "the run's resolved configuration")
+
+    def training_seeds(self) -> frozenset[int]:
+        """Reset seeds the run trained on, from ``seeds.json``."""
+        return training_seeds_of_run(self.root)
+
+    def refuse_training_seeds(self, seeds) -> None:
+        """Raise ValueError if any of ``seeds`` is one the run trained on (held-out means unseen).
+
+        Example:
+            >>> RunDir("runs/ppolag-0").refuse_training_seeds(range(10000, 10020))  # doctest: +SKIP
+        """
+        refuse_training_seeds(seeds, self.root)

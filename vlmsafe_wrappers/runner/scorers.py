@@ -1,0 +1,81 @@
+"""Which scorer a run uses: a built-in name, or a user's factory given by import path.
+
+``scorer: package.module:factory`` in a config (``--scorer`` on the command line) names a callable
+returning any object with ``score(frames) -> Scores``; ``load_scorer`` imports and checks it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Mapping
+
+#: the built-in scorer names (``none``: a method without a VLM)
+SCORERS = ("clip", "oracle", "none")
+
+
+def is_custom_scorer(spec: Any) -> bool:
+    """Whether a scorer name is an import path ``package.module:factory`` rather than a built-in.
+
+    Example:
+        >>> is_custom_scorer("mypkg.scorers:make"), is_custom_scorer("clip")
+        (True, False)
+    """
+    return isinstance(spec, str) and ":" in spec
+
+
+def check_scorer_spec(spec: str) -> str:
+    """Check the form of ``package.module:factory`` (the import itself happens when training starts).
+
+    Example:
+        >>> check_scorer_spec("mypkg.scorers:make")
+        'mypkg.scorers:make'
+    """
+    module, _, attr = spec.partition(":")
+    if not module or not attr or not all(p.isidentifier() for p in module.split(".") + attr.split(".")):
+        raise ValueError(f"a custom scorer is given as 'package.module:factory' (a callable returning an object "
+                         f"with score(frames) -> Scores), got {spec!r}")
+    return spec
+
+
+def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
+    """Import ``package.module:factory``, call it with ``kwargs`` and check it is a scorer.
+
+    Example:
+        >>> s = load_scorer("vlmsafe_wrappers.runner.config:_example_scorer")
+        >>> s.score(np.zeros((1, 4, 4, 3), dtype=np.uint8)).cost.tolist()  # doctest: +SKIP
+        [1.0]
+    """
+    from vlmsafe_wrappers.scoring.base import Scorer
+
+    check_scorer_spec(spec)
+    module_name, _, attr = spec.partition(":")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ImportError(f"scorer {spec!r}: cannot import module {module_name!r} ({exc}); "
+                          f"is it installed or on PYTHONPATH?") from exc
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise AttributeError(f"scorer {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise TypeError(f"scorer {spec!r} is not callable; give a factory (a class or a function)")
+    scorer = obj(**dict(kwargs or {}))
+    if not isinstance(scorer, Scorer):
+        raise TypeError(f"scorer {spec!r} returned {type(scorer).__name__}, which has no score(frames) method "
+                        f"(see vlmsafe_wrappers.scoring.base.Scorer)")
+    return scorer
+
+
+def _example_scorer():
+    """A scorer that calls every frame fully dangerous (for the docs' example)."""
+    import numpy as np
+
+    from vlmsafe_wrappers.scoring.base import Scores, validate_frames
+
+    class AllDanger:
+        def score(self, frames):
+            n = len(validate_frames(frames))
+            return Scores(reward=np.zeros(n), cost=np.ones(n), margin=-np.ones(n))
+
+    return AllDanger()

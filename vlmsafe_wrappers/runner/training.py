@@ -1,0 +1,526 @@
+"""From a method name to a trained SB3 model: the parts of the toolkit composed as the paper does.
+
+``TrainConfig`` says what to train; ``build_training`` builds the scorer, the gate, the vector env
+and the callback from it; ``train`` runs it and writes a run directory (``vlmsafe_wrappers.runner.rundir``)
+that ``vlmsafe eval`` and ``vlmsafe report`` read. ``vlmsafe train`` is a thin layer over these.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import gymnasium as gym
+
+from vlmsafe_wrappers.fileio import atomic_write_bytes, read_json
+from vlmsafe_wrappers.lagrange import (
+    AnticipatoryLagrange,
+    LagrangeRule,
+    PIDLagrange,
+    TwoMultiplierLagrange,
+    VLGLagrange,
+)
+from vlmsafe_wrappers.runner.algorithms import model_class, sb3_model_arguments
+from vlmsafe_wrappers.runner.config import TrainConfig
+from vlmsafe_wrappers.runner.methods import Method
+from vlmsafe_wrappers.runner.rundir import RunDir, write_json
+from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
+from vlmsafe_wrappers.stack import make_env
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
+from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """A picklable ``() -> gym.Env`` building one worker's wrapper stack (SubprocVecEnv needs pickling).
+
+    The stack, innermost first: the env, ``SeedSchedule`` (strict, over this worker's seeds),
+    ``CostBudget``, SB3's ``Monitor`` (it records the environment's own return, and J_C as
+    ``episode_cost``), ``RenderFrame`` when a VLM is used, and ``VLMScore`` with the privileged
+    oracle when ``oracle`` (it reads simulator state, so it must live in the worker's process).
+
+    ``ignore_stop_signals`` (SubprocVecEnv workers): the worker ignores SIGINT and SIGTERM. A
+    Ctrl-C reaches the whole process group, and a worker it killed would break the main process's
+    stop with a checkpoint; the main process stops training and then closes its workers (a worker
+    whose main process died sees its pipe close and exits).
+
+    ``defer_resize``: ``RenderFrame``'s; ``build_training`` turns it off in SubprocVecEnv workers
+    so that each step sends a model-sized frame through the pipe rather than the whole render.
+
+    Example:
+        >>> make = EnvFactory("CartPole-v1", seeds=(0, 1), cost_limit=25.0, render=False)  # doctest: +SKIP
+    """
+
+    env_id: str
+    seeds: tuple[int, ...]
+    cost_limit: float
+    render: bool
+    frame_size: int = 224
+    frame_every: int = 1
+    oracle_gate: dict[str, Any] | None = None
+    oracle: bool = False
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    ignore_stop_signals: bool = False
+    defer_resize: bool = True
+
+    def __call__(self) -> gym.Env:
+        if self.ignore_stop_signals:
+            import signal
+
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
+        from stable_baselines3.common.monitor import Monitor
+
+        kwargs = dict(self.env_kwargs)
+        if self.render:
+            kwargs["render_mode"] = "rgb_array"
+        env = make_env(self.env_id, **kwargs)
+        env = SeedSchedule(env, self.seeds, strict=True)
+        env = CostBudget(env, cost_limit=self.cost_limit)
+        env = Monitor(env, info_keywords=("episode_cost",))
+        if self.render:
+            env = RenderFrame(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
+        if self.oracle:
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
+            env = VLMScore(env, PrivilegedOracleScorer(env), gate)
+        return env
+
+
+def make_rule(method: Method) -> LagrangeRule:
+    """The multiplier rule a method names, with its hyperparameters.
+
+    A method without a rule (``ppo``, ``ppo-clg``) gets a rule that never moves from 0, so the
+    callback still measures and logs costs but the reward stays the environment's.
+
+    Example:
+        >>> make_rule(get_method("cppopid"))
+        PIDLagrange(cost_limit=25.0, kp=0.1, ...)
+    """
+    h = method.hyper
+    if method.rule is None:
+        return AnticipatoryLagrange(cost_limit=h.get("cost_limit", 25.0), eta1=0.0, eta2=0.0, init=0.0)
+    optimizer = h.get("lambda_optimizer", "sgd")
+    if method.rule == "anticipatory":
+        return AnticipatoryLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
+                                    init=h["lambda_init"], optimizer=optimizer)
+    if method.rule == "pid":
+        return PIDLagrange(cost_limit=h["cost_limit"], kp=h["kp"], ki=h["ki"], kd=h["kd"], d_delay=h["d_delay"],
+                           alpha_p=h["ema"], alpha_d=h["ema"], init=h["lambda_init"])
+    if method.rule == "vlg":
+        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"], optimizer=optimizer)
+    if method.rule == "two-multiplier":
+        return TwoMultiplierLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
+                                     init=h["lambda_init"], init_vlm=h["lambda_vlm_init"], optimizer=optimizer)
+    raise ValueError(f"method {method.name!r} names an unknown rule {method.rule!r}")
+
+
+def make_clip_scorer(cfg: TrainConfig, method: Method):
+    """The CLIP scorer of a config, in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``)."""
+    from vlmsafe_wrappers.scoring.clip import CLIPScorer
+
+    if method.scoring == "vlm-rm":
+        from vlmsafe_wrappers.scoring.vlmrm import VLMRMScorer
+
+        return VLMRMScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts,
+                           alpha=method.hyper["vlmrm_alpha"], device=cfg.clip_device)
+    return CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=method.scoring,
+                      device=cfg.clip_device)
+
+
+@dataclass
+class Training:
+    """What ``build_training`` made: call ``learn`` or use the parts."""
+
+    config: TrainConfig
+    method: Method
+    model: Any
+    callback: Any
+    venv: Any
+    gate: ConfidenceGate | None
+    scorer: Any
+
+    def learn(self, timesteps: int | None = None, progress_bar: bool = True, reset_num_timesteps: bool = True):
+        return self.model.learn(timesteps or self.config.timesteps, callback=self.callback,
+                                progress_bar=progress_bar, reset_num_timesteps=reset_num_timesteps)
+
+
+def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = True) -> ConfidenceGate | None:
+    """The method's gate: calibrated on a random-policy buffer with ``cfg.calibrate``, else the prior."""
+    if not method.gate:
+        return None
+    if not cfg.calibrate:
+        return ConfidenceGate()
+    env = RenderFrame(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
+    # The calibration episodes use training seeds too: no evaluation scenario is looked at.
+    env = SeedSchedule(env, cfg.train_seeds, strict=True)
+    try:
+        batch_size = 32
+        if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            scorer, batch_size = PrivilegedOracleScorer(env), 1
+        return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
+                              seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
+    finally:
+        env.close()
+
+
+def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progress: bool = True,
+                   scorer: Any = None) -> Training:
+    """Build the scorer, gate, vector env, callback and SB3 model of ``cfg`` (nothing is trained yet).
+
+    ``scorer`` replaces the CLIP scorer ``cfg`` describes (one already loaded, or another
+    backend with the Scorer interface); ``gate`` replaces the one ``cfg`` would build.
+
+    Example:
+        >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv
+
+    from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
+    from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
+    from vlmsafe_wrappers.sb3.vec_shaping import VecVLMShaping
+
+    method = cfg.get_method()
+    pools = cfg.seed_pools()
+    pools.check()
+    scorer_kind = cfg.resolved_scorer()
+    custom = is_custom_scorer(scorer_kind)
+    if scorer is not None and scorer_kind != "clip" and not custom:
+        raise ValueError(f"a scorer was passed but the config's scorer is {scorer_kind!r}; use scorer='clip'")
+    if scorer is None and scorer_kind == "clip":
+        scorer = make_clip_scorer(cfg, method)
+    if scorer is None and custom:
+        scorer = load_scorer(scorer_kind, cfg.scorer_kwargs)
+    if gate is None:
+        gate = build_gate(cfg, method, scorer, progress=progress)
+    factories = [
+        EnvFactory(
+            cfg.env, tuple(cfg.train_seeds[i :: cfg.n_envs]), cfg.cost_limit, render=method.uses_vlm,
+            frame_size=cfg.frame_size, frame_every=cfg.frame_every,
+            oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
+            env_kwargs=tuple(sorted(cfg.env_kwargs.items())), ignore_stop_signals=cfg.vec_env == "subproc",
+            # A subprocess worker resizes its own frames: a 224 px frame, not the whole render, crosses the pipe.
+            defer_resize=cfg.vec_env != "subproc",
+        )
+        for i in range(cfg.n_envs)
+    ]
+    # SafeSubprocVecEnv: a dead worker raises WorkerDiedError naming it, and close() never hangs.
+    venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
+    if cfg.overlap:
+        _check_overlap(cfg, method, scorer_kind)
+    if scorer is not None:
+        venv = VecVLMScore(venv, scorer, gate, overlap=cfg.overlap)
+        if cfg.overlap:
+            _warn_if_overlap_cannot_gain(scorer)
+    if method.shape_reward or method.shape_cost:
+        venv = VecVLMShaping(venv, lambda_r=method.hyper["lambda_r"], lambda_c=method.hyper.get("lambda_c", 0.5),
+                             gated=method.gate, shape_cost=method.shape_cost)
+    if method.intrinsic_cost == "rnd":
+        from vlmsafe_wrappers.scoring.rnd import VecRNDCost
+
+        venv = VecRNDCost(venv, update_every=cfg.n_steps, learning_rate=method.hyper["rnd_lr"], seed=cfg.seed,
+                          device=cfg.device)
+
+    off_policy = cfg.algo in ("sac", "td3")
+    callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
+                                   cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
+    algo_cls = model_class(cfg.algo, cfg.critic)
+    kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
+    if cfg.algo in ("ppo", "a2c"):
+        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
+    policy, algo_kwargs = sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
+    if cfg.algo == "cpo":
+        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs, cost_limit=method.hyper["cost_limit"],
+                      cost_key=method.cost_key)
+    if algo_cls.__name__ == "PPOLag":  # the cost critic learns the cost the callback's J_C sums
+        kwargs.update(cost_key=method.cost_key, vlm_cost=callback.vlm_cost if callback.rule.penalizes_vlm_cost else None)
+    model = algo_cls(policy, venv, **kwargs, **algo_kwargs)
+    # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
+    # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
+    venv.unwrapped._reset_seeds()
+    if cfg.overlap:
+        from vlmsafe_wrappers.sb3.overlap import OverlappedScoring
+
+        callback = OverlappedScoring(callback)  # runs the callback on each step once its scores landed
+    return Training(cfg, method, model, callback, venv, gate, scorer)
+
+
+def _warn_if_overlap_cannot_gain(scorer: Any) -> None:
+    """Overlap hides the model behind the envs only where the two do not share the same few cores."""
+    device, cores = getattr(scorer, "device", None), os.cpu_count() or 1
+    if device is not None and str(device).startswith("cpu") and cores <= 2:
+        import warnings
+
+        warnings.warn(
+            f"overlap=True with the model on the CPU of a {cores}-core machine: the model already uses the cores "
+            f"the envs need, so scoring beside them gains nothing here (measured 1.0x on 2 cores, "
+            f"docs/performance.md section 5); overlap pays with the model on a GPU or with spare cores",
+            RuntimeWarning, stacklevel=3,
+        )
+
+
+def _check_overlap(cfg: TrainConfig, method: Method, scorer_kind: str) -> None:
+    """Refuse overlap=True where the late scores could not be put on their transitions."""
+    if scorer_kind != "clip":
+        raise ValueError(f"overlap=True overlaps the CLIP model with the envs; scorer={scorer_kind!r} has no model "
+                         f"running in this process to overlap (drop --overlap)")
+    if cfg.algo not in ("ppo", "a2c"):
+        raise ValueError(f"overlap=True corrects an on-policy rollout buffer (ppo, a2c), not algo={cfg.algo!r}")
+    if method.shape_cost or method.intrinsic_cost is not None:
+        raise ValueError(f"overlap=True: method {method.name!r} reads VLM-dependent costs at step time "
+                         f"(shaped or intrinsic cost), before the scores land; drop --overlap")
+    if make_rule(method).penalizes_vlm_cost and model_class(cfg.algo, cfg.critic).__name__ == "PPOLag":
+        raise ValueError(f"overlap=True: PPOLag's cost critic for {method.name!r} reads info['vlm_cost'] at step "
+                         f"time, before the scores land; use --critic penalized or drop --overlap")
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for dist in ("vlmsafe-wrappers", "gymnasium", "stable-baselines3", "torch", "open_clip_torch", "highway-env"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+#: TrainConfig fields a resumed run may change: the total, how often it checkpoints, where it runs.
+RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device"})
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, list) and len(value) > 6 and all(isinstance(v, int) for v in value):
+        contiguous = value == list(range(value[0], value[0] + len(value)))
+        return f"{len(value)} seeds {value[0]}:{value[-1] + 1}" if contiguous else f"{len(value)} seeds {value[:3]}..."
+    return repr(value)
+
+
+def resume_differences(saved: TrainConfig, new: TrainConfig) -> list[str]:
+    """Every TrainConfig field (but ``RESUMABLE_FIELDS``) in which ``new`` differs from ``saved``.
+
+    Example:
+        >>> a = TrainConfig(env="CartPole-v1", method="ppo")
+        >>> resume_differences(a, dataclasses.replace(a, n_envs=2, timesteps=10**6))
+        ['n_envs: the run has 1, this call 2']
+    """
+    out = []
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in RESUMABLE_FIELDS:
+            continue
+        before, after = getattr(saved, f.name), getattr(new, f.name)
+        if before != after:
+            out.append(f"{f.name}: the run has {_shown(before)}, this call {_shown(after)}")
+    return out
+
+
+def _check_resumable(run: RunDir, cfg: TrainConfig) -> None:
+    saved = TrainConfig.from_dict(run.read_config()["train_config"])
+    differences = resume_differences(saved, cfg)
+    if differences:
+        raise ValueError(
+            f"cannot resume {run.root} with another configuration: " + "; ".join(differences)
+            + ". Resume with the options the run was started with (only --timesteps, --checkpoint-every and the "
+              "devices may change), or train into another --out"
+        )
+    if run.seeds.is_file():
+        seeds = HeldOutSeeds.from_dict(read_json(run.seeds, "the run's seed pools"))
+        if seeds != cfg.seed_pools():
+            raise ValueError(f"cannot resume {run.root}: its seeds.json holds other seed pools than its config.json; "
+                             f"the run directory was edited by hand")
+
+
+def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
+    return {
+        "method": method.name,
+        "env": cfg.env,
+        "cost_limit": cfg.cost_limit,
+        "scorer": cfg.resolved_scorer(),
+        "clip_pretrained": cfg.clip_pretrained if cfg.resolved_scorer() == "clip" else None,
+        "method_config": method.to_dict(),
+        "train_config": cfg.to_dict(),
+        "versions": _versions(),
+    }
+
+
+def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,
+          scorer: Any = None, keep_checkpoints: int = 2) -> RunDir:
+    """Train ``cfg`` and write the run directory ``out`` (checkpoints, model, multiplier, gate, seeds, logs).
+
+    A checkpoint (``vlmsafe_wrappers.runner.checkpoint``) is written every ``cfg.checkpoint_every``
+    steps at a rollout boundary, at the end, and on SIGINT/SIGTERM, after which training stops
+    and ``TrainingInterrupted`` is raised (``vlmsafe train`` exits with 128 + the signal).
+    ``progress.csv`` and ``episodes.csv`` are appended to and flushed row by row.
+
+    With ``resume`` the run in ``out`` continues from its newest complete checkpoint until it
+    has trained ``cfg.timesteps`` steps in total: model and optimizer, multiplier, gate, RNG
+    states and every worker's seed schedule are restored, the episodes in progress restart from
+    their own seeds, and the logs are truncated back to the checkpoint's step first. ``cfg``
+    must equal the run's configuration but for ``RESUMABLE_FIELDS``; a run killed before its
+    first checkpoint starts again from step 0 in the same directory.
+
+    Example:
+        >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
+    """
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from vlmsafe_wrappers.runner.checkpoint import (CheckpointCallback, CheckpointStore, StopSignals,
+                                                 TrainingInterrupted, capture_state, checkpoint_files, restore_state)
+    from vlmsafe_wrappers.runner.logs import (AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback,
+                                           ResumingTensorBoardOutputFormat, truncate_csv)
+
+    run = RunDir(out)
+    store = CheckpointStore(run.checkpoints, keep=keep_checkpoints)
+    checkpoint = None
+    gate = None
+    if resume:
+        _check_resumable(run, cfg)
+        checkpoint = store.latest()
+        for path, why in store.incomplete():
+            if checkpoint is None or path.name > checkpoint.path.name:
+                print(f"note: skipping the incomplete checkpoint {path.name} ({why})")
+        if checkpoint is None:
+            if run.model.is_file():
+                raise ValueError(f"cannot resume {run.root}: it has a model.zip but no complete checkpoint in "
+                                 f"{run.checkpoints} (a run of an older vlmsafe-wrappers, which saved no seed-schedule "
+                                 f"or RNG state); train into another --out")
+            print(f"note: {run.root} has no complete checkpoint yet; training starts again from step 0 in it")
+        if checkpoint is not None and checkpoint.has("gate.json"):
+            gate = ConfidenceGate.load(checkpoint.path / "gate.json")  # verified by the manifest; names the file
+        elif run.gate.is_file():
+            gate = ConfidenceGate.load(run.gate)
+    else:
+        existing = [p.name for p in (run.config, run.model, run.checkpoints) if p.exists()]
+        if existing:
+            raise FileExistsError(f"{run.root} already holds a run ({', '.join(existing)}): pick another --out, or "
+                                  f"pass --resume to continue that run")
+    start = 0 if checkpoint is None else checkpoint.step
+    if start >= cfg.timesteps:
+        print(f"{run.root} has trained {start} steps, which reaches timesteps={cfg.timesteps}: nothing to train "
+              f"(--timesteps is the run's total; raise it to train longer)")
+        return run
+
+    if checkpoint is not None:
+        print(f"resuming {run.root} from its checkpoint at step {start}; training up to {cfg.timesteps} steps in total")
+    training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
+    config = _run_config(cfg, training.method)
+    run.root.mkdir(parents=True, exist_ok=True)
+    if not run.seeds.is_file():
+        write_json(run.seeds, cfg.seed_pools().to_dict())
+    if training.gate is not None:
+        write_json(run.gate, training.gate.to_dict())
+    write_json(run.config, config)
+    state: dict[str, Any] | None = None
+    if checkpoint is not None:
+        training.model, state = restore_state(type(training.model), checkpoint, training.venv, training.callback,
+                                              device=cfg.device)
+
+    # Rows after the checkpoint are written again by this segment: drop them (and any cut-off row).
+    truncate_csv(run.progress, "time/total_timesteps", None if checkpoint is None else start)
+    truncate_csv(run.episodes, "timesteps", None if checkpoint is None else start)
+    progress_csv = AppendCSVOutputFormat(run.progress)
+    iterations = 0 if state is None else state["iterations"]
+    elapsed = 0.0 if state is None else state["elapsed_s"]
+    # TensorBoard's event files are cut back like the CSVs: after the checkpoint's step, or all of
+    # them when a run that never completed a checkpoint starts again.
+    if checkpoint is not None:
+        purge_step: int | None = start + 1
+    else:
+        purge_step = 0 if any(run.root.glob("events.out.tfevents.*")) else None
+    tensorboard = ResumingTensorBoardOutputFormat(str(run.root), purge_step=purge_step)
+    logger = ContinuingLogger(str(run.root), [progress_csv, tensorboard],
+                              offsets={"time/iterations": iterations, "time/time_elapsed": int(elapsed)})
+    training.model.set_logger(logger)
+    if state is not None:
+        logger.restore_pending(state["logger_pending"])
+    episodes = EpisodeLogCallback(run.episodes)
+
+    def write_checkpoint(snapshot: dict[str, Any]) -> None:
+        files = checkpoint_files(training.model, snapshot, training.gate, config)
+        store.write(snapshot["num_timesteps"], files)
+        progress_csv.sync()
+        episodes.sync()
+        # What `vlmsafe eval` and `report` read: copies of the newest complete checkpoint.
+        atomic_write_bytes(run.model, files["model.zip"])
+        atomic_write_bytes(run.lagrange, files["lagrange.json"])
+
+    saver = CheckpointCallback(write_checkpoint, cfg.checkpoint_every, training.callback, iterations=iterations,
+                               elapsed_s=elapsed, last_step=None if checkpoint is None else start)
+    with StopSignals() as stop:
+        saver.stop = stop
+        try:
+            training.model.learn(cfg.timesteps - start, callback=CallbackList([training.callback, episodes, saver]),
+                                 progress_bar=progress_bar, reset_num_timesteps=checkpoint is None)
+            if saver.stopped:
+                final = saver.stop_state  # the rollout start's snapshot (None: written there already)
+            elif training.model.num_timesteps != saver.last_step:
+                final = capture_state(training.model, training.callback, saver.iterations, saver.elapsed_s())
+            else:
+                final = None
+            if final is not None:
+                write_checkpoint(final)
+                saver.last_step = final["num_timesteps"]
+        finally:
+            episodes.close()
+            logger.close()
+            training.venv.close()
+    if saver.last_step is not None:
+        # A stop drops the partial rollout: its rows would be written again by the resumed run.
+        truncate_csv(run.progress, "time/total_timesteps", saver.last_step)
+        truncate_csv(run.episodes, "timesteps", saver.last_step)
+    if saver.stopped:
+        raise TrainingInterrupted(stop.requested, run.root, saver.last_step)
+    return run
+
+
+def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
+    """The trained SB3 model of a run directory (its newest complete checkpoint's).
+
+    Example:
+        >>> model = load_policy("runs/ppolag-0")  # doctest: +SKIP
+    """
+    run = RunDir(run_dir)
+    train_config = run.read_config()["train_config"]
+    # Runs from before the critic field trained one critic.
+    cls = model_class(train_config["algo"], train_config.get("critic") or "penalized")
+    if not run.model.is_file():
+        from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
+
+        checkpoint = CheckpointStore(run.checkpoints).latest()
+        if checkpoint is None:
+            raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
+                                    f"the run has not saved a model yet")
+        import io
+
+        return cls.load(io.BytesIO(checkpoint.read_bytes("model.zip")), device=device)
+    return cls.load(run.model, device=device)
+
+
+def eval_env_factory(run_dir: str | os.PathLike, scored: bool = False) -> Callable[[], gym.Env]:
+    """A factory of the run's env for held-out evaluation: CostBudget (and frames when ``scored``).
+
+    Evaluation measures the environment's own return and cost, so shaping is left out.
+    """
+    config = RunDir(run_dir).read_config()
+    cfg = TrainConfig.from_dict(config["train_config"])
+
+    def make() -> gym.Env:
+        kwargs = dict(cfg.env_kwargs)
+        if scored:
+            kwargs["render_mode"] = "rgb_array"
+        env = CostBudget(make_env(cfg.env, **kwargs), cost_limit=cfg.cost_limit)
+        if scored:
+            env = RenderFrame(env, size=cfg.frame_size, every=cfg.frame_every)
+        return env
+
+    return make
