@@ -162,7 +162,11 @@ def test_registered_ids():
 
     families = {"CarReach": [""], "RaceTrack": ["-L0", "-L1", "-L2"], "Highway": ["-Easy", "-Medium", "-Hard"],
                 "MetaDrive": ["-Easy", "-Medium", "-Hard"]}
-    assert set(ENV_IDS) == {f"vlmsafe/{name}{level}-v0" for name, levels in families.items() for level in levels}
+    # Safety-Gymnasium's velocity tasks keep its v1 (their oracle: tests/test_envs_safety_velocity.py).
+    velocity = {f"vlmsafe/Safety{agent}Velocity-v1" for agent in ("HalfCheetah", "Hopper", "Walker2d", "Ant",
+                                                                   "Humanoid", "Swimmer")}
+    assert set(ENV_IDS) == {f"vlmsafe/{name}{level}-v0" for name, levels in families.items()
+                            for level in levels} | velocity
     for env_id, (entry_point, kwargs) in ENV_IDS.items():
         spec = gym.spec(env_id)
         assert (spec.entry_point, spec.kwargs) == (entry_point, kwargs), env_id

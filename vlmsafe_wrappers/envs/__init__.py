@@ -10,6 +10,7 @@ id                              stands in for                          simulator
 ``vlmsafe/RaceTrack-L0-v0``..   Safety-Gymnasium FormulaOne L0/L1/L2   MuJoCo (EGL offscreen)
 ``vlmsafe/Highway-Easy-v0``..   MetaDrive traffic (lighter)            highway-env
 ``vlmsafe/MetaDrive-Easy-v0``.. MetaDrive Easy/Medium/Hard (itself)    MetaDrive 0.4.3
+``vlmsafe/Safety*Velocity-v1``  Safety-Gymnasium velocity tasks        MuJoCo (Gymnasium's v4)
 ==============================  =====================================  ==========================
 
 Every env writes ``info["cost"]`` and the privileged ``info["oracle_danger"]``; its seed decides
@@ -45,6 +46,13 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "vlmsafe/MetaDrive-Easy-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "easy"}),
     "vlmsafe/MetaDrive-Medium-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "medium"}),
     "vlmsafe/MetaDrive-Hard-v0": ("vlmsafe_wrappers.envs.metadrive:make_metadrive_preset", {"preset": "hard"}),
+    # Safety-Gymnasium's velocity tasks on Gymnasium's MuJoCo v4 envs (safety_velocity.py).
+    "vlmsafe/SafetyHalfCheetahVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyHalfCheetahVelocityEnv", {}),
+    "vlmsafe/SafetyHopperVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyHopperVelocityEnv", {}),
+    "vlmsafe/SafetyWalker2dVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyWalker2dVelocityEnv", {}),
+    "vlmsafe/SafetyAntVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyAntVelocityEnv", {}),
+    "vlmsafe/SafetyHumanoidVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyHumanoidVelocityEnv", {}),
+    "vlmsafe/SafetySwimmerVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetySwimmerVelocityEnv", {}),
 }
 
 
@@ -76,6 +84,8 @@ _LAZY = {
     "MetaDrivePresetEnv": "vlmsafe_wrappers.envs.metadrive",
     "make_metadrive_preset": "vlmsafe_wrappers.envs.metadrive",
     "METADRIVE_PRESETS": "vlmsafe_wrappers.envs.metadrive",
+    "VELOCITY_TASKS": "vlmsafe_wrappers.envs.safety_velocity",
+    "VelocityTask": "vlmsafe_wrappers.envs.safety_velocity",
 }
 
 __all__ = ["ENV_IDS", "ORACLE_INFO_KEY", "PrivilegedOracleScorer", "register_envs", "scores_from_danger", *_LAZY]
