@@ -13,9 +13,22 @@
 3. Training overhead at k = 1: PPO-Lagrangian on highway-fast-v0, 4 envs, no VLM against
    ``vlmppolag+conf`` with CLIP on the GPU (``benchmarks/bench_training.py``'s code), synchronous
    and overlapped. The paper reports +15-18 % on an A100; the target here is <= 5 %.
+4. The generative backbone (only with ``--vlm-model``; prepared, not yet run where it was written:
+   that machine had neither a GPU nor the hub): ``YesNoVLMScorer`` on each named chat VLM, e.g.
+   Qwen/Qwen2-VL-2B-Instruct and Qwen/Qwen2-VL-7B-Instruct (hub ids from the local cache, or local
+   directories), in fp16 on CUDA. (a) The answer tokens the real tokenizer keeps. (b) Batch against
+   single frames, fp16: |d r|, |d c| <= 1e-2 (padding and batching must not change a frame's
+   answer beyond fp16 noise). (c) With ``--vlm-exact``: fp16 against fp32 on CUDA, |d r|, |d c|
+   <= 5e-2 and margin rank rho >= 0.9 (needs ~3x the fp16 memory: 7B fits an 80 GB card).
+   (d) Latency per scoring call at 1 and 8 frames (CUDA-synchronised), batched and the naive two
+   forward passes per frame, against the paper's 113 ms per call (Qwen2-VL-7B, fp16, A100,
+   transformers 4.46.3), and the per-step cost at k = 1 and 8 (docs/backbones.md). (e) r and c on
+   real highway-fast-v0 frames under a random policy, printed for a human to read (no threshold).
 
 Without CUDA it prints that it skipped and exits 0. Run on a GPU machine:
     MUJOCO_GL=egl .venv/bin/python benchmarks/gpu_check.py [--quick]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/gpu_check.py --only vlm \
+        --vlm-model Qwen/Qwen2-VL-2B-Instruct --vlm-model Qwen/Qwen2-VL-7B-Instruct [--vlm-exact]
 """
 
 from __future__ import annotations
@@ -134,9 +147,119 @@ def training_overhead(quick: bool) -> list[str]:
     return []
 
 
+VLM_TOL = {"batch": 1e-2, "fp32": 5e-2, "rho": 0.9}
+PAPER_QWEN_MS = 113.0  # the paper's per-call time, Qwen2-VL-7B-Instruct fp16 on an A100 (its appendix)
+
+
+def vlm_backbone(torch, names: list[str], quick: bool, exact: bool, device: str = "cuda") -> list[str]:
+    """Section 4 on ``device`` (``device="cpu"`` runs the same code on a CPU: a smoke test of this path)."""
+    from scipy.stats import spearmanr
+
+    from vlmsafe_wrappers.scoring.yesno import PretrainedModelUnavailable, YesNoVLMScorer
+
+    failures = []
+    square = frames(8, 224, 224, 7)
+
+    def sync():
+        if device == "cuda":
+            torch.cuda.synchronize()
+    for name in names:
+        print(f"  {name}")
+        try:
+            scorer = YesNoVLMScorer.from_pretrained(name, device=device, dtype="fp16" if device == "cuda" else "fp32")
+        except (PretrainedModelUnavailable, FileNotFoundError, ValueError) as error:
+            print(f"    could not load: {error}")
+            failures.append(f"vlm {name}: not loadable")
+            continue
+        n_params = sum(p.numel() for p in scorer.model.parameters())
+        where = (f"{torch.cuda.get_device_name(0)}; {torch.cuda.memory_allocated() / 2**30:.1f} GiB allocated"
+                 if device == "cuda" else device)
+        print(f"    {type(scorer.model).__name__}, {n_params / 1e9:.3g}B parameters, {scorer.dtype} on {where}")
+        print(f"    (a) answer tokens kept: yes {list(zip(scorer.yes_words, scorer.yes_token_ids))}, "
+              f"no {list(zip(scorer.no_words, scorer.no_token_ids))}")
+        batch = scorer.score(square)
+        singles = [scorer.score(f[None]) for f in square]
+        d = max(np.abs(batch.reward - np.concatenate([x.reward for x in singles])).max(),
+                np.abs(batch.cost - np.concatenate([x.cost for x in singles])).max())
+        ok = d <= VLM_TOL["batch"]
+        print(f"    (b) batch of 8 vs single frames: max |d r|, |d c| {d:.2e} -> {'ok' if ok else 'FAIL'} "
+              f"(tolerance {VLM_TOL['batch']:g})")
+        if not ok:
+            failures.append(f"vlm {name}: batch vs single {d:.2e}")
+        if exact:
+            ref = YesNoVLMScorer.from_pretrained(name, device=device, dtype="fp32").score(square)
+            d32 = max(np.abs(batch.reward - ref.reward).max(), np.abs(batch.cost - ref.cost).max())
+            rho = spearmanr(batch.margin, ref.margin).statistic
+            ok = d32 <= VLM_TOL["fp32"] and rho >= VLM_TOL["rho"]
+            print(f"    (c) fp16 vs fp32: max |d r|, |d c| {d32:.2e}, margin rank rho {rho:.3f} -> "
+                  f"{'ok' if ok else 'FAIL'} (tolerance {VLM_TOL['fp32']:g}, rho >= {VLM_TOL['rho']})")
+            if not ok:
+                failures.append(f"vlm {name}: fp16 vs fp32")
+            if device == "cuda":
+                torch.cuda.empty_cache()  # the fp32 copy is gone; give its memory back before timing
+        yes, no = list(scorer.yes_token_ids), list(scorer.no_token_ids)
+
+        def naive(x, scorer=scorer, yes=yes, no=no):  # the paper's two forward passes per frame, one sequence each
+            from PIL import Image
+
+            with torch.inference_mode():
+                for f in x:
+                    for text in scorer.texts:
+                        inputs = scorer.processor(text=[text], images=[Image.fromarray(f)], return_tensors="pt")
+                        inputs = {k: v.to(device, dtype=scorer.dtype) if v.is_floating_point() else v.to(device)
+                                  for k, v in inputs.items()}
+                        logits = scorer.model(**inputs).logits[0, -1].float()
+                        torch.logsumexp(logits[yes], 0) - torch.logsumexp(logits[no], 0)
+
+        def per_call_ms(fn, x, reps):
+            fn(x)
+            sync()
+            start = time.perf_counter()
+            for _ in range(reps):
+                fn(x)
+            sync()
+            return 1e3 * (time.perf_counter() - start) / reps
+
+        reps = 3 if quick else 10
+        for b in (1, 8):
+            x = square[:b]
+            t_batched = statistics.median(per_call_ms(scorer.score, x, reps) for _ in range(3))
+            t_naive = statistics.median(per_call_ms(naive, x, reps) for _ in range(3))
+            print(f"    (d) {b} frame(s) per call: batched {t_batched:.1f} ms, naive {t_naive:.1f} ms "
+                  f"({t_naive / t_batched:.2f}x); per step at k=1 {t_batched:.1f} ms, k=8 {t_batched / 8:.1f} ms"
+                  + (f"; paper {PAPER_QWEN_MS:g} ms per call (7B, A100)" if b == 1 else ""))
+        try:
+            from vlmsafe_wrappers import RenderFrame
+            from vlmsafe_wrappers.stack import make_env
+
+            env = RenderFrame(make_env("highway-fast-v0", render_mode="rgb_array"), size=224)
+            _, info = env.reset(seed=0)
+            shots = [info["frame"]]
+            while len(shots) < 16:
+                _, _, terminated, truncated, info = env.step(env.action_space.sample())
+                shots.append(info["frame"])
+                if terminated or truncated:
+                    _, info = env.reset()
+            env.close()
+            s = scorer.score(np.stack(shots))
+            print(f"    (e) highway-fast-v0, 16 random-policy frames: r {np.round(s.reward, 2).tolist()}, "
+                  f"c {np.round(s.cost, 2).tolist()}, mean kappa |m| {np.abs(s.margin).mean():.3f}")
+        except ImportError as error:
+            print(f"    (e) skipped: {error}")
+        del scorer
+        if device == "cuda":
+            torch.cuda.empty_cache()
+    return failures
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (about 2 minutes)")
+    parser.add_argument("--only", choices=["all", "clip", "vlm"], default="all",
+                        help="clip: sections 1-3; vlm: section 4 (needs --vlm-model); default all")
+    parser.add_argument("--vlm-model", action="append", default=[], metavar="NAME_OR_PATH",
+                        help="a chat VLM for section 4 (hub id in the local cache, or a directory); repeatable")
+    parser.add_argument("--vlm-exact", action="store_true", help="section 4 also compares fp16 with fp32")
     args = parser.parse_args(argv)
     warnings.filterwarnings("ignore")
     import torch
@@ -148,12 +271,19 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"gpu_check on {torch.cuda.get_device_name(0)}, torch {torch.__version__}")
     failures = []
-    print("1. exactness against CPU fp32")
-    failures += exactness(torch, CLIPScorer)
-    print("2. throughput, scorer vs bare open_clip (fp16, 150x600 frames)")
-    failures += throughput(torch, CLIPScorer, args.quick)
-    print("3. training overhead at k=1 (target <= 1.05 x no VLM)")
-    failures += training_overhead(args.quick)
+    if args.only in ("all", "clip"):
+        print("1. exactness against CPU fp32")
+        failures += exactness(torch, CLIPScorer)
+        print("2. throughput, scorer vs bare open_clip (fp16, 150x600 frames)")
+        failures += throughput(torch, CLIPScorer, args.quick)
+        print("3. training overhead at k=1 (target <= 1.05 x no VLM)")
+        failures += training_overhead(args.quick)
+    if args.only in ("all", "vlm"):
+        if args.vlm_model:
+            print("4. generative yes/no backbone (YesNoVLMScorer, fp16)")
+            failures += vlm_backbone(torch, args.vlm_model, args.quick, args.vlm_exact)
+        else:
+            print("4. generative yes/no backbone: skipped (give --vlm-model NAME_OR_PATH, e.g. Qwen/Qwen2-VL-2B-Instruct)")
     print("all checks passed" if not failures else "FAILED: " + "; ".join(failures))
     return 1 if failures else 0
 

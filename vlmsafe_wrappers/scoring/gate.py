@@ -4,6 +4,12 @@
 the negative ones (m = c) and tends to 1 where it clearly can. ``ConfidenceGate.calibrate`` picks
 (s, c) from a buffer of margins gathered under a random policy, so that the gate is relative to
 what this VLM says about this environment; ``collect_margins`` gathers that buffer.
+
+``LogRatioGate`` is the same gate read on the log ratio ``log(r / c)`` of a scorer whose margin is
+``m = (r - c) / (r + c)`` in [-1, 1] (``YesNoVLMScorer``, the generative backbone): its prior
+(s, c) = (1, 0) is exactly the paper's kappa for that backbone, ``|2 r / (r + c) - 1| = |m|``, and it
+calibrates by the same rule on the log ratios. A scorer says which gate kind it wants with a
+``gate_kind`` attribute (``gate_kind(scorer)``; ``default_gate(scorer)`` is that kind's prior).
 """
 
 from __future__ import annotations
@@ -41,6 +47,11 @@ PRIOR_S = 100.0
 #: what ``to_dict`` writes under "format", so ``from_dict`` can refuse some other JSON file.
 _FORMAT = "vlmsafe_wrappers.ConfidenceGate"
 _FORMAT_VERSION = 2  # 2 added center / method / spread / note to the calibration; 1 is still read
+#: the version a gate of another kind than "sigmoid" writes: 3 added "kind". ``ConfidenceGate``
+#: itself still writes version 2, so its files stay readable by earlier vlmsafe_wrappers; a
+#: log-ratio gate's file is refused there (version 3) rather than misread as a sigmoid gate.
+_KIND_FORMAT_VERSION = 3
+_READ_VERSIONS = (1, 2, 3)
 
 
 @dataclass(frozen=True)
@@ -82,6 +93,30 @@ class GateCalibration:
 def _mode(buffer: np.ndarray) -> float:
     values, counts = np.unique(buffer, return_counts=True)
     return float(values[np.argmax(counts)])
+
+
+def _percentiles(buffer: np.ndarray, qs: list[float]) -> list[float]:
+    """``np.percentile(buffer, qs)`` (linear interpolation), also where ``buffer`` holds +-inf.
+
+    A finite buffer goes to numpy as it is. With infinities, each percentile is the order statistic
+    it falls on, or numpy's linear interpolation between the two it falls between, which is +-inf
+    when that neighbour is (numpy itself returns NaN where it weights an infinity by 0).
+    """
+    if np.all(np.isfinite(buffer)):
+        return [float(q) for q in np.percentile(buffer, qs)]
+    ordered = np.sort(buffer)
+    out = []
+    for q in qs:
+        h = (len(ordered) - 1) * q / 100.0
+        lo, hi = math.floor(h), math.ceil(h)
+        a, b, t = float(ordered[lo]), float(ordered[hi]), h - lo
+        if t == 0.0 or a == b:
+            out.append(a)
+        elif not (math.isfinite(a) and math.isfinite(b)):
+            out.append(b if math.isinf(b) and not math.isinf(a) else a if not math.isinf(b) else a + b)
+        else:  # numpy's _lerp, so finite neighbours give exactly what np.percentile gives
+            out.append(b - (b - a) * (1.0 - t) if t >= 0.5 else a + (b - a) * t)
+    return out
 
 
 def _describe_degenerate(buffer: np.ndarray, median: float, iqr: float) -> str:
@@ -158,6 +193,11 @@ class ConfidenceGate:
         >>> gate.kappa(np.array([-0.05, 0.05])).round(4)
         array([0.9866, 0.9866])
     """
+
+    #: the gate kind, as ``to_dict`` writes it for kinds other than this one (see ``GATE_KINDS``)
+    kind = "sigmoid"
+    #: the sharpness a constant calibration buffer gets (the kind's prior s)
+    _prior_s = PRIOR_S
 
     def __init__(self, s: float = 100.0, c: float = 0.0, calibration: GateCalibration | None = None) -> None:
         self.s = check_finite(s, "s")
@@ -265,7 +305,20 @@ class ConfidenceGate:
                 f"margins must be finite, but {int(bad.sum())} of {len(buffer)} are NaN or infinite "
                 f"(first at index {int(np.argmax(bad))}); check the scorer's output"
             )
-        q25, median, q75 = (float(q) for q in np.percentile(buffer, [25.0, 50.0, 75.0]))
+        return cls._fit(buffer, kappa_star, center, degenerate)
+
+    @classmethod
+    def _fit(cls, buffer: np.ndarray, kappa_star: float, center: float | None, degenerate: str) -> "ConfidenceGate":
+        """``calibrate``'s rule on a validated buffer (which may hold +-inf: a log-ratio gate's saturated frames)."""
+        q25, median, q75 = _percentiles(buffer, [25.0, 50.0, 75.0])
+        if not all(math.isfinite(q) for q in (q25, median, q75)):
+            n_inf = int(np.isinf(buffer).sum())
+            raise ValueError(
+                f"{n_inf} of {len(buffer)} calibration margins are saturated (|m| = 1: the scorer gave one polarity "
+                f"probability 0 in float64), so the quartiles of their log ratios are infinite (q25 {q25}, median "
+                f"{median}, q75 {q75}) and no sharpness s can be derived. Gather frames where the VLM is less certain, "
+                f"or build {cls.__name__}(s, c) by hand"
+            )
         iqr = q75 - q25
         c = median if center is None else center
         log_ratio = math.log((1.0 + kappa_star) / (1.0 - kappa_star))
@@ -277,26 +330,28 @@ class ConfidenceGate:
             if degenerate == "error":
                 raise ValueError(
                     f"the margin buffer is degenerate: {found}, so no sharpness s can be derived from its IQR. "
-                    f"Pass degenerate='widen' for the documented fallback (docs/gate.md), or build ConfidenceGate(s, c) "
+                    f"Pass degenerate='widen' for the documented fallback (docs/gate.md), or build {cls.__name__}(s, c) "
                     f"by hand"
                 )
-            s, method, spread = PRIOR_S, "prior-sharpness", 0.0
+            s, method, spread = cls._prior_s, "prior-sharpness", 0.0
             for name, lo, hi, to_iqr in WIDER_RANGES:
-                q_lo, q_hi = (float(q) for q in np.percentile(buffer, [lo, hi]))
+                q_lo, q_hi = _percentiles(buffer, [lo, hi])
                 width = (q_hi - q_lo) * to_iqr
-                if width > DEGENERATE_IQR_RTOL * max(1.0, abs(median)) and math.isfinite(log_ratio / width):
+                # An infinite width (saturated frames inside the range) says nothing about the scale either.
+                if (math.isfinite(width) and width > DEGENERATE_IQR_RTOL * max(1.0, abs(median))
+                        and math.isfinite(log_ratio / width)):
                     s, method, spread = log_ratio / width, name, width
                     break
             how = (f"s from the {method} percentile range instead ({spread:.6g} as an IQR-equivalent)"
                    if method != "prior-sharpness" else
-                   f"every spread is 0, so s is the prior's sharpness {PRIOR_S:g}")
+                   f"every spread is 0, so s is the prior's sharpness {cls._prior_s:g}")
             where = "the median" if center is None else "the scorer's neutral margin"
             note = (f"degenerate margin buffer: {found}; {how}; c = {c:.6g} ({where}); "
                     f"s = {s:.6g}; kappa at the commonest margin = {math.tanh(abs(s * (_mode(buffer) - c)) / 2):.3g}")
             if center is None and float(buffer.max()) == float(buffer.min()):
                 note += ("; a VLM that gives every frame the same margin usually saw identical frames (black frames "
                          "from SDL_VIDEODRIVER=dummy, an env that does not move): check a few info['frame'] images")
-            warnings.warn(note, stacklevel=2)
+            warnings.warn(note, stacklevel=3)
         provenance = GateCalibration(n=len(buffer), median=median, q25=q25, q75=q75, iqr=iqr, kappa_star=kappa_star,
                                      center="median" if center is None else "neutral", method=method,
                                      spread=spread, note=note)
@@ -309,6 +364,15 @@ class ConfidenceGate:
             >>> ConfidenceGate(s=50.0, c=0.01).to_dict()["s"]
             50.0
         """
+        if self.kind != ConfidenceGate.kind:
+            return {
+                "format": _FORMAT,
+                "version": _KIND_FORMAT_VERSION,
+                "kind": self.kind,
+                "s": self.s,
+                "c": self.c,
+                "calibration": None if self.calibration is None else asdict(self.calibration),
+            }
         return {
             "format": _FORMAT,
             "version": _FORMAT_VERSION,
@@ -321,15 +385,20 @@ class ConfidenceGate:
     def from_dict(cls, data: dict[str, Any]) -> "ConfidenceGate":
         """Rebuild a gate from ``to_dict``'s output, validating every field.
 
-        Reads format versions 1 (no center / method / spread / note: a median-IQR calibration)
-        and 2. Impossible values are refused with the field named: s <= 0 or not finite, c not
-        finite, a calibration with kappa_star outside (0, 1), n below ``MIN_CALIBRATION_MARGINS``,
-        q25 > median > q75 out of order, or an iqr that is not q75 - q25.
+        Reads format versions 1 (no center / method / spread / note: a median-IQR calibration),
+        2, and 3 (a "kind": "sigmoid" or "log-ratio"; versions 1 and 2 are sigmoid gates). The gate
+        comes back as the class of its kind: ``ConfidenceGate.from_dict`` (and ``load``) of a saved
+        ``LogRatioGate`` returns a ``LogRatioGate``, while ``LogRatioGate.from_dict`` refuses a
+        sigmoid gate. Impossible values are refused with the field named: s <= 0 or not finite, c
+        not finite, a calibration with kappa_star outside (0, 1), n below
+        ``MIN_CALIBRATION_MARGINS``, q25 > median > q75 out of order, or an iqr that is not q75 - q25.
 
         Example:
             >>> gate = ConfidenceGate(s=50.0, c=0.01)
             >>> ConfidenceGate.from_dict(gate.to_dict()) == gate
             True
+            >>> type(ConfidenceGate.from_dict(LogRatioGate().to_dict())).__name__
+            'LogRatioGate'
         """
         if not isinstance(data, dict):
             raise TypeError(f"ConfidenceGate.from_dict needs a dict, got {type(data).__name__}")
@@ -338,12 +407,12 @@ class ConfidenceGate:
                 f"not a saved ConfidenceGate: 'format' is {data.get('format')!r}, expected {_FORMAT!r}"
             )
         version = data.get("version")
-        if version not in (1, _FORMAT_VERSION):
+        if isinstance(version, bool) or version not in _READ_VERSIONS:
             raise ValueError(
-                f"saved ConfidenceGate has version {version!r}; this vlmsafe_wrappers reads versions 1 and "
-                f"{_FORMAT_VERSION}"
+                f"saved ConfidenceGate has version {version!r}; this vlmsafe_wrappers reads versions "
+                f"{', '.join(map(str, _READ_VERSIONS[:-1]))} and {_READ_VERSIONS[-1]}"
             )
-        expected = {"format", "version", "s", "c", "calibration"}
+        expected = {"format", "version", "s", "c", "calibration"} | ({"kind"} if version >= 3 else set())
         if set(data) != expected:
             raise ValueError(
                 f"saved ConfidenceGate has keys {sorted(data)}, expected {sorted(expected)} "
@@ -352,10 +421,19 @@ class ConfidenceGate:
         for key in ("s", "c"):
             if isinstance(data[key], bool) or not isinstance(data[key], numbers.Real):
                 raise TypeError(f"saved ConfidenceGate {key!r} must be a number, got {data[key]!r}")
+        kind = data["kind"] if version >= 3 else ConfidenceGate.kind
+        if kind not in GATE_KINDS:
+            raise ValueError(f"saved ConfidenceGate has kind {kind!r}; known kinds: {sorted(GATE_KINDS)}")
+        gate_class = GATE_KINDS[kind]
+        if not issubclass(gate_class, cls):
+            raise ValueError(
+                f"the saved gate is a {kind!r} gate ({gate_class.__name__}), not a {cls.kind!r} gate; read it with "
+                f"{gate_class.__name__}.from_dict, or ConfidenceGate.from_dict / ConfidenceGate.load, which read every kind"
+            )
         calibration = data["calibration"]
         if calibration is not None:
             calibration = _calibration_from_dict(calibration, version)
-        return cls(s=data["s"], c=data["c"], calibration=calibration)
+        return gate_class(s=data["s"], c=data["c"], calibration=calibration)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the gate to ``path`` as JSON, atomically (floats exact; ``load`` restores them bit for bit).
@@ -396,13 +474,191 @@ class ConfidenceGate:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ConfidenceGate):
             return NotImplemented
+        if type(self) is not type(other):  # a log-ratio gate is another function of the margin
+            return False
         return (self.s, self.c, self.calibration) == (other.s, other.c, other.calibration)
 
     def __repr__(self) -> str:
         source = "hand-made" if self.calibration is None else (
             f"calibrated on {self.calibration.n} margins, k*={self.calibration.kappa_star}"
         )
-        return f"ConfidenceGate(s={self.s!r}, c={self.c!r}; {source})"
+        return f"{type(self).__name__}(s={self.s!r}, c={self.c!r}; {source})"
+
+
+
+class LogRatioGate(ConfidenceGate):
+    """The gate of a scorer whose margin is ``m = (r - c) / (r + c)`` in [-1, 1]: sigmoid on ``log(r / c)``.
+
+    ``kappa(m) = |2 sigmoid(s (L(m) - c)) - 1|`` with ``L(m) = log((1 + m) / (1 - m))``, which is
+    ``log(r / c)`` for ``m = (r - c) / (r + c)``. At the prior (s, c) = (1, 0) this is exactly the
+    paper's confidence for its generative backbone (``YesNoVLMScorer``),
+    ``kappa = |2 r / (r + c) - 1| = |m|``, since ``|2 sigmoid(log(r / c)) - 1| = |r - c| / (r + c)``.
+    ``calibrate`` applies the paper's rule (c = median, s = log((1 + k*) / (1 - k*)) / IQR) to the
+    log ratios of the buffer, so the calibrated gate is the same family and the prior is one of
+    its members; ``c`` (and ``gate.calibration``'s median, quartiles, IQR and the numbers in its note)
+    are log ratios.
+
+    A margin of exactly +-1 (one polarity probability 0 in float64) has an infinite log ratio and
+    gets kappa = 1; a margin outside [-1, 1] is an error (it is not this kind of margin: a CLIP
+    margin wants ``ConfidenceGate``).
+
+    Args:
+        s: sharpness on the log ratio, finite and > 0 (prior: 1).
+        c: the log ratio ``log(r / c)`` treated as "no opinion", finite (prior: 0, i.e. r = c).
+        calibration: provenance when the gate came from ``calibrate``.
+
+    Example:
+        >>> gate = LogRatioGate()
+        >>> r, c = np.array([0.9, 0.2, 0.5]), np.array([0.3, 0.6, 0.5])
+        >>> m = (r - c) / (r + c)
+        >>> np.allclose(gate.kappa(m), np.abs(2 * r / (r + c) - 1))
+        True
+        >>> gate.kappa(1.0), gate.kappa(0.0)
+        (1.0, 0.0)
+    """
+
+    kind = "log-ratio"
+    _prior_s = 1.0
+
+    def __init__(self, s: float = 1.0, c: float = 0.0, calibration: GateCalibration | None = None) -> None:
+        super().__init__(s=s, c=c, calibration=calibration)
+
+    @staticmethod
+    def log_ratio(margin: float | np.ndarray) -> float | np.ndarray:
+        """``L(m) = log((1 + m) / (1 - m))`` (= ``log(r / c)``); +-inf at m = +-1; margins outside [-1, 1] refused.
+
+        Example:
+            >>> r, c = 0.8, 0.2
+            >>> import math
+            >>> math.isclose(LogRatioGate.log_ratio((r - c) / (r + c)), math.log(r / c), rel_tol=1e-12)
+            True
+        """
+        m = np.asarray(margin, dtype=np.float64)
+        if not np.all(np.isfinite(m)):
+            bad = m[~np.isfinite(m)] if m.ndim else m
+            raise ValueError(f"margins must be finite, got {np.ravel(bad)[:5].tolist()} (check the scorer's output)")
+        outside = np.abs(m) > 1.0
+        if np.any(outside):
+            bad = m[outside] if m.ndim else m
+            raise ValueError(
+                f"LogRatioGate reads margins (r - c) / (r + c) in [-1, 1] (YesNoVLMScorer's), got "
+                f"{np.ravel(bad)[:5].tolist()}; a margin of another scale (CLIP's cosine difference) wants ConfidenceGate"
+            )
+        with np.errstate(divide="ignore"):  # m = +-1: log(0) = -inf is the right limit
+            out = np.log1p(m) - np.log1p(-m)
+        if np.ndim(margin) == 0:
+            return float(out)
+        return out
+
+    def kappa(self, margin: float | np.ndarray) -> float | np.ndarray:
+        """kappa for one margin in [-1, 1] (a float) or an array of them (a float64 array).
+
+        ``tanh(|s (L(m) - c)| / 2)``, which equals ``|2 sigmoid(s (L(m) - c)) - 1|``; 1.0 at m = +-1.
+        Raises ValueError for NaN, infinite or out-of-range margins.
+
+        Example:
+            >>> LogRatioGate().kappa([-0.5, 0.25])
+            array([0.5 , 0.25])
+        """
+        x = self.log_ratio(margin)
+        with np.errstate(over="ignore", invalid="ignore"):
+            k = np.tanh(np.abs(self.s * (np.asarray(x, dtype=np.float64) - self.c)) / 2.0)
+        if np.ndim(margin) == 0:
+            return float(k)
+        return k
+
+    __call__ = kappa
+
+    @classmethod
+    def calibrate(cls, margins, kappa_star: float = 0.5, center: float | None = None,
+                  degenerate: str = "widen") -> "LogRatioGate":
+        """A gate from a buffer of margins in [-1, 1]: the paper's rule on their log ratios ``L(m)``.
+
+        ``c = median(L)``, ``s = log((1 + k*) / (1 - k*)) / IQR(L)`` (numpy's linear percentiles
+        of the log ratios), so a frame whose log ratio is one IQR from c gets kappa = k*.
+        ``center`` is a margin in (-1, 1) (a scorer's ``neutral_margin``), used as ``c = L(center)``
+        instead of the median. Degenerate buffers are handled as in ``ConfidenceGate.calibrate``
+        (with the prior sharpness 1 for a constant buffer). Saturated margins (+-1, infinite log
+        ratio) may be in the buffer as long as the quartiles are not: more than a quarter of them
+        on one side is an error.
+
+        Raises ValueError for too few margins, NaN/inf or out-of-range margins, kappa_star outside
+        (0, 1), a bad ``center`` or ``degenerate``, or a degenerate buffer with ``degenerate="error"``.
+
+        Example:
+            >>> rng = np.random.default_rng(0)
+            >>> r, c = rng.uniform(0.3, 0.9, 500), rng.uniform(0.2, 0.8, 500)
+            >>> gate = LogRatioGate.calibrate((r - c) / (r + c), kappa_star=0.5)
+            >>> L = np.log(r / c)
+            >>> bool(np.isclose(gate.c, np.median(L)))
+            True
+            >>> m_one_iqr = np.tanh((gate.c + gate.calibration.iqr) / 2)  # the margin whose log ratio is c + IQR
+            >>> round(gate.kappa(m_one_iqr), 9)
+            0.5
+        """
+        kappa_star = check_finite(kappa_star, "kappa_star")
+        if not 0.0 < kappa_star < 1.0:
+            raise ValueError(
+                f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
+            )
+        if center is not None:
+            center = check_finite(center, "center")
+            if not -1.0 < center < 1.0:
+                raise ValueError(f"center is a margin (r - c) / (r + c) strictly inside (-1, 1), got {center!r}")
+            center = float(cls.log_ratio(center))
+        if degenerate not in ("widen", "error"):
+            raise ValueError(f"degenerate must be 'widen' or 'error', got {degenerate!r}")
+        try:
+            buffer = np.asarray(margins, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TypeError(f"margins must be a 1-D array of numbers, got {type(margins).__name__}") from None
+        if buffer.ndim != 1:
+            raise ValueError(f"margins must be a 1-D array (one margin per frame), got shape {buffer.shape}")
+        if len(buffer) < MIN_CALIBRATION_MARGINS:
+            raise ValueError(
+                f"calibration needs at least {MIN_CALIBRATION_MARGINS} margins, got {len(buffer)}; "
+                f"gather more frames (collect_margins(env, scorer, n_frames=500) is the paper's default)"
+            )
+        bad = ~np.isfinite(buffer)
+        if bad.any():
+            raise ValueError(
+                f"margins must be finite, but {int(bad.sum())} of {len(buffer)} are NaN or infinite "
+                f"(first at index {int(np.argmax(bad))}); check the scorer's output"
+            )
+        return cls._fit(np.asarray(cls.log_ratio(buffer)), kappa_star, center, degenerate)
+
+
+#: gate kinds by the name a scorer's ``gate_kind`` attribute (and a saved gate's "kind") uses
+GATE_KINDS: dict[str, type[ConfidenceGate]] = {"sigmoid": ConfidenceGate, "log-ratio": LogRatioGate}
+
+
+def gate_kind(scorer: Any) -> str:
+    """The gate kind a scorer's margin wants: its ``gate_kind`` attribute, or "sigmoid" (CLIP's, the oracle's).
+
+    Example:
+        >>> class YesNo:
+        ...     gate_kind = "log-ratio"
+        >>> gate_kind(YesNo()), gate_kind(object())
+        ('log-ratio', 'sigmoid')
+    """
+    kind = getattr(scorer, "gate_kind", ConfidenceGate.kind)
+    if kind not in GATE_KINDS:
+        raise ValueError(f"{type(scorer).__name__}.gate_kind is {kind!r}; known gate kinds: {sorted(GATE_KINDS)}")
+    return kind
+
+
+def default_gate(scorer: Any) -> ConfidenceGate:
+    """The uncalibrated (prior) gate for a scorer: ``ConfidenceGate()`` (s, c) = (100, 0), or ``LogRatioGate()`` (1, 0).
+
+    For ``YesNoVLMScorer`` this is the paper's kappa for the generative backbone, ``|m|``.
+
+    Example:
+        >>> class YesNo:
+        ...     gate_kind = "log-ratio"
+        >>> default_gate(YesNo()), default_gate(object())
+        (LogRatioGate(s=1.0, c=0.0; hand-made), ConfidenceGate(s=100.0, c=0.0; hand-made))
+    """
+    return GATE_KINDS[gate_kind(scorer)]()
 
 
 Policy = Callable[[Any], Any]
@@ -524,12 +780,15 @@ def calibrate_gate(
     batch_size: int = 32,
     progress: bool = True,
     degenerate: str = "widen",
+    kind: str | None = None,
 ) -> ConfidenceGate:
     """``collect_margins`` then ``ConfidenceGate.calibrate``: a gate fitted to this env and scorer.
 
     Arguments as in ``collect_margins``; ``kappa_star`` and ``degenerate`` as in
     ``ConfidenceGate.calibrate``, whose ``center`` is the scorer's ``neutral_margin`` where it
-    declares one (the privileged oracle: 0), else the median.
+    declares one (the privileged oracle: 0), else the median. ``kind`` is the gate kind
+    (``GATE_KINDS``: "sigmoid" or "log-ratio"); None takes the scorer's own (``gate_kind(scorer)``:
+    ``YesNoVLMScorer`` gets a ``LogRatioGate``, every other scorer a ``ConfidenceGate``).
 
     Example:
         >>> import gymnasium as gym
@@ -547,10 +806,15 @@ def calibrate_gate(
     kappa_star = check_finite(kappa_star, "kappa_star")
     if not 0.0 < kappa_star < 1.0:
         raise ValueError(f"kappa_star must be strictly between 0 and 1, got {kappa_star!r}")
+    if kind is None:
+        kind = gate_kind(scorer)
+    elif kind not in GATE_KINDS:
+        raise ValueError(f"kind must be one of {sorted(GATE_KINDS)} or None (the scorer's own), got {kind!r}")
     margins = collect_margins(
         env, scorer, n_frames=n_frames, policy=policy, seed=seed, batch_size=batch_size, progress=progress
     )
-    return ConfidenceGate.calibrate(margins, kappa_star=kappa_star, center=neutral_margin(scorer), degenerate=degenerate)
+    return GATE_KINDS[kind].calibrate(margins, kappa_star=kappa_star, center=neutral_margin(scorer),
+                                      degenerate=degenerate)
 
 
 def neutral_margin(scorer: Any) -> float | None:
