@@ -31,9 +31,17 @@ from vlmsafe_wrappers.wrappers.held_out_seeds import (  # noqa: E402
 from vlmsafe_wrappers.scoring.base import Scores  # noqa: E402
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.stack import make_env, wrap
-from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VectorVLMScore, VLMScore, VLMShaping
+from vlmsafe_wrappers.wrappers import (  # noqa: E402
+    CostBudget,
+    RenderFrame,
+    SafetyGymnasiumStep,
+    SeedSchedule,
+    VectorVLMScore,
+    VLMScore,
+    VLMShaping,
+)
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "DEFAULT_EVAL_SEEDS",
@@ -43,6 +51,7 @@ __all__ = [
     "CostBudget",
     "HeldOutSeeds",
     "RenderFrame",
+    "SafetyGymnasiumStep",
     "Scores",
     "SeedSchedule",
     "VLMScore",
