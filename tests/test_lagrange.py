@@ -376,20 +376,50 @@ def test_rules_share_the_interface():
 # ----------------------------------------------------------------------------- VLG
 
 
-def test_vlg_scales_the_cost_step_by_the_vlm_cost():
+@pytest.mark.parametrize("gain, g_of", [("amplify", lambda v: 1.0 + v), ("scale", lambda v: v)])
+def test_vlg_steps_lambda_by_its_gain_of_the_vlm_cost(gain, g_of):
+    # The paper's VLG ("amplify"): lambda + eta g(c_vlm) (J_C - d) with the VLM entering ungated,
+    # so a danger reading can only enlarge the step; "scale" is the toolkit's reading before 0.2.
     from vlmsafe_wrappers.lagrange import VLGLagrange
 
-    rule = VLGLagrange(cost_limit=25.0, eta1=0.035, init=0.001)
+    rule = VLGLagrange(cost_limit=25.0, eta1=0.035, init=0.001, gain=gain)
     lam = 0.001
-    for j_c, g in [(45.0, 0.5), (None, 0.9), (10.0, 0.2), (30.0, 0.0), (100.0, 1.0)]:
+    for j_c, v in [(45.0, 0.5), (None, 0.9), (10.0, 0.2), (30.0, 0.0), (100.0, 1.0)]:
         if j_c is not None:
-            lam = max(0.0, lam + 0.035 * g * (j_c - 25.0))
-        assert rule.update(j_c, g) == pytest.approx(lam)
+            lam = max(0.0, lam + 0.035 * g_of(v) * (j_c - 25.0))
+        assert rule.update(j_c, v) == pytest.approx(lam)
     assert rule.requires_vlm_cost
     with pytest.raises(ValueError, match="VLM cost"):
         rule.update(30.0, None)
     restored = rule_from_state_dict(json.loads(json.dumps(rule.state_dict())))
     assert restored.value == rule.value and restored.update(40.0, 0.5) == rule.update(40.0, 0.5)
+    assert restored.gain == gain
+
+
+def test_vlg_amplifies_where_the_scaled_step_would_shrink():
+    from vlmsafe_wrappers.lagrange import VLGLagrange
+
+    for v in (0.0, 0.3, 1.0):
+        amplified = VLGLagrange(init=0.0).update(35.0, v)
+        assert amplified >= AnticipatoryLagrange(init=0.0, eta2=0.0).update(35.0, v)  # never below PPO-Lag's step
+        assert amplified >= VLGLagrange(init=0.0, gain="scale").update(35.0, v)
+    with pytest.raises(ValueError, match="gain must be one of"):
+        VLGLagrange(gain="double")
+
+
+def test_a_vlg_state_file_from_before_gains_restores_as_the_scaled_step():
+    from vlmsafe_wrappers.lagrange import VLGLagrange
+
+    old = VLGLagrange(gain="scale")
+    old.update(40.0, 0.5)
+    saved = json.loads(json.dumps(old.state_dict()))
+    del saved["config"]["gain"]  # what a lagrange.json of 0.1 holds
+    assert rule_from_state_dict(saved).gain == "scale"
+    legacy = VLGLagrange(gain="scale")
+    legacy.load_state_dict(saved)
+    assert legacy.value == old.value
+    with pytest.raises(ValueError, match="gain: saved 'scale' vs this rule 'amplify'"):
+        VLGLagrange().load_state_dict(saved)
 
 
 # ----------------------------------------------------------------------------- optimizer="adam" (OmniSafe's Lagrange)
@@ -474,10 +504,11 @@ def test_adam_moves_lambda_far_less_than_the_plain_step_on_large_violations():
 def test_vlg_and_two_multiplier_with_adam():
     from vlmsafe_wrappers.lagrange import VLGLagrange
 
-    vlg = VLGLagrange(cost_limit=25.0, eta1=0.035, optimizer="adam")
-    got = [vlg.update(j, v) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
-    grads = [None if j is None else v * (j - 25.0) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
-    assert got == [adam_close(x) for x in omnisafe_adam_reference(grads, 0.001, 0.035)]
+    for gain, g_of in (("amplify", lambda v: 1.0 + v), ("scale", lambda v: v)):
+        vlg = VLGLagrange(cost_limit=25.0, eta1=0.035, optimizer="adam", gain=gain)
+        got = [vlg.update(j, v) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+        grads = [None if j is None else g_of(v) * (j - 25.0) for j, v in zip(ADAM_COSTS, ADAM_VLM)]
+        assert got == [adam_close(x) for x in omnisafe_adam_reference(grads, 0.001, 0.035)]
 
     two = TwoMultiplierLagrange(cost_limit=25.0, eta1=0.035, eta2=0.01, tau=0.5, init_vlm=0.002, optimizer="adam")
     values = [(two.update(j, v), two.value_vlm) for j, v in zip(ADAM_COSTS, ADAM_VLM)]

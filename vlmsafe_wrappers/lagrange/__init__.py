@@ -2,7 +2,7 @@
 
 Three rules behind one interface (:class:`LagrangeRule`):
 
-- :class:`AnticipatoryLagrange`: the paper's rule (design.md, formula 5),
+- :class:`AnticipatoryLagrange`: the paper's rule (its Eq. 3),
   ``lambda <- max(0, lambda + eta1 (J_C - d) + eta2 (mean_cvlm - tau))``; ``eta2 = 0`` is exactly
   PPO-Lagrangian's gradient-ascent update.
 - :class:`PIDLagrange`: OmniSafe's PID Lagrangian (CPPOPID), the responsive baseline.
@@ -36,7 +36,7 @@ from vlmsafe_wrappers.lagrange.anticipatory import AnticipatoryLagrange
 from vlmsafe_wrappers.lagrange.base import OPTIMIZERS, STATE_VERSION, LagrangeRule
 from vlmsafe_wrappers.lagrange.pid import PIDLagrange
 from vlmsafe_wrappers.lagrange.two_multiplier import TwoMultiplierLagrange
-from vlmsafe_wrappers.lagrange.vlg import VLGLagrange
+from vlmsafe_wrappers.lagrange.vlg import VLG_GAINS, VLGLagrange
 
 __all__ = [
     "STATE_VERSION",
@@ -49,6 +49,7 @@ __all__ = [
     "PIDLagrange",
     "TwoMultiplierLagrange",
     "VLGLagrange",
+    "VLG_GAINS",
     "rule_from_state_dict",
 ]
 
@@ -74,6 +75,6 @@ def rule_from_state_dict(state_dict: dict[str, Any]) -> LagrangeRule:
     config = state_dict["config"]
     if not isinstance(config, dict):
         raise ValueError(f"state_dict['config'] must be a dict, got {type(config).__name__}")
-    rule = cls(**config)
+    rule = cls(**{**cls._LEGACY_CONFIG, **config})
     rule.load_state_dict(state_dict)
     return rule

@@ -39,6 +39,9 @@ class LagrangeRule(abc.ABC):
 
     #: Whether ``penalize`` needs the per-step VLM cost (only the two-multiplier rule does).
     penalizes_vlm_cost: bool = False
+    #: Constructor arguments added after a rule's first release, with the value a state file that
+    #: lacks them was saved under (so an older lagrange.json restores as it ran).
+    _LEGACY_CONFIG: dict[str, Any] = {}
 
     cost_limit: float
     n_updates: int
@@ -122,7 +125,7 @@ class LagrangeRule(abc.ABC):
             raise ValueError(
                 f"state_dict has version {state_dict['version']!r}; this vlmsafe_wrappers reads version {STATE_VERSION}"
             )
-        saved, mine = state_dict["config"], self.config()
+        saved, mine = {**self._LEGACY_CONFIG, **state_dict["config"]}, self.config()
         if saved != mine:
             keys = sorted(set(saved) | set(mine))
             diffs = ", ".join(f"{k}: saved {saved.get(k)!r} vs this rule {mine.get(k)!r}"

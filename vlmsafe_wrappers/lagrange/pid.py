@@ -117,6 +117,10 @@ class PIDLagrange(LagrangeRule):
         ep_cost_mean = _check_ep_cost_mean(ep_cost_mean)
         _check_vlm_cost_mean(vlm_cost_mean)
         if ep_cost_mean is None:
+            # An epoch that finished no episode still counts as an update (the callback counts every
+            # epoch, and a resumed run checks that the two agree); lambda and the filters stay.
+            self.last_terms = {"p_term": None, "i_term": None, "d_term": None}
+            self.n_updates += 1
             return self._lambda
         delta = ep_cost_mean - self.cost_limit
         self.integral = max(0.0, self.integral + self.ki * delta)
