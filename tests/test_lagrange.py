@@ -568,3 +568,15 @@ def test_adam_arguments_and_state_are_checked():
     sgd_state["state"]["adam"] = good["state"]["adam"]
     with pytest.raises(ValueError, match="optimizer='sgd'"):
         AnticipatoryLagrange().load_state_dict(sgd_state)
+
+
+def test_pid_counts_an_epoch_without_episodes_and_keeps_lambda():
+    # The callback counts every epoch as an update and a resumed run checks the two counts agree.
+    pid = PIDLagrange(cost_limit=10.0, kp=0.0, kd=0.0, ki=0.5, init=0.0)
+    pid.update(12.0)
+    state = pid.state_dict()["state"]
+    assert pid.update(None) == 1.0 and pid.n_updates == 2
+    assert pid.last_terms == {"p_term": None, "i_term": None, "d_term": None}
+    after = pid.state_dict()["state"]
+    assert {k: v for k, v in after.items() if k not in ("n_updates", "last_terms")} == {
+        k: v for k, v in state.items() if k not in ("n_updates", "last_terms")}
