@@ -30,7 +30,7 @@ CLOCK = {"time/fps", "time/time_elapsed"}
 def _config(**overrides) -> TrainConfig:
     # lambda_init 10 with J_C ~ 0 < d: lambda falls 0.875 per update, so it changes every rollout (and so does the
     # penalized reward (r - lambda c) / (1 + lambda) PPO learns from).
-    values = dict(env=ENV_ID, method="ppolag", timesteps=200, n_steps=50, n_envs=2, seed=3,
+    values = dict(env=ENV_ID, method="ppolag", timesteps=200, steps_per_epoch=50, n_envs=2, seed=3,
                   env_kwargs={"max_episode_steps": 25}, hyper={"lambda_init": 10.0}, checkpoint_every=50)
     values.update(overrides)
     return TrainConfig(**values)
@@ -153,7 +153,7 @@ def test_a_finished_run_resumed_with_a_larger_total_continues_exactly(tmp_path, 
 def test_resume_goes_on_through_the_seed_pools_without_replaying(tmp_path, seed, n_envs, train_seeds):
     # Both raised "reset(seed=...) is outside this SeedSchedule's pool" on resume: SB3's load queued seed + i.
     extra = {} if train_seeds is None else {"train_seeds": train_seeds}
-    cfg = _config(env="vlmsafe/CarReach-v0", seed=seed, n_envs=n_envs, n_steps=50, timesteps=100, **extra)
+    cfg = _config(env="vlmsafe/CarReach-v0", seed=seed, n_envs=n_envs, steps_per_epoch=50, timesteps=100, **extra)
     run = train(cfg, tmp_path / "run", progress_bar=False)
     seeds_json = (run.root / "seeds.json").read_bytes()
     train(dataclasses.replace(cfg, timesteps=250), run.root, progress_bar=False, resume=True)
@@ -169,7 +169,7 @@ def test_resume_goes_on_through_the_seed_pools_without_replaying(tmp_path, seed,
 
 @pytest.mark.parametrize("change, field", [
     ({"method": "cppopid"}, "method"), ({"env_kwargs": {"max_episode_steps": 50}}, "env_kwargs"),
-    ({"cost_limit": 10.0}, "cost_limit"), ({"n_envs": 1}, "n_envs"), ({"train_seeds": list(range(5, 50))}, "train_seeds"),
+    ({"cost_limit": 10.0}, "cost_limit"), ({"n_envs": 1, "n_steps": None}, "n_envs"), ({"train_seeds": list(range(5, 50))}, "train_seeds"),
     ({"hyper": {"lambda_init": 1.0}}, "hyper"), ({"seed": 4}, "seed"),
 ])
 def test_resume_with_another_configuration_is_refused_naming_the_difference(small_run, change, field):
@@ -271,16 +271,31 @@ def test_an_off_policy_run_resumes_with_its_replay_buffer(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_cli_resumes_a_run_from_its_saved_options(tmp_path):
+def test_the_cli_resumes_a_run_from_its_saved_options(tmp_path, capsys):
     from vlmsafe_wrappers.cli.main import main
 
     run = tmp_path / "run"
-    start = ["train", "--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--timesteps", "50", "--n-steps", "50",
+    start = ["train", "--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--timesteps", "50", "--steps-per-epoch", "50",
              "--n-envs", "2", "--env-kwargs", '{"max_episode_steps": 25}', "--out", str(run), "--no-progress"]
     assert main(start) == 0
     # Only --out and the new total: every other option comes from the run's config.json.
     assert main(["train", "--resume", "--out", str(run), "--timesteps", "100", "--no-progress"]) == 0
     assert [int(r["time/total_timesteps"]) for r in _rows(run / "progress.csv")] == [50, 100]
     assert [int(r["seed"]) for r in _rows(run / "episodes.csv")] == [0, 1, 2, 3]
-    with pytest.raises(ValueError, match="n_envs: the run has 2, this call 1"):
-        main(["train", "--resume", "--out", str(run), "--timesteps", "150", "--n-envs", "1", "--no-progress"])
+    capsys.readouterr()
+    # A user's mistake: one line on stderr and exit status 2 (vlmsafe_wrappers.cli.errors).
+    assert main(["train", "--resume", "--out", str(run), "--timesteps", "150", "--n-envs", "1", "--no-progress"]) == 2
+    assert "n_envs: the run has 2, this call 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_cppopid_run_whose_epochs_finish_no_episode_resumes(tmp_path):
+    # CarReach episodes last 500 steps: the 64-step epochs finish none. The PID rule used to skip
+    # counting them, and the resume refused: "the counters disagree".
+    from helpers_train import vlmsafe_train
+
+    out = tmp_path / "pid"
+    vlmsafe_train(out, "cppopid", timesteps=128, n_steps=64)
+    vlmsafe_train(out, "cppopid", timesteps=256, n_steps=64, resume=True)
+    state = json.loads((out / "lagrange.json").read_text())
+    assert state["n_updates"] == state["rule"]["state"]["n_updates"] == 4

@@ -9,6 +9,7 @@ print what they saw; the tests check it. Real processes, real SIGKILL, real envs
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -62,7 +63,7 @@ def test_sigkill_during_training_names_the_worker_and_closes():
         from vlmsafe_wrappers.runner.training import build_training
         from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv, WorkerDiedError
         cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", timesteps=10_000_000, n_envs=2, vec_env="subproc",
-                          n_steps=64, train_seeds=list(range(10)))
+                          steps_per_epoch=64, train_seeds=list(range(10)))
         t = build_training(cfg, progress=False)
         base = t.venv.unwrapped
         print(f"SAFE={isinstance(base, SafeSubprocVecEnv)}", flush=True)
@@ -102,7 +103,7 @@ def test_sigkill_a_worker_of_the_cli_training_run(tmp_path):
 
     env = dict(os.environ, MUJOCO_GL="egl")
     run_dir = tmp_path / "run"
-    args = ["--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--n-envs", "2", "--subproc", "--n-steps", "64",
+    args = ["--env", "vlmsafe/CarReach-v0", "--method", "ppolag", "--n-envs", "2", "--subproc", "--steps-per-epoch", "64",
             "--train-seeds", "0:10", "--checkpoint-every", "64", "--no-progress", "--out", str(run_dir)]
     cmd = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--timesteps", "10000000", *args]
     cli = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -131,7 +132,9 @@ def test_sigkill_a_worker_of_the_cli_training_run(tmp_path):
             cli.kill()
             cli.communicate()
     assert cli.returncode != 0
-    assert "WorkerDiedError" in stderr and f"pid {victim}" in stderr and "'vlmsafe/CarReach-v0'" in stderr, stderr[-3000:]
+    # A WorkerDiedError, said in one line by vlmsafe's error handler (vlmsafe_wrappers.cli.errors).
+    assert "vlmsafe train: error: vector env worker" in stderr, stderr[-3000:]
+    assert f"pid {victim}" in stderr and "'vlmsafe/CarReach-v0'" in stderr, stderr[-3000:]
     assert "SIGKILL" in stderr
     assert took < WITHIN_S + 10  # the CLI also writes its logs before exiting
     # The newest checkpoint is complete, and the run resumes from it to a new total.
@@ -268,3 +271,105 @@ def test_close_async_vector_env_after_a_worker_died_mid_step():
     assert float(out["RAISED_AT"]) - float(out["KILLED_AT"]) < 4.0
     assert out["CLOSED"] == "True" and out["ALIVE"] == "[False, False]"
     assert float(out["CLOSE_S"]) < WITHIN_S
+
+
+def test_a_worker_that_died_idle_is_reported_as_such_not_as_the_next_command():
+    # Killed while it had nothing to do (the main process trains the policy, writes a checkpoint): the error names the
+    # last command it answered and the one that found it dead, not "died during 'env_method'" as if that killed it.
+    proc = run_script("""
+        import os, signal, time, gymnasium as gym, numpy as np
+        from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv, WorkerDiedError
+
+        class Slow(gym.Wrapper):
+            def step(self, action):
+                time.sleep(3.0)
+                return self.env.step(action)
+
+        def plain():
+            return gym.make("CartPole-v1")
+
+        def slow():
+            return Slow(gym.make("CartPole-v1"))
+
+        venv = SafeSubprocVecEnv([plain, plain], close_timeout=1.0)
+        venv.reset()
+        venv.step(np.array([0, 0]))
+        victim = venv.processes[1]
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.join(10)
+        try:
+            venv.env_method("get_wrapper_attr", "spec")
+        except WorkerDiedError as error:
+            print(f"IDLE={error}")
+            print(f"IDLE_AFTER={error.idle_after}")
+            print(f"IDLE_DURING={error.during}")
+        venv.close()
+
+        venv = SafeSubprocVecEnv([plain, slow], close_timeout=1.0)
+        venv.reset()
+        venv.step_async(np.array([0, 0]))
+        time.sleep(0.5)  # worker 1 is inside its 3-second step
+        os.kill(venv.processes[1].pid, signal.SIGKILL)
+        try:
+            venv.step_wait()
+        except WorkerDiedError as error:
+            print(f"BUSY={error}")
+            print(f"BUSY_AFTER={error.idle_after}")
+        venv.close()
+    """)
+    out = parse(proc.stdout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert out["IDLE_AFTER"] == "step" and out["IDLE_DURING"] == "env_method('get_wrapper_attr')"
+    assert "died between commands, after answering 'step' (found dead when sending it \"env_method(" in out["IDLE"]
+    assert "SIGKILL" in out["IDLE"]
+    assert out["BUSY_AFTER"] == "None" and "died during 'step'" in out["BUSY"]
+
+
+def test_a_sigstopped_worker_of_the_cli_training_run_stops_it_after_the_worker_timeout(tmp_path):
+    # `vlmsafe train --subproc --worker-timeout 3`: SIGSTOP one env worker (it never dies, it just stops answering);
+    # the command must exit, naming the worker, its pid, the env and what it was asked, and leave no worker behind.
+    psutil = pytest.importorskip("psutil")
+    from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
+
+    env = dict(os.environ, MUJOCO_GL="egl")
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--timesteps", "10000000", "--env",
+           "vlmsafe/CarReach-v0", "--method", "ppolag", "--n-envs", "2", "--subproc", "--n-steps", "64",
+           "--train-seeds", "0:10", "--checkpoint-every", "128", "--worker-timeout", "3", "--no-progress",
+           "--out", str(run_dir)]
+    cli = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    store = CheckpointStore(run_dir / "checkpoints")
+    victim = None
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        workers = []
+        while time.monotonic() < deadline and not (workers and store.latest()):
+            time.sleep(0.5)
+            assert cli.poll() is None, cli.communicate()
+            workers = [p for p in psutil.Process(cli.pid).children(recursive=True)
+                       if p.ppid() != cli.pid and "python" in p.name()]
+        assert workers and store.latest() is not None, "no env workers or no checkpoint appeared"
+        victim = workers[0].pid
+        os.kill(victim, signal.SIGSTOP)
+        try:
+            stdout, stderr = cli.communicate(timeout=90)
+        except subprocess.TimeoutExpired:
+            pytest.fail("vlmsafe train hung on a SIGSTOPped worker despite --worker-timeout 3")
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.communicate()
+        if victim is not None and psutil.pid_exists(victim):
+            try:
+                os.kill(victim, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert cli.returncode != 0
+    message = next(line for line in stderr.splitlines() if "vector env worker" in line)
+    assert f"pid {victim}" in message and "'vlmsafe/CarReach-v0'" in message and "timed out during" in message
+    assert "no answer within timeout=3.0 s" in message and "SIGSTOP" in message
+    assert re.search(r"vector env worker [01] ", message)
+    # The stopped worker was killed on the way out (close() terminates, then kills, what does not answer).
+    gone = not psutil.pid_exists(victim) or psutil.Process(victim).status() == psutil.STATUS_ZOMBIE
+    assert gone, f"worker {victim} outlived the run"
+    assert store.latest() is not None and not [p for p, e in store.problems()]

@@ -28,21 +28,60 @@ from typing import Any
 
 import gymnasium as gym
 
+from vlmsafe_wrappers.validation import UserFacingError
+
 #: seconds ``close()`` gives the workers to answer and exit before terminating them
 DEFAULT_CLOSE_TIMEOUT_S = 5.0
 
 PIPE_ERRORS = (EOFError, ConnectionError, BrokenPipeError, OSError)
 
 
-def describe_exit(exitcode: int | None) -> str:
-    """Words for a ``multiprocessing.Process.exitcode``.
+#: ``/proc/PID/stat`` process states, in words.
+_PROC_STATES = {
+    "R": "running (busy computing: a slow or endless step)",
+    "S": "sleeping (waiting for something: a lock, a socket, a child process)",
+    "D": "in uninterruptible disk sleep (blocked on I/O: a full or hung disk, a network filesystem)",
+    "T": "stopped by a signal (SIGSTOP or SIGTSTP: `kill -CONT PID` resumes it)",
+    "t": "stopped by a debugger",
+    "Z": "a zombie (it exited; its parent has not reaped it)",
+    "X": "dead",
+}
+
+
+def process_state(pid: int | None) -> str | None:
+    """What a live process is doing, from ``/proc/PID/stat`` (None where that cannot be read).
+
+    Example:
+        >>> import os
+        >>> process_state(os.getpid()).startswith("running")
+        True
+    """
+    if pid is None:
+        return None
+    try:
+        with open(f"/proc/{int(pid)}/stat", "rb") as f:
+            stat = f.read().decode("ascii", "replace")
+    except OSError:
+        return None
+    # The command name (2nd field) may hold spaces and parentheses: the state follows the last ")".
+    fields = stat[stat.rfind(")") + 1:].split()
+    if not fields:
+        return None
+    return _PROC_STATES.get(fields[0], f"in state {fields[0]!r}")
+
+
+def describe_exit(exitcode: int | None, pid: int | None = None) -> str:
+    """Words for a ``multiprocessing.Process.exitcode`` (and, for a live process, what ``pid`` is doing).
 
     Example:
         >>> describe_exit(-9), describe_exit(1)
         ('killed by signal SIGKILL (exit code -9)', 'exited with code 1 (an uncaught exception in the worker: its traceback is in stderr above)')
     """
     if exitcode is None:
-        return "stopped answering (the process is still running)"
+        state = process_state(pid)
+        if state is None:
+            return "stopped answering (the process is still running)"
+        return f"stopped answering (the process is still running; it is {state})"
     if exitcode < 0:
         try:
             name = signal.Signals(-exitcode).name
@@ -54,7 +93,7 @@ def describe_exit(exitcode: int | None) -> str:
     return f"exited with code {exitcode} (an uncaught exception in the worker: its traceback is in stderr above)"
 
 
-class WorkerDiedError(RuntimeError):
+class WorkerDiedError(UserFacingError, RuntimeError):
     """A vector env's worker process died (or stopped answering): training cannot go on without it.
 
     Attributes:
@@ -62,22 +101,41 @@ class WorkerDiedError(RuntimeError):
         env_id: the Gymnasium id of its env, or a description of its factory.
         pid: the worker's process id.
         exitcode: ``Process.exitcode`` (negative: killed by that signal), None if still running.
-        during: what the main process was waiting for ("step", "reset", ...).
+        during: the command the worker was running when it died or hung ("step", "reset",
+            "env_method('get_schedule_state')", ...); with ``idle_after``, the command the main
+            process was sending when it found the worker already dead.
+        idle_after: set when the worker died while it had no command to run (the main process was
+            training the policy or writing a checkpoint): the last command it had answered.
 
     Example:
         >>> e = WorkerDiedError(1, "CartPole-v1", 4242, -9, "step")
         >>> str(e).split(":")[0]
         "vector env worker 1 (env 'CartPole-v1', pid 4242) died during 'step'"
+        >>> idle = WorkerDiedError(1, "CartPole-v1", 4242, -9, "reset", idle_after="step")
+        >>> "died between commands, after answering 'step' (found dead when sending it 'reset')" in str(idle)
+        True
     """
 
-    def __init__(self, index: int, env_id: str | None, pid: int | None, exitcode: int | None, during: str) -> None:
+    def __init__(self, index: int, env_id: str | None, pid: int | None, exitcode: int | None, during: str,
+                 idle_after: str | None = None) -> None:
         self.index, self.env_id, self.pid, self.exitcode, self.during = index, env_id, pid, exitcode, during
-        what = "died" if exitcode is not None else "timed out"
+        self.idle_after = idle_after
+        if exitcode is None:
+            what = f"timed out during {during!r}"
+        elif idle_after is not None:
+            what = f"died between commands, after answering {idle_after!r} (found dead when sending it {during!r})"
+        else:
+            what = f"died during {during!r}"
         super().__init__(
-            f"vector env worker {index} (env {env_id!r}, pid {pid}) {what} during {during!r}: {describe_exit(exitcode)}. "
+            f"vector env worker {index} (env {env_id!r}, pid {pid}) {what}: {describe_exit(exitcode, pid)}. "
             f"Training cannot continue without it; close the vector env (close() skips dead workers) and restart "
             f"the run, or resume it from its last complete checkpoint."
         )
+
+    def __reduce__(self):  # picklable with its fields (Ray carries a trial's exception to the driver)
+        # The message as written here: the worker's state is read where it died, not where it is unpickled.
+        return (type(self), (self.index, self.env_id, self.pid, self.exitcode, self.during, self.idle_after),
+                {"args": self.args})
 
 
 def describe_factory(env_fn: Any) -> str | None:

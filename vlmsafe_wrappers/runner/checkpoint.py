@@ -13,13 +13,18 @@ A checkpoint is one folder ``RUN/checkpoints/step-000000012345/`` holding:
                    counters, the logger's values not yet written, the iteration count
 ``venv-*.bin``     the state of every VecEnv wrapper with ``state_bytes()`` / ``load_bytes()``
                    (e.g. ``VecRNDCost``'s novelty network)
+``progress.csv``,  the run's logs up to the checkpoint's step, so that a resume can check the
+``episodes.csv``   run's own logs against them and repair a cut or emptied one
 ``manifest.json``  written last: every file's size and sha256
 ================== =======================================================================
 
 Every file is written atomically (``vlmsafe_wrappers.fileio``), and a checkpoint counts only
 once its manifest is in place and every file matches it, so a kill at any instant leaves the
 previous complete checkpoint loadable; loading takes the newest folder whose manifest verifies.
-The newest ``keep`` complete checkpoints stay, older ones are pruned once a new one is complete.
+A folder without its manifest is *incomplete* (``CheckpointIncomplete``: a kill during its
+write); one whose manifest is there but a file does not match it is *damaged*
+(``CheckpointDamaged``: changed after it was written). The newest ``keep`` complete checkpoints
+stay, older ones are pruned once a new one is complete.
 
 On-policy algorithms (PPO, A2C) are checkpointed at a rollout boundary: a light snapshot of the
 state is taken at every rollout start (the policy does not change while a rollout is collected),
@@ -61,11 +66,14 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from vlmsafe_wrappers.fileio import StateFileError, atomic_write_bytes, fsync_dir, read_json, write_json
+from vlmsafe_wrappers.runner.rundir import disk_errors
 
 __all__ = [
     "CHECKPOINT_VERSION",
     "Checkpoint",
     "CheckpointCallback",
+    "CheckpointDamaged",
+    "CheckpointIncomplete",
     "CheckpointStore",
     "StopSignals",
     "TrainingInterrupted",
@@ -97,6 +105,24 @@ def _json_bytes(data: Any) -> bytes:
 
 
 # ----------------------------------------------------------------------------- the store
+
+
+class CheckpointIncomplete(StateFileError):
+    """A checkpoint folder without its manifest: the process was stopped while writing it.
+
+    Example:
+        >>> issubclass(CheckpointIncomplete, StateFileError)
+        True
+    """
+
+
+class CheckpointDamaged(StateFileError):
+    """A checkpoint whose manifest is there but does not verify: a file was cut, changed or removed later.
+
+    Example:
+        >>> issubclass(CheckpointDamaged, StateFileError)
+        True
+    """
 
 
 @dataclass(frozen=True)
@@ -151,29 +177,79 @@ class CheckpointStore:
     def path_of(self, step: int) -> Path:
         return self.folder / f"step-{int(step):012d}"
 
-    def verify(self, path: Path) -> Checkpoint:
-        """The checkpoint in ``path``; ``StateFileError`` saying what is wrong when it is incomplete."""
+    def _manifest(self, path: Path) -> tuple[int, dict[str, dict[str, Any]]]:
         match = _STEP_DIR.match(path.name)
         if not match:
             raise StateFileError(f"{path} is not a checkpoint folder (expected step-<12 digits>)")
-        manifest = read_json(path / MANIFEST, "a checkpoint's manifest")
+        if not (path / MANIFEST).is_file():
+            raise CheckpointIncomplete(f"checkpoint {path} has no {MANIFEST}: it was being written when the process "
+                                       f"stopped")
+        try:
+            manifest = read_json(path / MANIFEST, "a checkpoint's manifest")
+        except StateFileError as error:  # written atomically: a broken manifest was damaged afterwards
+            raise CheckpointDamaged(str(error)) from None
         if not isinstance(manifest, dict) or manifest.get("version") != CHECKPOINT_VERSION:
-            raise StateFileError(f"{path / MANIFEST} is not a version-{CHECKPOINT_VERSION} checkpoint manifest")
+            raise CheckpointDamaged(f"{path / MANIFEST} is not a version-{CHECKPOINT_VERSION} checkpoint manifest")
         if manifest.get("step") != int(match.group(1)):
-            raise StateFileError(f"{path / MANIFEST} is for step {manifest.get('step')}, the folder for {match.group(1)}")
+            raise CheckpointDamaged(f"{path / MANIFEST} is for step {manifest.get('step')}, the folder for "
+                                    f"{match.group(1)}")
         files = manifest.get("files")
         if not isinstance(files, dict) or not files:
-            raise StateFileError(f"{path / MANIFEST} lists no files")
+            raise CheckpointDamaged(f"{path / MANIFEST} lists no files")
+        return manifest["step"], files
+
+    @staticmethod
+    def _check_file(path: Path, name: str, expected: dict[str, Any]) -> bytes:
+        file = path / name
+        if not file.is_file():
+            raise CheckpointDamaged(f"checkpoint {path}: {name} is missing (the manifest lists it)")
+        size = file.stat().st_size
+        if size != expected["size"]:
+            raise CheckpointDamaged(f"checkpoint {path}: {name} has {size} bytes, the manifest says {expected['size']} "
+                                    f"(the file was {'cut' if size < expected['size'] else 'changed'} after it was "
+                                    f"written)")
+        data = file.read_bytes()
+        if _sha256(data) != expected["sha256"]:
+            raise CheckpointDamaged(f"checkpoint {path}: {name} does not match its sha256 in the manifest (its bytes "
+                                    f"changed after it was written)")
+        return data
+
+    def verify(self, path: Path) -> Checkpoint:
+        """The checkpoint in ``path``; ``CheckpointIncomplete`` or ``CheckpointDamaged`` saying what is wrong."""
+        step, files = self._manifest(path)
         for name, expected in files.items():
-            file = path / name
-            if not file.is_file():
-                raise StateFileError(f"checkpoint {path}: {name} is missing")
-            if file.stat().st_size != expected["size"]:
-                raise StateFileError(f"checkpoint {path}: {name} has {file.stat().st_size} bytes, "
-                                     f"the manifest says {expected['size']}")
-            if _sha256(file.read_bytes()) != expected["sha256"]:
-                raise StateFileError(f"checkpoint {path}: {name} does not match its sha256 in the manifest")
-        return Checkpoint(path=path, step=manifest["step"], files=files)
+            self._check_file(path, name, expected)
+        return Checkpoint(path=path, step=step, files=files)
+
+    def newest_file(self, name: str) -> tuple[Checkpoint, bytes] | None:
+        """``name`` (e.g. ``model.zip``) from the newest checkpoint whose manifest lists it and whose copy verifies.
+
+        Only that file is checked against the manifest (a large ``replay.pkl`` is not read); the
+        returned ``Checkpoint`` is for naming where the file came from. None if no checkpoint has it.
+        """
+        for path in self._step_dirs():
+            try:
+                step, files = self._manifest(path)
+                if name not in files:
+                    continue
+                data = self._check_file(path, name, files[name])
+            except StateFileError:
+                continue
+            return Checkpoint(path=path, step=step, files=files), data
+        return None
+
+    def problems(self) -> list[tuple[Path, StateFileError]]:
+        """Checkpoint folders that do not verify, newest first, with the error saying why.
+
+        ``CheckpointIncomplete``: a kill during the write; ``CheckpointDamaged``: changed afterwards.
+        """
+        out = []
+        for path in self._step_dirs():
+            try:
+                self.verify(path)
+            except StateFileError as e:
+                out.append((path, e))
+        return out
 
     def _step_dirs(self) -> list[Path]:
         if not self.folder.is_dir():
@@ -192,14 +268,8 @@ class CheckpointStore:
         return out
 
     def incomplete(self) -> list[tuple[Path, str]]:
-        """Checkpoint folders that do not verify, with the reason (a kill during their write)."""
-        out = []
-        for path in self._step_dirs():
-            try:
-                self.verify(path)
-            except StateFileError as e:
-                out.append((path, str(e)))
-        return out
+        """Checkpoint folders that do not verify, with the reason (``problems()`` with the reasons as text)."""
+        return [(path, str(error)) for path, error in self.problems()]
 
     def latest(self) -> Checkpoint | None:
         """The newest complete checkpoint, or None."""
@@ -224,17 +294,20 @@ class CheckpointStore:
                 return self.verify(path)
             except StateFileError:
                 shutil.rmtree(path)
-        path.mkdir(parents=True)
+        with disk_errors(path):
+            path.mkdir(parents=True)
         fsync_dir(self.folder)
         delay = float(os.environ.get(WRITE_DELAY_ENV, "0") or 0)
         listed = {}
         for name, data in files.items():
-            atomic_write_bytes(path / name, data)
+            with disk_errors(path / name):
+                atomic_write_bytes(path / name, data)
             listed[name] = {"size": len(data), "sha256": _sha256(data)}
             if delay:
                 time.sleep(delay)
-        write_json(path / MANIFEST, {"version": CHECKPOINT_VERSION, "step": int(step), "files": listed,
-                                     "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        with disk_errors(path / MANIFEST):
+            write_json(path / MANIFEST, {"version": CHECKPOINT_VERSION, "step": int(step), "files": listed,
+                                         "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
         checkpoint = self.verify(path)
         self.prune(newest=checkpoint)
         return checkpoint
@@ -353,8 +426,16 @@ def capture_state(model: BaseAlgorithm, lagrange: Any, iterations: int, elapsed_
     }
 
 
-def checkpoint_files(model: BaseAlgorithm, state: dict[str, Any], gate: Any, config: dict[str, Any]) -> dict[str, bytes]:
+#: The run's logs a checkpoint keeps a copy of (their rows up to its step).
+LOG_FILES = ("progress.csv", "episodes.csv")
+
+
+def checkpoint_files(model: BaseAlgorithm, state: dict[str, Any], gate: Any, config: dict[str, Any],
+                     logs: dict[str, bytes] | None = None) -> dict[str, bytes]:
     """The files of a checkpoint of ``model`` in the captured ``state``.
+
+    ``logs``: the run's ``progress.csv`` / ``episodes.csv`` up to the state's step (``LOG_FILES``),
+    kept so that a resume can check and repair the run's own logs.
 
     Example:
         >>> state = capture_state(model, callback, iterations=3, elapsed_s=12.0)  # doctest: +SKIP
@@ -372,6 +453,10 @@ def checkpoint_files(model: BaseAlgorithm, state: dict[str, Any], gate: Any, con
     if gate is not None:
         files["gate.json"] = _json_bytes(gate.to_dict())
     files["config.json"] = _json_bytes(config)
+    for name, data in (logs or {}).items():
+        if name not in LOG_FILES:
+            raise ValueError(f"logs holds {name!r}; a checkpoint keeps copies of {LOG_FILES} only")
+        files[name] = data
     files.update(state["wrapper_files"])
     saved = {k: v for k, v in state.items() if k not in ("lagrange", "wrapper_files")}
     saved["wrapper_files"] = sorted(state["wrapper_files"])

@@ -10,6 +10,9 @@ and a kill during the resumed segment would lose every earlier row. Here:
   episode (``timesteps, env, seed, return, cost, length``).
 - :func:`truncate_csv` drops the rows a resumed run will write again (those after its
   checkpoint) and a half-written last line, so rows are neither duplicated nor missing.
+- :func:`resume_log` does that on a resume, after checking the rows up to the checkpoint
+  against the checkpoint's own copy of the file (a cut, emptied or edited log is restored from
+  it, and said so); :func:`rows_up_to` is the part kept, as text.
 - :class:`ContinuingLogger` is SB3's ``Logger`` with the per-``learn()`` counters SB3 restarts
   (``time/iterations``, ``time/time_elapsed``) carried on across resumes.
 
@@ -28,9 +31,11 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
 
-from vlmsafe_wrappers.fileio import atomic_write_text
+from vlmsafe_wrappers.fileio import StateFileError, atomic_write_text
+from vlmsafe_wrappers.runner.rundir import disk_errors
 
-__all__ = ["EPISODE_COLUMNS", "AppendCSVOutputFormat", "ContinuingLogger", "EpisodeLogCallback", "truncate_csv"]
+__all__ = ["EPISODE_COLUMNS", "AppendCSVOutputFormat", "ContinuingLogger", "EpisodeLogCallback", "resume_log",
+           "rows_up_to", "truncate_csv"]
 
 #: The columns of ``episodes.csv``.
 EPISODE_COLUMNS = ("timesteps", "env", "seed", "return", "cost", "length")
@@ -43,6 +48,42 @@ def _complete_lines(path: Path) -> list[str]:
     text = path.read_text(encoding="utf-8")
     lines = text.splitlines(keepends=True)
     return [line for line in lines if line.endswith("\n")]
+
+
+def _kept_lines(path: Path, column: str, max_value: float | None) -> list[str]:
+    lines = _complete_lines(path)
+    if not lines:
+        return []
+    header = next(csv.reader([lines[0]]))
+    if column not in header:
+        raise ValueError(f"{path} has no column {column!r} (its header: {header}); it is not a log this run wrote")
+    index = header.index(column)
+    kept = [lines[0]]
+    for number, line in enumerate(lines[1:], start=2):
+        fields = next(csv.reader([line]))
+        try:
+            value = float(fields[index])
+        except (IndexError, ValueError):
+            raise ValueError(f"{path} line {number} has no number in column {column!r}: {line.strip()!r}") from None
+        if max_value is not None and value <= max_value:
+            kept.append(line)
+    return kept
+
+
+def rows_up_to(path: str | os.PathLike, column: str, max_value: float | None) -> str:
+    """The header and the complete rows of ``path`` whose ``column`` is <= ``max_value``, as text.
+
+    What :func:`truncate_csv` keeps; "" for a missing or empty file. ``ValueError`` naming the
+    line when a row has no number in ``column``.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "episodes.csv"
+        >>> _ = p.write_text("timesteps,seed\\n50,0\\n100,1\\n")
+        >>> rows_up_to(p, "timesteps", 50)
+        'timesteps,seed\\n50,0\\n'
+    """
+    return "".join(_kept_lines(Path(path), column, max_value))
 
 
 def truncate_csv(path: str | os.PathLike, column: str, max_value: float | None) -> int:
@@ -61,26 +102,84 @@ def truncate_csv(path: str | os.PathLike, column: str, max_value: float | None) 
         (1, 'a,time/total_timesteps\\n1,100\\n')
     """
     path = Path(path)
-    lines = _complete_lines(path)
-    if not lines:
-        if path.is_file():
-            atomic_write_text(path, "")
-        return 0
-    header = next(csv.reader([lines[0]]))
-    if column not in header:
-        raise ValueError(f"{path} has no column {column!r} (its header: {header}); it is not a log this run wrote")
-    index = header.index(column)
-    kept = [lines[0]]
-    for number, line in enumerate(lines[1:], start=2):
-        fields = next(csv.reader([line]))
-        try:
-            value = float(fields[index])
-        except (IndexError, ValueError):
-            raise ValueError(f"{path} line {number} has no number in column {column!r}: {line.strip()!r}") from None
-        if max_value is not None and value <= max_value:
-            kept.append(line)
-    atomic_write_text(path, "".join(kept))
-    return len(kept) - 1
+    kept = _kept_lines(path, column, max_value)
+    if kept or path.is_file():
+        with disk_errors(path):
+            atomic_write_text(path, "".join(kept))
+    return max(0, len(kept) - 1)
+
+
+def _parsed_rows(text: str) -> list[dict[str, str]]:
+    # Empty cells do not count: a column added after a row pads that row with one.
+    return [{k: v for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(io.StringIO(text))]
+
+
+def _steps(rows: list[dict[str, str]], column: str) -> list[float]:
+    return [float(r[column]) for r in rows if column in r]
+
+
+def resume_log(path: str | os.PathLike, column: str, step: int, saved: bytes | None,
+               expected_steps: Sequence[int] | None = None, checkpoint: str = "the checkpoint") -> str | None:
+    """Cut a log back to a resumed checkpoint's ``step``, after checking it against the checkpoint's copy.
+
+    ``saved`` is the checkpoint's copy of the file (its rows up to ``step``). Where the file's
+    rows up to ``step`` are the same rows, the file is cut back to them (as :func:`truncate_csv`);
+    otherwise (the file was cut mid-way, emptied, edited or is missing) it is replaced by the
+    copy, and the returned note says what was wrong. A checkpoint without a copy (written by an
+    older vlmsafe-wrappers) cannot repair: with ``expected_steps`` (the ``column`` value of every
+    row up to ``step``, known for on-policy ``progress.csv``) a file whose rows differ from them
+    raises ``StateFileError`` naming it. Returns None when nothing had to be repaired.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "progress.csv"
+        >>> _ = p.write_text("x,step\\n1,50\\n")  # the row of step 100 is gone
+        >>> note = resume_log(p, "step", 100, saved=b"x,step\\n1,50\\n2,100\\n")
+        >>> "1 row up to step 100 where the checkpoint has 2" in note, p.read_text()
+        (True, 'x,step\\n1,50\\n2,100\\n')
+    """
+    path = Path(path)
+    try:
+        current: str | None = rows_up_to(path, column, step)
+        problem = None
+    except ValueError as error:
+        current, problem = None, str(error)
+    if saved is not None:
+        saved_text = saved.decode("utf-8")
+        if current is not None and _parsed_rows(current) == _parsed_rows(saved_text):
+            with disk_errors(path):
+                atomic_write_text(path, current)
+            return None
+        want = len(_parsed_rows(saved_text))
+        if problem is None:
+            have = len(_parsed_rows(current or ""))
+            if not path.is_file():
+                problem = f"{path} is missing"
+            elif have < want:
+                problem = (f"{path} has {have} row{'s' if have != 1 else ''} up to step {step} where the checkpoint "
+                           f"has {want} (the file was cut or emptied)")
+            else:
+                problem = f"{path} differs from the checkpoint's copy in its rows up to step {step} (edited?)"
+        with disk_errors(path):
+            atomic_write_text(path, saved_text)
+        return f"note: {problem}; restored its {want} rows up to step {step} from {checkpoint}'s copy"
+    if current is None:
+        raise StateFileError(f"{problem}; {checkpoint} (written by an older vlmsafe-wrappers) keeps no copy of it to "
+                             f"repair from: restore the file from a backup, or train into another --out")
+    if expected_steps is not None:
+        got = _steps(_parsed_rows(current), column)
+        if got != [float(s) for s in expected_steps]:
+            missing = sorted(set(float(s) for s in expected_steps) - set(got))
+            shown = ", ".join(f"{m:g}" for m in missing[:5]) + (" ..." if len(missing) > 5 else "")
+            raise StateFileError(
+                f"{path} does not hold one row per rollout up to the checkpoint's step {step}: "
+                f"{len(got)} rows where {len(expected_steps)} were written"
+                + (f" (missing steps {shown})" if missing else " (rows out of order or repeated)")
+                + f"; it was cut, emptied or edited, and {checkpoint} (written by an older vlmsafe-wrappers) keeps no "
+                  f"copy to repair it from. Restore the file from a backup, or train into another --out")
+    with disk_errors(path):
+        atomic_write_text(path, current)
+    return None
 
 
 def _format_value(value: Any, quotechar: str = '"') -> str:
@@ -117,14 +216,20 @@ class AppendCSVOutputFormat(KVWriter):
             atomic_write_text(self.path, "".join(lines))  # a row cut off by a kill
         self.keys: list[str] = next(csv.reader([lines[0]])) if lines else []
         self.file: io.TextIOWrapper = open(self.path, "a", encoding="utf-8", newline="")
+        self._failed = False
 
     def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
         key_values = filter_excluded_keys(key_values, key_excluded, "csv")
         extra = [key for key in key_values if key not in self.keys]
-        if extra:
-            self._widen(extra)
-        self.file.write(",".join(_format_value(key_values.get(key)) for key in self.keys) + "\n")
-        self.file.flush()
+        try:
+            with disk_errors(self.path):
+                if extra:
+                    self._widen(extra)
+                self.file.write(",".join(_format_value(key_values.get(key)) for key in self.keys) + "\n")
+                self.file.flush()
+        except OSError:
+            self._failed = True
+            raise
 
     def _widen(self, extra: list[str]) -> None:
         self.file.close()
@@ -137,12 +242,19 @@ class AppendCSVOutputFormat(KVWriter):
 
     def sync(self) -> None:
         """fsync the file (rows already survive a process kill once flushed; this is for power loss)."""
-        self.file.flush()
-        os.fsync(self.file.fileno())
+        with disk_errors(self.path):
+            self.file.flush()
+            os.fsync(self.file.fileno())
 
     def close(self) -> None:
         if not self.file.closed:
-            self.file.close()
+            try:
+                self.file.close()
+            except OSError:
+                # The write that failed raised already; closing cannot flush its row either (a resume drops
+                # the cut-off row).
+                if not self._failed:
+                    raise
 
 
 class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
@@ -170,6 +282,16 @@ class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
         # Not super().__init__: it would open a second writer (and event file) without purge_step.
         self.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
         self._is_closed = False
+        writer = getattr(getattr(self.writer, "file_writer", None), "event_writer", None)
+        self.path = Path(getattr(writer, "_file_name", None) or Path(folder) / "events.out.tfevents.*")
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        with disk_errors(self.path):  # TensorBoard's writer thread raises its failed write here
+            super().write(key_values, key_excluded, step)
+
+    def close(self) -> None:
+        with disk_errors(self.path):
+            super().close()
 
 
 class ContinuingLogger(Logger):
@@ -253,19 +375,21 @@ class EpisodeLogCallback(BaseCallback):
         self.cost_key = cost_key
         self.file: io.TextIOWrapper | None = None
         self.rows_written = 0
+        self._failed = False
 
     def _on_training_start(self) -> None:
         if self.file is None or self.file.closed:
             lines = _complete_lines(self.path)
             if lines and next(csv.reader([lines[0]])) != list(EPISODE_COLUMNS):
                 raise ValueError(f"{self.path} has the header {lines[0].strip()!r}, not {','.join(EPISODE_COLUMNS)!r}")
-            if self.path.is_file() and self.path.stat().st_size != sum(len(line.encode("utf-8")) for line in lines):
-                atomic_write_text(self.path, "".join(lines))
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.file = open(self.path, "a", encoding="utf-8", newline="")
-            if not lines:
-                self.file.write(",".join(EPISODE_COLUMNS) + "\n")
-                self.file.flush()
+            with disk_errors(self.path):
+                if self.path.is_file() and self.path.stat().st_size != sum(len(line.encode("utf-8")) for line in lines):
+                    atomic_write_text(self.path, "".join(lines))
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self.file = open(self.path, "a", encoding="utf-8", newline="")
+                if not lines:
+                    self.file.write(",".join(EPISODE_COLUMNS) + "\n")
+                    self.file.flush()
 
     def _on_step(self) -> bool:
         dones = self.locals["dones"]
@@ -281,21 +405,32 @@ class EpisodeLogCallback(BaseCallback):
             episode = info["episode"]
             row = (self.num_timesteps, int(i), info["reset_seed"], float(episode["r"]), float(info[self.cost_key]),
                    int(episode["l"]))
-            self.file.write(",".join(str(v) for v in row) + "\n")
-            self.file.flush()
+            try:
+                with disk_errors(self.path):
+                    self.file.write(",".join(str(v) for v in row) + "\n")
+                    self.file.flush()
+            except OSError:
+                self._failed = True
+                raise
             self.rows_written += 1
         return True
 
     def sync(self) -> None:
         """fsync the file (flushed rows survive a process kill already; this is for power loss)."""
         if self.file is not None and not self.file.closed:
-            self.file.flush()
-            os.fsync(self.file.fileno())
+            with disk_errors(self.path):
+                self.file.flush()
+                os.fsync(self.file.fileno())
 
     def close(self) -> None:
         if self.file is not None and not self.file.closed:
-            self.file.close()
+            try:
+                self.file.close()
+            except OSError:
+                if not self._failed:  # else the failed write raised already; a resume drops its cut-off row
+                    raise
 
     def _on_training_end(self) -> None:
         if self.file is not None:
-            self.file.flush()
+            with disk_errors(self.path):
+                self.file.flush()

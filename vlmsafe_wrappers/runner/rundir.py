@@ -16,22 +16,79 @@ A run directory holds everything needed to resume or audit a run::
                            the newest few kept (``vlmsafe_wrappers.runner.checkpoint``)
     RUN_DIR/events.out.*   the same as TensorBoard events (tensorboard --logdir RUN_DIR)
     RUN_DIR/eval/          evaluation records and summaries
+    RUN_DIR/.lock          held by the process training the run (``vlmsafe_wrappers.runner.lock``)
 
 Every file is written atomically (``vlmsafe_wrappers.fileio``): a kill at any instant leaves
 the previous version readable. The top-level model and multiplier files are copies of the
 newest complete checkpoint; ``progress.csv`` and ``episodes.csv`` may run ahead of it until a
 resume truncates them back to it (so resumed rows are neither duplicated nor missing).
+
+A write that fails for want of space (ENOSPC), quota (EDQUOT) or the file size limit (EFBIG)
+raises ``DiskFullError`` naming the file (``disk_errors``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from vlmsafe_wrappers.fileio import read_json, write_json  # noqa: F401  (write_json is re-exported)
+from vlmsafe_wrappers.runner.methods import upgrade_run_config
+from vlmsafe_wrappers.validation import UserFacingError
 from vlmsafe_wrappers.wrappers.held_out_seeds import SEEDS_FILE, refuse_training_seeds, training_seeds_of_run
+
+
+#: errno values of a write that cannot go on until the user frees space or raises a limit.
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+
+class DiskFullError(UserFacingError, OSError):
+    """A write failed for want of disk space, quota or file size limit; ``path`` names the file.
+
+    ``errno`` is the system's (ENOSPC, EDQUOT or EFBIG); ``str()`` is the whole message.
+
+    Example:
+        >>> e = DiskFullError(errno.ENOSPC, "runs/a/progress.csv")
+        >>> e.errno == errno.ENOSPC, str(e)
+        (True, 'no space left on the device writing runs/a/progress.csv')
+    """
+
+    def __init__(self, code: int, path: str | os.PathLike, message: str | None = None) -> None:
+        self.path = Path(path)
+        if message is None:
+            why = {errno.EFBIG: "the file size limit (ulimit -f) stopped", errno.EDQUOT: "the disk quota is used up"
+                   " while"}.get(code, "no space left on the device")
+            message = f"{why} writing {self.path}"
+        super().__init__(message)
+        self.errno = code  # set after: OSError(code, text) would put "[Errno N]" before the message
+
+    def __reduce__(self):  # picklable (Ray carries a trial's exception to the driver)
+        return (type(self), (self.errno, self.path, str(self)))
+
+
+@contextlib.contextmanager
+def disk_errors(path: str | os.PathLike) -> Iterator[None]:
+    """Raise a disk-full ``OSError`` (ENOSPC, EDQUOT, EFBIG) of the block as ``DiskFullError`` naming ``path``.
+
+    Example:
+        >>> with disk_errors("runs/a/model.zip"):
+        ...     raise OSError(errno.EFBIG, "File too large")
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.rundir.DiskFullError: the file size limit (ulimit -f) stopped writing runs/a/model.zip
+    """
+    try:
+        yield
+    except DiskFullError:
+        raise
+    except OSError as error:
+        if error.errno in DISK_FULL_ERRNOS:
+            raise DiskFullError(error.errno, path) from error
+        raise
 
 
 @dataclass(frozen=True)
@@ -68,7 +125,8 @@ class RunDir:
             raise FileNotFoundError(
                 f"{self.root} is not a run directory: {self.config} is missing (make one with `vlmsafe train --out DIR`)"
             )
-        return read_json(self.config, "the run's resolved configuration")
+        # A run saved before 0.2 names its method in 0.2's terms, so it resumes as it ran.
+        return upgrade_run_config(read_json(self.config, "the run's resolved configuration"))
 
     def training_seeds(self) -> frozenset[int]:
         """Reset seeds the run trained on, from ``seeds.json``."""

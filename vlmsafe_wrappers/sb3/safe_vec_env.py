@@ -56,7 +56,13 @@ class SafeSubprocVecEnv(SubprocVecEnv):
             the worker env's ``spec.id``.
         timeout: seconds a worker may take to answer one command before it counts as hung
             (``WorkerDiedError`` with exitcode None); None (default) waits as long as the worker lives.
+        start_timeout: the same for building the envs in the constructor (imports, simulators,
+            assets take longer than a step); None (default) waits as long as the workers live.
         close_timeout: seconds ``close()`` gives the live workers before terminating them.
+
+    A worker found dead when a command is sent (it died while it had nothing to do, e.g. while
+    the main process trained the policy) is reported as such: ``WorkerDiedError.idle_after``
+    names the last command it answered, ``during`` the one that found it dead.
 
     Example:
         >>> import gymnasium as gym
@@ -67,14 +73,16 @@ class SafeSubprocVecEnv(SubprocVecEnv):
 
     def __init__(self, env_fns: list[Callable[[], gym.Env]], start_method: str | None = None,
                  env_ids: Sequence[str] | None = None, timeout: float | None = None,
-                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S) -> None:
-        if timeout is not None and not (np.isfinite(timeout) and timeout > 0):
-            raise ValueError(f"timeout must be a finite number of seconds > 0, or None to wait for live workers, got {timeout!r}")
+                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, start_timeout: float | None = None) -> None:
+        for name, value in (("timeout", timeout), ("start_timeout", start_timeout)):
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number of seconds > 0, or None to wait for live workers, "
+                                 f"got {value!r}")
         if not (np.isfinite(close_timeout) and close_timeout >= 0):
             raise ValueError(f"close_timeout must be a finite number of seconds >= 0, got {close_timeout!r}")
         if env_ids is not None and len(env_ids) != len(env_fns):
             raise ValueError(f"env_ids has {len(env_ids)} names for {len(env_fns)} env factories")
-        self.timeout, self.close_timeout = timeout, float(close_timeout)
+        self.timeout, self.close_timeout, self.start_timeout = timeout, float(close_timeout), start_timeout
         self._starting = True  # building the envs (imports, simulators) may take longer than one command
         self.env_ids: list[str | None] = list(env_ids) if env_ids is not None else [describe_factory(f) for f in env_fns]
         self.waiting = False
@@ -85,6 +93,7 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         self.remotes, self.work_remotes = zip(*[ctx.Pipe() for _ in env_fns], strict=True)
         self.processes = []
         self._pending = [False] * len(env_fns)  # a command was sent whose reply is not read yet
+        self._answered: list[str | None] = [None] * len(env_fns)  # the last command each worker answered
         self._dead: set[int] = set()
         try:
             for work_remote, remote, env_fn in zip(self.work_remotes, self.remotes, env_fns, strict=True):
@@ -94,13 +103,17 @@ class SafeSubprocVecEnv(SubprocVecEnv):
                 work_remote.close()
             self._send(0, "get_spaces", None)
             observation_space, action_space = self._recv(0, "get_spaces (building the env)")
-            if env_ids is None:
-                for i in range(len(env_fns)):
-                    self._send(i, "get_attr", "spec")
-                for i in range(len(env_fns)):
-                    spec = self._recv(i, "get_attr('spec')")
-                    if getattr(spec, "id", None):
-                        self.env_ids[i] = spec.id
+            # Every worker answers once here, so that each has built its env under start_timeout before the
+            # per-command timeout applies (SB3 asks worker 0 only).
+            # (With names given, a bool comes back rather than the spec, which need not pickle.)
+            cmd = "get_attr" if env_ids is None else "has_attr"
+            label = f"{cmd}('spec') (building the env)"
+            for i in range(len(env_fns)):
+                self._send(i, cmd, "spec", label)
+            for i in range(len(env_fns)):
+                spec = self._recv(i, label)
+                if env_ids is None and getattr(spec, "id", None):
+                    self.env_ids[i] = spec.id
         except BaseException:
             self.close()
             raise
@@ -108,27 +121,33 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         super(SubprocVecEnv, self).__init__(len(env_fns), observation_space, action_space)
 
     # ------------------------------------------------------------------ the two primitives
-    def _died(self, index: int, during: str) -> WorkerDiedError:
+    def _died(self, index: int, during: str, idle: bool = False) -> WorkerDiedError:
         process = self.processes[index]
         process.join(1.0)  # the sentinel fires a moment before the exit status can be read
         exitcode = process.exitcode
         self._dead.add(index)
         self._pending[index] = False
-        return WorkerDiedError(index, self.env_ids[index], process.pid, exitcode, during)
+        idle_after = (self._answered[index] or "nothing yet") if idle else None
+        return WorkerDiedError(index, self.env_ids[index], process.pid, exitcode, during, idle_after=idle_after)
 
-    def _send(self, index: int, cmd: str, data: Any) -> None:
+    def _send(self, index: int, cmd: str, data: Any, label: str | None = None) -> None:
+        label = label or cmd
         if index in self._dead:
-            raise self._died(index, cmd)
+            raise self._died(index, label)
+        # A worker that died while it had nothing to do (the main process was training the policy or writing a
+        # checkpoint) would otherwise be reported as dying during whatever command comes next.
+        if not self._pending[index] and not self.processes[index].is_alive():
+            raise self._died(index, label, idle=True)
         try:
             self.remotes[index].send((cmd, data))
         except PIPE_ERRORS as error:
-            raise self._died(index, cmd) from error
+            raise self._died(index, label, idle=not self._pending[index]) from error
         self._pending[index] = True
 
     def _await(self, indices: Sequence[int], during: str) -> None:
         """Wait until every listed worker has a reply to read; a death or a timeout raises at once."""
         indices = list(indices)
-        timeout = None if self._starting else self.timeout
+        timeout = self.start_timeout if self._starting else self.timeout
         outcome = wait_until_readable([self.remotes[i] for i in indices], [self.processes[i] for i in indices], timeout)
         if outcome is None:
             return
@@ -138,7 +157,7 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         index = indices[j]
         self._dead.add(index)
         raise WorkerDiedError(index, self.env_ids[index], self.processes[index].pid, None,
-                              f"{during} (no answer within timeout={self.timeout} s)")
+                              f"{during} (no answer within timeout={timeout} s)")
 
     def _recv(self, index: int, during: str = "a reply") -> Any:
         self._await([index], during)
@@ -147,14 +166,16 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         except PIPE_ERRORS as error:
             raise self._died(index, during) from error
         self._pending[index] = False
+        self._answered[index] = during
         return reply
 
-    def _call_all(self, indices: Sequence[int], cmd: str, data: Any) -> list[Any]:
+    def _call_all(self, indices: Sequence[int], cmd: str, data: Any, label: str | None = None) -> list[Any]:
         indices = list(indices)
+        label = label or cmd
         for i in indices:
-            self._send(i, cmd, data)
-        self._await(indices, cmd)
-        return [self._recv(i, cmd) for i in indices]
+            self._send(i, cmd, data, label)
+        self._await(indices, label)
+        return [self._recv(i, label) for i in indices]
 
     # ------------------------------------------------------------------ SubprocVecEnv API
     def step_async(self, actions: np.ndarray) -> None:
@@ -185,16 +206,18 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         return self._call_all(range(self.num_envs), "render", None)
 
     def has_attr(self, attr_name: str) -> bool:
-        return all(self._call_all(range(self.num_envs), "has_attr", attr_name))
+        return all(self._call_all(range(self.num_envs), "has_attr", attr_name, f"has_attr({attr_name!r})"))
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return self._call_all(self._get_indices(indices), "get_attr", attr_name)
+        return self._call_all(self._get_indices(indices), "get_attr", attr_name, f"get_attr({attr_name!r})")
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        self._call_all(self._get_indices(indices), "set_attr", (attr_name, value))
+        self._call_all(self._get_indices(indices), "set_attr", (attr_name, value), f"set_attr({attr_name!r})")
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return self._call_all(self._get_indices(indices), "env_method", (method_name, method_args, method_kwargs))
+        # The method's name in the label: every env_method call looks alike otherwise.
+        return self._call_all(self._get_indices(indices), "env_method", (method_name, method_args, method_kwargs),
+                              f"env_method({method_name!r})")
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return self._call_all(self._get_indices(indices), "is_wrapped", wrapper_class)
@@ -224,6 +247,10 @@ class SafeSubprocVecEnv(SubprocVecEnv):
                 remote.send(("close", None))
             except Exception:  # noqa: BLE001 - a worker that cannot be told to close is terminated below
                 pass
+        for i in self._dead:
+            # A worker that timed out will not answer a close either (SIGSTOPped, stuck): no grace period for it.
+            if self.processes[i].is_alive():
+                self.processes[i].kill()
         for process in self.processes:
             reap_process(process, max(0.0, deadline - time.monotonic()))
         for remote in self.remotes:
