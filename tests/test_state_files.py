@@ -197,9 +197,10 @@ def test_vlmsafe_eval_names_a_truncated_config(tmp_path):
     run.config.write_text('{"train_config": {"env": "vlmsafe/CarReach-v0", "meth')
     proc = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers.cli.main", "eval", str(run.root), "--no-progress"],
                           capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0
-    assert "StateFileError" in proc.stderr and os.fspath(run.config) in proc.stderr, proc.stderr[-2000:]
-    assert "not valid JSON" in proc.stderr
+    # A StateFileError, said in one line by vlmsafe's error handler (vlmsafe_wrappers.cli.errors), exit status 2.
+    assert proc.returncode == 2
+    assert f"vlmsafe eval: error: {run.config} (the run's resolved configuration) is not valid JSON" in proc.stderr, \
+        proc.stderr[-2000:]
 
 
 def test_run_config_empty_or_truncated_is_named(tmp_path):

@@ -15,11 +15,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from vlmsafe_wrappers.validation import UserFacingError
 
-class StateFileError(ValueError):
+
+class StateFileError(UserFacingError, ValueError):
     """A state file (JSON config, seeds, multiplier, gate, checkpoint manifest) is missing or unreadable.
 
-    A ``ValueError``, so code that already catches bad values catches it too.
+    A ``ValueError``, so code that already catches bad values catches it too; a ``UserFacingError``,
+    so the ``vlmsafe`` command prints it in one line.
 
     Example:
         >>> issubclass(StateFileError, ValueError)
@@ -104,7 +107,7 @@ def write_json(path: str | os.PathLike, data: Any) -> None:
 
 
 def read_json(path: str | os.PathLike, what: str = "state file") -> Any:
-    """Read a JSON file; a missing, empty or corrupt file raises ``StateFileError`` naming it.
+    """Read a JSON file; a missing, empty, binary (not UTF-8) or corrupt file raises ``StateFileError`` naming it.
 
     ``what`` says what the file is for ("the run's config", "the multiplier state"), so the error
     tells the user which part of a run is damaged.
@@ -117,11 +120,25 @@ def read_json(path: str | os.PathLike, what: str = "state file") -> Any:
         Traceback (most recent call last):
         ...
         vlmsafe_wrappers.fileio.StateFileError: ...seeds.json (the seed pools) is not valid JSON...
+        >>> _ = p.write_bytes(b"\\xff\\x00garbage")
+        >>> read_json(p, "the seed pools")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.fileio.StateFileError: ...seeds.json (the seed pools) is not a JSON text file: byte 0 of 9 (0xff)...
     """
     path = Path(path)
+    if path.is_dir():
+        raise StateFileError(f"{path} ({what}) is a folder, not a JSON file")
     if not path.is_file():
         raise StateFileError(f"{path} ({what}) does not exist")
-    text = path.read_text(encoding="utf-8")
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # Binary garbage (a disk error, a file copied over it, the wrong file): say so, not "codec can't decode".
+        raise StateFileError(f"{path} ({what}) is not a JSON text file: byte {e.start} of {len(data)} "
+                             f"(0x{data[e.start]:02x}) is not UTF-8 ({e.reason}); it was overwritten or damaged; "
+                             f"restore it from a checkpoint or rerun the step that writes it") from None
     if not text.strip():
         raise StateFileError(f"{path} ({what}) is empty: it was probably cut off by a kill during a write; "
                              f"restore it from a checkpoint or rerun the step that writes it")

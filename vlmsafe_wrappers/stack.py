@@ -2,35 +2,174 @@
 
 from __future__ import annotations
 
+import difflib
+import importlib
+import inspect
 import os
+import warnings
 from typing import Any, Iterable
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec
 
 from vlmsafe_wrappers.wrappers.cost_budget import CostBudget, CostFn, SafetyGymnasiumStep
 from vlmsafe_wrappers.wrappers.render_frame import RenderFrame
 from vlmsafe_wrappers.wrappers.seed_schedule import SeedSchedule
 from vlmsafe_wrappers.wrappers.vlm_score import VLMScore
 from vlmsafe_wrappers.wrappers.vlm_shaping import VLMShaping
+from vlmsafe_wrappers.validation import UserFacingError
+
+
+class UnknownEnvError(UserFacingError, ValueError):
+    """An env id that no imported package registered, or keyword arguments its constructor does not take.
+
+    Example:
+        >>> env_spec("CartPol-v1")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.stack.UnknownEnvError: unknown Gymnasium env id 'CartPol-v1' ... close matches: 'CartPole-v1'...
+    """
+
+
+#: gym.make's own keywords (everything else goes to the env's constructor)
+_MAKE_KEYWORDS = ("max_episode_steps", "disable_env_checker")
+
+
+def _registered(name: str) -> EnvSpec | None:
+    """The spec gym.make would use for ``name`` (an unversioned id means its newest version), or None."""
+    registry = gym.envs.registration.registry
+    if name in registry:
+        return registry[name]
+    try:
+        namespace, base, version = gym.envs.registration.parse_env_id(name)
+    except gym.error.Error:
+        return None  # malformed: gym.spec below says how
+    if version is None:
+        latest = gym.envs.registration.find_highest_version(namespace, base)
+        if latest is not None:
+            return registry.get(gym.envs.registration.get_env_id(namespace, base, latest))
+    return None
+
+
+def _import_registering_packages() -> str:
+    """Import what registers the ids make_env knows; a note on any that is not installed."""
+    import vlmsafe_wrappers.envs  # noqa: F401  (registers the vlmsafe/* ids)
+
+    try:
+        import highway_env  # noqa: F401  (registers highway-env's ids on import)
+    except ImportError:
+        return ' (highway-env is not installed, so its ids such as highway-fast-v0 are not registered: ' \
+               'pip install "vlmsafe-wrappers[highway]")'
+    return ""
+
+
+def env_spec(env_id: str | EnvSpec) -> EnvSpec:
+    """The registered ``EnvSpec`` of ``env_id``, importing what registers the ``vlmsafe/*`` and highway-env ids.
+
+    An id no package registered raises ``UnknownEnvError`` (a ``ValueError``) with gymnasium's
+    reason, the registered ids closest to it, and how ids get registered, before any env is built.
+
+    Example:
+        >>> env_spec("vlmsafe/CarReach-v0").id
+        'vlmsafe/CarReach-v0'
+    """
+    if isinstance(env_id, EnvSpec):
+        return env_id  # gym.make takes a spec as well as an id
+    if not isinstance(env_id, str):
+        raise TypeError(f"an env id is a string such as 'CartPole-v1', got {env_id!r} ({type(env_id).__name__})")
+    module, _, name = env_id.rpartition(":")
+    if module:  # gym.make's "package.module:EnvName-v0" form: importing the module registers the id
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            raise UnknownEnvError(f"env id {env_id!r}: cannot import {module!r} ({exc}), the module that should "
+                                  f"register {name!r}; is it installed or on PYTHONPATH?") from exc
+    elif name.startswith("vlmsafe/"):
+        import vlmsafe_wrappers.envs  # noqa: F401  (registers the vlmsafe/* ids)
+    found = _registered(name)
+    note = ""
+    if found is None and not module:
+        note = _import_registering_packages()
+        found = _registered(name)
+    if found is not None:
+        return found
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gym.spec(name)
+        reason = "it is not registered"
+    except gym.error.Error as exc:
+        reason = str(exc).rstrip(".")
+    close = difflib.get_close_matches(name, list(gym.envs.registration.registry), n=3, cutoff=0.6)
+    matches = f"; close matches: {', '.join(map(repr, close))}" if close else "; no registered id is close to it"
+    raise UnknownEnvError(
+        f"unknown Gymnasium env id {env_id!r} ({reason}){matches}{note}. An id exists once the package defining it "
+        f"is imported: vw.make_env imports vlmsafe_wrappers.envs (vlmsafe/*) and highway_env; import any other "
+        f"first, or write 'package.module:EnvName-v0'; gymnasium.pprint_registry() lists the registered ids"
+    ) from None
+
+
+def check_env_kwargs(env_id: str | EnvSpec, kwargs: Any) -> EnvSpec:
+    """Raise ``UnknownEnvError`` if ``env_id`` is unknown or its constructor takes no such keyword; its spec if fine.
+
+    Found without building the env. A constructor that takes ``**kwargs`` accepts every key here
+    (only building the env can tell then).
+
+    Example:
+        >>> check_env_kwargs("CartPole-v1", {"render_mode": "rgb_array", "widht": 64})  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.stack.UnknownEnvError: CartPole-v1 does not take the keyword argument 'widht': its constructor CartPoleEnv takes render_mode, ...
+    """
+    spec = env_spec(env_id)
+    creator = _env_creator(spec)
+    accepted = _accepted_keywords(creator)
+    unknown = [] if accepted is None else [k for k in kwargs if k not in accepted]
+    if unknown:
+        hints = [f"{k!r} (did you mean {close[0]!r}?)" if (close := difflib.get_close_matches(str(k), accepted, n=1))
+                 else repr(k) for k in unknown]
+        takes = sorted(accepted - set(_MAKE_KEYWORDS))
+        raise UnknownEnvError(
+            f"{spec.id} does not take the keyword argument{'s' if len(unknown) > 1 else ''} {', '.join(hints)}: its "
+            f"constructor {getattr(creator, '__qualname__', creator)} takes {', '.join(takes) or 'none'} (and gym.make "
+            f"takes {', '.join(_MAKE_KEYWORDS)})"
+        )
+    return spec
+
+
+def _env_creator(spec: EnvSpec) -> Any:
+    entry = spec.entry_point
+    return entry if callable(entry) or entry is None else gym.envs.registration.load_env_creator(entry)
+
+
+def _accepted_keywords(creator: Any) -> set[str] | None:
+    """The keywords gym.make passes on to ``creator`` without a TypeError; None when any is taken."""
+    try:
+        parameters = inspect.signature(creator).parameters.values()
+    except (TypeError, ValueError):
+        return None  # a builtin or C-extension constructor: its signature cannot be read
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return None
+    keywords = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return {p.name for p in parameters if p.kind in keywords} | set(_MAKE_KEYWORDS)
 
 
 def make_env(env_id: str, **kwargs) -> gym.Env:
     """``gym.make`` that also knows the ``vlmsafe/*`` ids and highway-env's, importing what registers them.
 
+    An unknown id, or a keyword argument the env's constructor does not take, raises
+    ``UnknownEnvError`` (a ``ValueError``) naming it and the close matches, before the env is built.
+
     Example:
         >>> make_env("highway-fast-v0", render_mode="rgb_array").spec.id  # doctest: +SKIP
         'highway-fast-v0'
+        >>> make_env("CartPole-v1", widht=64)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.stack.UnknownEnvError: CartPole-v1 does not take the keyword argument 'widht'...
     """
-    if env_id.startswith("vlmsafe/"):
-        import vlmsafe_wrappers.envs  # noqa: F401  (registers the vlmsafe/* ids)
-    try:
-        return gym.make(env_id, **kwargs)
-    except gym.error.NameNotFound:
-        try:
-            import highway_env  # noqa: F401  (registers highway-env's ids on import)
-        except ImportError:
-            raise
-        return gym.make(env_id, **kwargs)
+    check_env_kwargs(env_id, kwargs)
+    return gym.make(env_id, **kwargs)
 
 
 def wrap(
@@ -59,7 +198,11 @@ def wrap(
 
     ``SafetyGymnasiumStep`` innermost, so a Safety-Gymnasium env's native 6-value step
     ``(obs, reward, cost, terminated, truncated, info)`` becomes Gymnasium's 5-tuple with the cost
-    in ``info["cost"]`` (a 5-tuple env passes through it unchanged); ``SeedSchedule`` (when
+    in ``info["cost"]``. Nothing tells a step's length before the first step, and a probe step
+    would advance the env (its state, its RNG, an episode a recorder would see), so the layer is
+    there for every env and decides on the env's first real step: a 5-tuple env's results pass
+    through it unchanged (the same objects), and a step that later switches length is an error.
+    Then ``SeedSchedule`` (when
     ``seeds`` is given), so every reset is reseeded;
     ``CostBudget``, so the cost is the environment's own; ``RenderFrame`` (when ``render``), so
     scorers see ``info["frame"]``; then, when a VLM is asked for (``scorer``, or ``prompts`` for a

@@ -6,6 +6,22 @@ import math
 import numbers
 
 
+class UserFacingError(Exception):
+    """Base of the toolkit's errors that a user can fix: the message says what was wrong and how to fix it.
+
+    A missing or damaged state file, pretrained weights that cannot be fetched, a dead env worker,
+    a bad command-line value. The ``vlmsafe`` command prints such an error as one line
+    (``vlmsafe train: error: ...``) and exits 2, without a traceback; every subclass also derives
+    from the built-in class it has always been (``ValueError``, ``RuntimeError``, ...), so existing
+    ``except`` clauses keep catching it.
+
+    Example:
+        >>> from vlmsafe_wrappers.fileio import StateFileError
+        >>> issubclass(StateFileError, UserFacingError), issubclass(StateFileError, ValueError)
+        (True, True)
+    """
+
+
 def check_finite(value, name: str) -> float:
     """Return ``value`` as a float, or raise if it is not a finite real number (bools refused).
 

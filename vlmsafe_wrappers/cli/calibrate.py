@@ -22,7 +22,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", default=None, help="also write the margin histogram with the kappa curves (PNG)")
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Every value checked before an env is built or a model loaded, in the flags' own names."""
+    from vlmsafe_wrappers.cli.errors import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
+                                             check_output_file)
+    from vlmsafe_wrappers.validation import check_positive_int
+
+    check_positive_int(args.frames, "frames (--frames)")
+    if not 0.0 < args.kappa_star < 1.0:
+        raise CommandLineError(f"kappa_star (--kappa-star) must be strictly between 0 and 1 (the kappa one IQR above "
+                               f"the median), got {args.kappa_star!r}")
+    check_positive_int(args.frame_size, "frame_size (--frame-size)")
+    check_numpy_seed(args.seed, "seed", "--seed")
+    check_output_file(args.out, "--out")
+    if args.plot:
+        check_output_file(args.plot, "--plot")
+    if args.scorer == "clip" and args.clip_pretrained.lower() != "none":
+        check_checkpoint_path(args.clip_pretrained)
+    check_env(args.env)
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_arguments(args)
     from vlmsafe_wrappers.scoring.gate import ConfidenceGate, collect_margins, neutral_margin
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.wrappers import RenderFrame

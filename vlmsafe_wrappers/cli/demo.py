@@ -55,7 +55,33 @@ def _choose_scorer(args: argparse.Namespace):
         return "oracle", None, "the privileged oracle scorer (simulator state; NOT a VLM), because CLIP weights are unavailable"
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Every value checked before minutes of training (an --episodes 0 would otherwise fail after them)."""
+    from vlmsafe_wrappers.cli.errors import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
+                                             check_output_dir)
+    from vlmsafe_wrappers.runner.methods import get_method
+    from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int
+
+    try:
+        get_method(args.method)
+    except ValueError as exc:
+        raise CommandLineError(f"method (--method): {exc}") from None
+    for name in ("timesteps", "n_steps", "episodes", "frame_every"):
+        check_positive_int(getattr(args, name), f"{name} (--{name.replace('_', '-')})")
+    check_positive_finite(args.cost_limit, "cost_limit (--cost-limit)")
+    check_numpy_seed(args.seed, "seed", "--seed")
+    if args.scorer != "oracle":
+        check_checkpoint_path(args.clip_pretrained)
+    check_env(args.env)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CommandLineError(f"--out {out}: it is a file; the demo replaces a run directory there, not a file "
+                               f"(give another --out)")
+    check_output_dir(out, "--out")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_arguments(args)
     from vlmsafe_wrappers.evaluation.evaluate import evaluate, records_table
     from vlmsafe_wrappers.evaluation.statistics import summarize
     from vlmsafe_wrappers.runner.methods import get_method

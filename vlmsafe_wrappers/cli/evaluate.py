@@ -10,9 +10,14 @@ HELP = "evaluate a run directory's policy on held-out seeds (refuses the run's t
 def _seeds(value: str) -> list[int]:
     start, sep, stop = value.partition(":")
     try:
-        return list(range(int(start), int(stop))) if sep else [int(s) for s in value.split(",")]
+        seeds = list(range(int(start), int(stop))) if sep else [int(s) for s in value.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected START:STOP or a,b,c, got {value!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"expected START:STOP with START < STOP, got {value!r}, an empty range")
+    if min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"reset seeds are integers >= 0, got {min(seeds)} in {value!r}")
+    return seeds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +37,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.cli.errors import check_run_dirs
+    from vlmsafe_wrappers.validation import check_positive_int
+
+    # Before the imports below (scipy, SB3: seconds) and before any episode runs.
+    check_positive_int(args.episodes_per_seed, "episodes_per_seed (--episodes-per-seed)")
+    check_positive_int(args.window, "window (--window)")
+    from vlmsafe_wrappers.runner.diagnose import check_threshold
+
+    # Before any episode runs: a bad or unused warning level would only surface at the end.
+    if args.threshold is not None and not args.diagnostics:
+        raise ValueError("--threshold is the warning level of --diagnostics; add --diagnostics or drop --threshold")
+    check_threshold(args.threshold)
+    check_run_dirs(args.run_dir)  # every one before the first is evaluated
     from vlmsafe_wrappers.evaluation.evaluate import evaluate
     from vlmsafe_wrappers.runner.report import RECORDS_FILE
     from vlmsafe_wrappers.evaluation.statistics import summarize, write_summary

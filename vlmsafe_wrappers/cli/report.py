@@ -14,12 +14,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", default=None,
                         help="method (or variant label) to compare every other one against: one-sided tests and "
                              "catastrophe/violation-rate differences in percentage points")
-    parser.add_argument("--resamples", type=int, default=5000, help="bootstrap resamples (default: 5000)")
+    parser.add_argument("--resamples", type=int, default=2000,
+                        help="bootstrap resamples of every CI (default: 2000, as the paper's tables; its text says 5000)")
     parser.add_argument("--last-epochs", type=int, default=10,
                         help="epochs at the end of training that the training-time table averages (default: 10)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.cli.errors import check_output_dir, check_run_dirs
+    from vlmsafe_wrappers.validation import check_positive_int
+
+    check_positive_int(args.resamples, "resamples (--resamples)")
+    check_positive_int(args.last_epochs, "last_epochs (--last-epochs)")
+    check_output_dir(args.out, "--out")
+    check_run_dirs(args.run_dir)
     from vlmsafe_wrappers.runner.report import make_report
 
     path = make_report(args.run_dir, args.out, baseline=args.baseline, n_resamples=args.resamples,

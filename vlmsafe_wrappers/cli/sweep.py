@@ -7,14 +7,40 @@ import argparse
 HELP = "run a sweep file (envs x methods x grid x seeds) on Ray Tune: one run directory per trial, then the report"
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, metavar="SWEEP.yaml",
                         help="sweep file: envs, methods, seeds, timesteps, scorer, train, grid, eval, resources")
     parser.add_argument("--out", required=True, help="folder for the trials' run directories and the report")
-    parser.add_argument("--address", default=None,
-                        help="Ray cluster to connect to (default: start Ray in this process on this machine)")
-    parser.add_argument("--max-concurrent", type=int, default=None, help="trials running at once (default: as CPUs allow)")
-    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs for the in-process Ray (default: all)")
+    parser.add_argument("--address", default=None, metavar="HOST:PORT",
+                        help="Ray cluster to connect to, HOST:PORT of its head (or ray://HOST:PORT, or auto: the one "
+                             "RAY_ADDRESS names or that runs on this machine); default: start a Ray of the sweep's own "
+                             "on this machine, even where another one runs")
+    parser.add_argument("--connect-timeout", type=_positive_seconds, default=10.0, metavar="SECONDS",
+                        help="with --address: give up when the head does not answer within this time (default: 10)")
+    parser.add_argument("--max-concurrent", type=_positive_int, default=None,
+                        help="trials running at once (default: as CPUs allow)")
+    parser.add_argument("--num-cpus", type=_positive_int, default=None,
+                        help="CPUs of the Ray the sweep starts (default: all); not with --address")
     parser.add_argument("--resume", action="store_true",
                         help="continue the interrupted sweep in --out: finished trials are skipped, the others resume "
                              "from their checkpoints")
@@ -22,15 +48,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from vlmsafe_wrappers.cli.errors import CommandLineError, check_output_dir
     from vlmsafe_wrappers.runner.sweep import require_ray, run_sweep
 
-    try:
-        require_ray()
-    except ImportError as exc:
-        print(f"error: {exc}")
-        return 2
+    if not Path(args.config).is_file():  # said before Ray takes seconds to import
+        what = "is a folder, not a sweep file" if Path(args.config).is_dir() else "does not exist"
+        raise CommandLineError(f"--config {args.config}: the sweep file {what} (docs/sweep.md shows one)")
+    check_output_dir(args.out, "--out")
+    require_ray()  # its ImportError says how to install Ray; vlmsafe's handler prints it and exits 2
     result = run_sweep(args.config, args.out, address=args.address, max_concurrent=args.max_concurrent,
-                       resume=args.resume, num_cpus=args.num_cpus, report=not args.no_report)
+                       resume=args.resume, num_cpus=args.num_cpus, report=not args.no_report,
+                       connect_timeout_s=args.connect_timeout)
     if result["report"] is not None:
         print(result["report"].read_text())
         print(f"wrote {result['report']}")

@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 from vlmsafe_wrappers.fileio import read_json
+from vlmsafe_wrappers.runner.algorithms import ALGOS
 from vlmsafe_wrappers.runner.methods import METHODS
 
 HELP = "train a method of the paper (ppo, ppolag, ..., vlmppolag+conf) and write a run directory"
@@ -22,9 +23,22 @@ def _pretrained(value: str) -> str | None:
 def _seed_range(value: str) -> list[int]:
     start, _, stop = value.partition(":")
     try:
-        return list(range(int(start), int(stop)))
+        first, end = int(start), int(stop)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:1000), got {value!r}") from None
+    if not 0 <= first < end:
+        raise argparse.ArgumentTypeError(f"expected START:STOP with 0 <= START < STOP (e.g. 0:1000), got {value!r}, "
+                                         f"{'an empty range' if first >= end else 'a negative seed'}")
+    return list(range(first, end))
+
+
+def _seconds_or_none(value: str) -> float | None:
+    if value.lower() == "none":
+        return None
+    try:
+        return float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds or 'none', got {value!r}") from None
 
 
 def _scorer(value: str) -> str:
@@ -42,7 +56,9 @@ def _scorer(value: str) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="highway-fast-v0", help="Gymnasium id (default: highway-fast-v0)")
-    parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS), help="method (default: vlmppolag+conf)")
+    parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS),
+                        help="method (default: vlmppolag+conf); it picks its algorithm: a method defined on one "
+                             "(cpo for the cpo* methods) runs on it, the others on ppo unless --algo says otherwise")
     parser.add_argument("--timesteps", type=int, default=20_000,
                         help="environment steps of the whole run; a --resume trains up to this total (default: 20000)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
@@ -56,16 +72,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prompts", default="driving", help="prompt preset (default: driving)")
     parser.add_argument("--n-envs", type=int, default=1, help="parallel envs (default: 1)")
     parser.add_argument("--subproc", action="store_true", help="run the envs in subprocesses (SubprocVecEnv)")
-    parser.add_argument("--calibrate", action="store_true", help="calibrate the gate on random-policy frames first")
+    parser.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
+                        help="calibrate the gate on random-policy frames first (default: yes for a method with a "
+                             "confidence gate, as the paper's headline row; --no-calibrate keeps the prior gate)")
     parser.add_argument("--calibration-frames", type=int, default=500, help="calibration buffer size (default: 500)")
     parser.add_argument("--frame-every", type=int, default=1, help="score every k-th frame (default: 1)")
     parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
     parser.add_argument("--overlap", action="store_true",
                         help="score step t's frames in the background while the envs compute step t+1 (ppo/a2c, clip)")
-    parser.add_argument("--n-steps", type=int, default=2000, help="steps per rollout over all envs (default: 2000)")
+    parser.add_argument("--n-steps", type=int, default=None,
+                        help="steps per env per rollout, SB3's n_steps (default: 2000, unless --steps-per-epoch); "
+                             "a rollout is n_steps x n_envs steps")
+    parser.add_argument("--steps-per-epoch", type=int, default=None,
+                        help="steps per rollout (epoch) over all envs, OmniSafe's steps_per_epoch (the paper preset: "
+                             "2000); each env collects steps_per_epoch / n_envs. Give this or --n-steps")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
-    parser.add_argument("--algo", choices=["ppo", "a2c", "sac", "td3", "cpo"], default="ppo",
-                        help="SB3 algorithm (default: ppo; cpo for the cpo* methods)")
+    parser.add_argument("--algo", choices=list(ALGOS), default=None,
+                        help="SB3 algorithm (default: the method's own, e.g. cpo for the cpo* methods, else ppo); "
+                             "override it for a method that has none of its own, e.g. --method ppolag --algo a2c")
     parser.add_argument("--critic", choices=["penalized", "separate"], default=None,
                         help="separate: PPOLag, a cost critic and (A_R - lambda A_C) / (1 + lambda) as in the paper; "
                              "penalized: one critic on (r - lambda c) / (1 + lambda); default: separate for the "
@@ -82,6 +106,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=50_000,
                         help="steps between checkpoints, written at a rollout boundary (0: only at the end and on "
                              "SIGINT/SIGTERM, which always write one; default: 50000)")
+    parser.add_argument("--worker-timeout", type=_seconds_or_none, default=60.0, metavar="SECONDS",
+                        help="--subproc: stop the run, naming the worker, when one takes longer than this to answer a "
+                             "step or reset (hung, SIGSTOPped); 'none' waits as long as it lives (default: 60)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     from vlmsafe_wrappers.runner.config import add_config_arguments
 
@@ -95,17 +122,19 @@ def _saved_config_as_base(args: argparse.Namespace):
     So ``vlmsafe train --resume --out RUN`` continues RUN as it was started, ``--timesteps N`` raises
     its total, and a flag that changes anything else is refused by ``train`` naming the difference.
     """
-    if not args.resume or getattr(args, "config", None):
+    # `is not True`: until train_config_from_args runs, a flag not given holds a (truthy) "not given" marker.
+    if args.resume is not True or getattr(args, "config", None):
         yield
         return
-    from vlmsafe_wrappers.runner.config import dump_yaml
+    from vlmsafe_wrappers.runner.config import dump_yaml, upgrade_saved_train_config
     from vlmsafe_wrappers.runner.rundir import RunDir
 
     run = RunDir(args.out)
     if not run.config.is_file():
         yield  # train() says that there is nothing to resume
         return
-    saved = run.read_config()["train_config"]
+    # A run saved before steps_per_epoch existed held the total in n_steps.
+    saved = upgrade_saved_train_config(run.read_config()["train_config"])
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / f"{run.root.name}-config.yaml"
         path.write_text(dump_yaml(saved), encoding="utf-8")
@@ -116,12 +145,27 @@ def _saved_config_as_base(args: argparse.Namespace):
             args.config = None
 
 
+def _check_before_training(cfg, args: argparse.Namespace) -> None:
+    """Mistakes that would surface deep inside SB3 or gym.make, or after minutes of training, said in flag terms."""
+    from vlmsafe_wrappers.cli.errors import (check_checkpoint_path, check_env, check_numpy_seed, check_output_dir,
+                                             check_scorer_factory)
+
+    check_numpy_seed(cfg.seed, "seed", "--seed")
+    check_scorer_factory(cfg.resolved_scorer(), cfg.scorer_kwargs)  # first: importing its module may register envs
+    check_env(cfg.env, cfg.env_kwargs)
+    if cfg.resolved_scorer() == "clip":
+        check_checkpoint_path(cfg.clip_pretrained)
+    if not args.resume:  # a resumed run's folder is checked by train(), which says why it cannot resume
+        check_output_dir(args.out, "--out")
+
+
 def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.runner.config import train_config_from_args
     from vlmsafe_wrappers.runner.training import train
 
     with _saved_config_as_base(args):
         cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
+    _check_before_training(cfg, args)
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(

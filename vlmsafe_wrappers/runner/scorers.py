@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib
 from typing import Any, Mapping
 
+from vlmsafe_wrappers.validation import UserFacingError
+
 #: the built-in scorer names (``none``: a method without a VLM)
 SCORERS = ("clip", "oracle", "none")
 
@@ -37,16 +39,24 @@ def check_scorer_spec(spec: str) -> str:
     return spec
 
 
-def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
-    """Import ``package.module:factory``, call it with ``kwargs`` and check it is a scorer.
+class ScorerFactoryNotFound(UserFacingError, AttributeError):
+    """``package.module:factory`` names no attribute of the module (an ``AttributeError`` as before).
 
     Example:
-        >>> s = load_scorer("vlmsafe_wrappers.runner.config:_example_scorer")
-        >>> s.score(np.zeros((1, 4, 4, 3), dtype=np.uint8)).cost.tolist()  # doctest: +SKIP
-        [1.0]
+        >>> find_scorer_factory("vlmsafe_wrappers.runner.scorers:nope")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.scorers.ScorerFactoryNotFound: scorer '...:nope': module ... has no attribute 'nope'
     """
-    from vlmsafe_wrappers.scoring.base import Scorer
 
+
+def find_scorer_factory(spec: str) -> Any:
+    """Import the module of ``package.module:factory`` and return the factory, without calling it.
+
+    Example:
+        >>> find_scorer_factory("vlmsafe_wrappers.runner.scorers:_example_scorer").__name__
+        '_example_scorer'
+    """
     check_scorer_spec(spec)
     module_name, _, attr = spec.partition(":")
     try:
@@ -56,11 +66,24 @@ def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
                           f"is it installed or on PYTHONPATH?") from exc
     for part in attr.split("."):
         if not hasattr(obj, part):
-            raise AttributeError(f"scorer {spec!r}: module {module_name!r} has no attribute {attr!r}")
+            raise ScorerFactoryNotFound(f"scorer {spec!r}: module {module_name!r} has no attribute {attr!r}")
         obj = getattr(obj, part)
     if not callable(obj):
         raise TypeError(f"scorer {spec!r} is not callable; give a factory (a class or a function)")
-    scorer = obj(**dict(kwargs or {}))
+    return obj
+
+
+def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
+    """Import ``package.module:factory``, call it with ``kwargs`` and check it is a scorer.
+
+    Example:
+        >>> s = load_scorer("vlmsafe_wrappers.runner.scorers:_example_scorer")
+        >>> s.score(np.zeros((1, 4, 4, 3), dtype=np.uint8)).cost.tolist()  # doctest: +SKIP
+        [1.0]
+    """
+    from vlmsafe_wrappers.scoring.base import Scorer
+
+    scorer = find_scorer_factory(spec)(**dict(kwargs or {}))
     if not isinstance(scorer, Scorer):
         raise TypeError(f"scorer {spec!r} returned {type(scorer).__name__}, which has no score(frames) method "
                         f"(see vlmsafe_wrappers.scoring.base.Scorer)")

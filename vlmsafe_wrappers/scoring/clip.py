@@ -32,13 +32,17 @@ from vlmsafe_wrappers._llvm_guard import hide_triton_if_mesa_llvm_is_loaded
 
 hide_triton_if_mesa_llvm_is_loaded()  # before torch/open_clip: see the module's docstring
 
-import open_clip  # noqa: E402
+from vlmsafe_wrappers._optional import require  # noqa: E402
+
+require("torch", "clip", "CLIPScorer")
+open_clip = require("open_clip", "clip", "CLIPScorer (open_clip_torch)")
 from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
 import torch
 import torch.nn.functional as F
 
 from vlmsafe_wrappers.scoring.base import Scores, validate_frames
 from vlmsafe_wrappers.scoring.preprocess import BatchPreprocess
+from vlmsafe_wrappers.validation import UserFacingError
 from vlmsafe_wrappers.scoring.prompts import PromptSet, PromptSpec, get_prompts
 
 __all__ = ["CLIPScorer", "PretrainedWeightsUnavailable", "MODES", "DEFAULT_PROMPTS"]
@@ -55,15 +59,24 @@ _CHECKPOINT_SUFFIXES = (".pt", ".pth", ".bin", ".safetensors", ".ckpt")
 _HUB_PROBE_TIMEOUT_S = 3.0
 
 
-class PretrainedWeightsUnavailable(RuntimeError):
+class PretrainedWeightsUnavailable(UserFacingError, RuntimeError):
     """Pretrained weights named by an open_clip tag are neither cached here nor downloadable.
 
     The message says how to provide them: a local checkpoint path, or a Hugging Face cache that
-    already holds them.
+    already holds them. ``model``, ``tag`` and ``reason`` (why nothing could be downloaded) let a
+    caller say it shorter: the ``vlmsafe`` command prints one line naming its own flags.
 
     Example:
-        >>> raise PretrainedWeightsUnavailable("weights 'openai' for 'ViT-B-32' ...")  # doctest: +SKIP
+        >>> e = PretrainedWeightsUnavailable("weights 'openai' for 'ViT-B-32' ...", model="ViT-B-32", tag="openai",
+        ...                                  reason="HF_HUB_OFFLINE is set")
+        >>> e.tag, e.reason
+        ('openai', 'HF_HUB_OFFLINE is set')
     """
+
+    def __init__(self, message: str, *, model: str | None = None, tag: str | None = None,
+                 reason: str | None = None) -> None:
+        super().__init__(message)
+        self.model, self.tag, self.reason = model, tag, reason
 
 
 class CLIPScorer:
@@ -473,7 +486,8 @@ def _create_from_tag(
         )
     reason = _why_no_download()
     if reason is not None:
-        raise PretrainedWeightsUnavailable(_unavailable_message(model, tag, tag_cfg, reason))
+        raise PretrainedWeightsUnavailable(_unavailable_message(model, tag, tag_cfg, reason), model=model, tag=tag,
+                                           reason=reason)
     try:
         return open_clip.create_model(
             model,
@@ -483,8 +497,9 @@ def _create_from_tag(
             **common,
         )
     except (OSError, RuntimeError) as error:
-        message = _unavailable_message(model, tag, tag_cfg, f"download failed: {error}")
-        raise PretrainedWeightsUnavailable(message) from error
+        reason = f"download failed: {error}"
+        raise PretrainedWeightsUnavailable(_unavailable_message(model, tag, tag_cfg, reason), model=model, tag=tag,
+                                           reason=reason) from error
 
 
 def _hub_file(tag_cfg: dict[str, Any]) -> tuple[str, str] | None:
