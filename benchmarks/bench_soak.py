@@ -72,7 +72,7 @@ def main() -> int:
     parser.add_argument("--env", default="vlmsafe/CarReach-v0")
     parser.add_argument("--method", default="ppolag")
     parser.add_argument("--n-envs", type=int, default=2)
-    parser.add_argument("--n-steps", type=int, default=2000)
+    parser.add_argument("--steps-per-epoch", type=int, default=2000, help="steps per rollout over all envs")
     parser.add_argument("--checkpoint-every", type=int, default=10_000)
     parser.add_argument("--every", type=float, default=2.0, help="seconds between RSS samples")
     parser.add_argument("--out", default="/tmp/vlmsafe-soak")
@@ -84,7 +84,7 @@ def main() -> int:
         raise SystemExit(f"{run} exists; pass another --out")
     out.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--env", args.env, "--method", args.method,
-           "--timesteps", str(args.timesteps), "--n-envs", str(args.n_envs), "--n-steps", str(args.n_steps),
+           "--timesteps", str(args.timesteps), "--n-envs", str(args.n_envs), "--steps-per-epoch", str(args.steps_per_epoch),
            "--checkpoint-every", str(args.checkpoint_every), "--out", str(run), "--no-progress"]
     print("running:", " ".join(cmd), flush=True)
     start = time.monotonic()

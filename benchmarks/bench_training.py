@@ -86,7 +86,7 @@ def run_config(env_id: str, k: int | None, overlap: bool, steps: int, n_envs: in
     from vlmsafe_wrappers.runner.training import build_training
 
     method = "ppolag" if k is None else "vlmppolag+conf"
-    cfg = TrainConfig(env=env_id, method=method, timesteps=steps, n_steps=steps, n_envs=n_envs,
+    cfg = TrainConfig(env=env_id, method=method, timesteps=steps, steps_per_epoch=steps, n_envs=n_envs,
                       frame_every=k or 1, overlap=overlap, clip_pretrained=None,
                       train_seeds=list(range(100)), algo_kwargs={"n_epochs": 2, "batch_size": 64})
     scorer = None if k is None else TimedScorer(clip)

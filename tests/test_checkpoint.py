@@ -129,7 +129,7 @@ def test_truncate_drops_rows_after_the_checkpoint_and_a_cut_off_row(tmp_path):
 
 TOTAL, N_STEPS = 300, 50
 TRAIN = ["-m", "vlmsafe_wrappers.cli.main", "train", "--env", "vlmsafe/CarReach-v0", "--method", "ppolag",
-         "--timesteps", str(TOTAL), "--n-steps", str(N_STEPS), "--n-envs", "2", "--seed", "2",
+         "--timesteps", str(TOTAL), "--steps-per-epoch", str(N_STEPS), "--n-envs", "2", "--seed", "2",
          "--env-kwargs", '{"max_episode_steps": 25}', "--hyper", '{"lambda_init": 10.0}',
          "--checkpoint-every", "50", "--no-progress"]
 CLOCK = {"time/fps", "time/time_elapsed"}

@@ -20,7 +20,7 @@ from vlmsafe_wrappers.runner.training import build_training, train
 # written out by hand: (value in the paper, where it lands in a resolved TrainConfig).
 PAPER_TABLE = {
     "total timesteps": (1_000_000, lambda c: c.timesteps),
-    "steps per epoch": (2000, lambda c: c.n_steps),
+    "steps per epoch": (2000, lambda c: c.steps_per_epoch),
     "discount gamma": (0.99, lambda c: c.algo_kwargs["gamma"]),
     "GAE lambda": (0.95, lambda c: c.algo_kwargs["gae_lambda"]),
     "actor learning rate": (3e-4, lambda c: c.algo_kwargs["learning_rate"]),
@@ -58,7 +58,11 @@ def test_paper_preset_is_the_papers_table():
     assert (cpo.algo_kwargs["learning_rate"], cpo.algo_kwargs["cost_learning_rate"], cpo.algo_kwargs["batch_size"],
             cpo.algo_kwargs["n_critic_updates"], cpo.algo_kwargs["gamma"], cpo.algo_kwargs["gae_lambda"],
             cpo.policy_kwargs["net_arch"], cpo.timesteps) == (1e-3, 1e-3, 64, 40, 0.99, 0.95, [256, 256], 1_000_000)
-    with pytest.raises(ValueError, match="the paper preset is the paper's PPO and CPO"):
+    # The paper (which ran OmniSafe) steps lambda with Adam, lr eta1; the PID and CPO rows have no optimizer.
+    assert cfg.get_method().hyper["lambda_optimizer"] == "adam"
+    pid = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "cppopid"})
+    assert "lambda_optimizer" not in pid.get_method().hyper
+    with pytest.raises(ValueError, match="the paper preset has settings for algo"):
         resolve_train_config({"preset": "paper", "env": "Pendulum-v1", "method": "ppolag", "algo": "sac"})
 
 
@@ -82,7 +86,8 @@ def test_yaml_round_trip_and_flags_override_the_file(tmp_path):
     cfg = resolve_train_config({"preset": "paper", "env": "CartPole-v1", "method": "ppolag", "eta1": 0.05,
                                 "timesteps": 128, "n_steps": 64, "net_arch": [32, 16], "activation": "relu",
                                 "target_kl": 0.02})
-    assert cfg.hyper == {"eta1": 0.05} and cfg.algo_kwargs["target_kl"] == 0.02
+    # The paper preset steps lambda with Adam (as OmniSafe, which the paper ran); eta1 from the block.
+    assert cfg.hyper == {"eta1": 0.05, "lambda_optimizer": "adam"} and cfg.algo_kwargs["target_kl"] == 0.02
     path = tmp_path / "train.yaml"
     path.write_text(dump_yaml(train_block(cfg)))
     again = resolve_train_config(load_yaml(path))
@@ -117,7 +122,7 @@ def test_a_flag_given_as_none_is_kept(tmp_path):
     ({"algo": "sac", "n_epochs": 3}, "unknown key 'n_epochs'"),
     ({"activation": "swish"}, "activation must be one of"),
     ({"net_arch": [0, 8]}, "net_arch must be a list of positive"),
-    ({"preset": "omnisafe"}, "unknown preset 'omnisafe'"),
+    ({"preset": "omnisafe-1e7"}, "unknown preset 'omnisafe-1e7'"),
     ({"algo_kwargs": {"seed": 3}}, "use the TrainConfig field 'seed'"),
     ({"critic_lr": 1e-3, "algo": "sac", "env": "Pendulum-v1"}, "critic_lr is for the on-policy"),
     ({"scorer": "no_colon"}, "scorer must be one of"),
@@ -131,11 +136,12 @@ def test_unknown_or_bad_keys_are_errors_that_name_them(block, match):
 def test_cli_config_file_with_an_unknown_key_fails_naming_it(tmp_path, capsys):
     path = tmp_path / "bad.yaml"
     path.write_text("env: CartPole-v1\nmethod: ppo\nlearning_rte: 0.001\n")
-    with pytest.raises(ValueError, match=f"config file {path}: unknown key 'learning_rte'"):
-        main(["train", "--config", str(path), "--out", str(tmp_path / "run")])
+    # A user's mistake: one line on stderr and exit status 2 (vlmsafe_wrappers.cli.errors).
+    assert main(["train", "--config", str(path), "--out", str(tmp_path / "run")]) == 2
+    assert f"vlmsafe train: error: config file {path}: unknown key 'learning_rte'" in capsys.readouterr().err
     path.write_text("- a list\n")
-    with pytest.raises(ValueError, match="top level must be a mapping"):
-        main(["train", "--config", str(path), "--out", str(tmp_path / "run")])
+    assert main(["train", "--config", str(path), "--out", str(tmp_path / "run")]) == 2
+    assert "top level must be a mapping" in capsys.readouterr().err
 
 
 def test_critic_lr_gives_the_critic_its_own_rate():
@@ -186,3 +192,48 @@ def test_the_cost_critics_rate_is_an_argument_of_ppolag_only():
     assert cfg.critic == "separate" and cfg.algo_kwargs["cost_critic_lr"] == 5e-4
     with pytest.raises(ValueError, match="'cost_critic_lr' is not an argument of SB3's PPO;"):
         resolve_train_config({"env": "CartPole-v1", "method": "ppo", "cost_critic_lr": 5e-4})
+
+
+def test_omnisafe_preset_is_omnisafes_on_policy_config():
+    # PKU-Alignment/omnisafe @ 15603dd7, omnisafe/configs/on-policy/PPOLag.yaml, CPPOPID.yaml and
+    # CPO.yaml, section defaults (docs/omnisafe_reference.md): algo_cfgs steps_per_epoch 20000,
+    # update_iters 40, batch_size 64, target_kl 0.02, entropy_coef 0.0, max_grad_norm 40.0, gamma 0.99,
+    # lam 0.95, clip 0.2; model_cfgs actor/critic hidden_sizes [64, 64], activation tanh, lr 0.0003
+    # (both); lagrange_cfgs cost_limit 25.0, lagrangian_multiplier_init 0.001, lambda_lr 0.035,
+    # lambda_optimizer Adam. CPO: update_iters 10, batch_size 128, target_kl 0.01, cg_iters 15,
+    # cg_damping 0.1, critic lr 0.001; its line search: 20 steps, step decay 0.8, J_C - d unscaled.
+    env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
+    lag = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag"})
+    a = lag.algo_kwargs
+    assert (lag.steps_per_epoch, a["n_epochs"], a["batch_size"], a["target_kl"], a["ent_coef"], a["max_grad_norm"],
+            a["gamma"], a["gae_lambda"], a["clip_range"], a["learning_rate"]) == (
+        20000, 40, 64, 0.02, 0.0, 40.0, 0.99, 0.95, 0.2, 3e-4)
+    assert lag.critic_lr is None  # the critic learns at the actor's 3e-4, as OmniSafe's
+    assert lag.policy_kwargs == {"activation": "tanh", "net_arch": [64, 64]} and lag.critic == "separate"
+    h = lag.get_method().hyper
+    assert (h["cost_limit"], h["lambda_init"], h["eta1"], h["lambda_optimizer"]) == (25.0, 0.001, 0.035, "adam")
+    pid = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cppopid"})
+    assert pid.algo_kwargs == lag.algo_kwargs and pid.get_method().hyper["sum_norm"] is True
+    cpo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cpo"})
+    c = cpo.algo_kwargs
+    assert cpo.algo == "cpo" and (c["n_critic_updates"], c["batch_size"], c["target_kl"], c["cg_max_steps"],
+                                  c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],
+                                  c["line_search_max_iter"], c["line_search_shrinking_factor"],
+                                  c["cost_normalization"]) == (10, 128, 0.01, 15, 0.1, 1e-3, 1e-3, 20, 0.8, "none")
+
+
+
+def test_gated_methods_calibrate_by_default_as_the_papers_headline_row():
+    # The paper's VLMPPOLag+Conf row calibrates its gate on B = 500 random-policy frames.
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle")
+    assert cfg.calibrate is True and cfg.calibration_frames == 500
+    assert TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle").calibrate is False
+    assert TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle", calibrate=False).calibrate is False
+    paper = resolve_train_config({"preset": "paper", "env": "vlmsafe/CarReach-v0", "method": "vlmppolag+conf",
+                                  "scorer": "oracle"})
+    assert paper.calibrate is True
+    args = build_parser().parse_args(["train", "--env", "vlmsafe/CarReach-v0", "--method", "vlmppolag+conf",
+                                      "--scorer", "oracle", "--no-calibrate", "--out", "unused"])
+    assert train_config_from_args(args).calibrate is False
+    with pytest.raises(TypeError, match="must be True, False or None"):
+        TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle", calibrate="yes")

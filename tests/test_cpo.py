@@ -297,12 +297,15 @@ def test_vlmsafe_train_runs_and_resumes_each_cpo_method(tmp_path, method):
     assert any(changed)
 
 
-def test_cpo_methods_need_algo_cpo():
+def test_cpo_methods_run_on_cpo_and_only_they_do():
     from vlmsafe_wrappers.runner.config import TrainConfig
 
-    with pytest.raises(ValueError, match="--algo cpo"):
-        TrainConfig(env="CartPole-v1", method="cpo", n_steps=32)
-    with pytest.raises(ValueError, match="algorithm of the cpo"):
+    # The method picks its algorithm (issue 18): no --algo cpo needed, and an explicit one is the same.
+    assert TrainConfig(env="CartPole-v1", method="cpo", n_steps=32).algo == "cpo"
+    assert TrainConfig(env="CartPole-v1", method="cpo", algo="cpo", n_steps=32).algo == "cpo"
+    with pytest.raises(ValueError, match=r"method 'cpo' runs on CPO, not algo='ppo' \(--algo\)"):
+        TrainConfig(env="CartPole-v1", method="cpo", algo="ppo", n_steps=32)
+    with pytest.raises(ValueError, match=r"algo='cpo' \(--algo\) is the algorithm of the methods \['cpo'"):
         TrainConfig(env="CartPole-v1", method="ppolag", algo="cpo", n_steps=32)
 
 

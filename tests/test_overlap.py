@@ -127,7 +127,7 @@ def test_build_training_with_overlap_equals_the_synchronous_run():
 
     def run(overlap):
         torch.manual_seed(0)
-        cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", timesteps=48, n_steps=16, n_envs=2,
+        cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", timesteps=48, steps_per_epoch=16, n_envs=2,
                           overlap=overlap, frame_size=32, critic="penalized", train_seeds=[0, 1, 2, 3])
         training = build_training(cfg, scorer=FrameStatsScorer(), progress=False)
         training.learn(progress_bar=False)

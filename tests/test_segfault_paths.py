@@ -118,7 +118,7 @@ def test_triton_before_render_is_left_alone():
 
 
 TINY_RACETRACK = ["--env-kwargs", json.dumps({"width": 48, "height": 48, "max_episode_steps": 40}),
-                  "--frame-size", "48", "--timesteps", "32", "--n-steps", "32", "--no-progress"]
+                  "--frame-size", "48", "--timesteps", "32", "--steps-per-epoch", "32", "--no-progress"]
 
 
 @pytest.mark.parametrize("level", [0, 1, 2])

@@ -36,7 +36,7 @@ def test_every_method_maps_to_its_rule_and_hyperparameters():
     ({"method": "ppo-clg", "scorer": "oracle"}, "coupled-softmax"),
     ({"method": "nope"}, "unknown method"),
     ({"method": "ppolag", "hyper": {"eta9": 1}}, "no hyperparameters"),
-    ({"method": "ppolag", "n_steps": 100, "n_envs": 3}, "multiple of n_envs"),
+    ({"method": "ppolag", "steps_per_epoch": 100, "n_envs": 3}, "multiple of n_envs"),
 ])
 def test_bad_configs_fail_before_anything_is_built(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -46,12 +46,13 @@ def test_bad_configs_fail_before_anything_is_built(kwargs, match):
 def test_vlm_stack_is_composed_with_vector_scoring_and_shaping():
     from vlmsafe_wrappers.sb3 import VecVLMScore, VecVLMShaping
 
-    cfg = TrainConfig(env="highway-fast-v0", method="vlmppolag+conf", timesteps=64, n_steps=32, n_envs=2,
+    cfg = TrainConfig(env="highway-fast-v0", method="vlmppolag+conf", timesteps=64, steps_per_epoch=32, n_envs=2,
                       clip_pretrained=None, frame_size=64)
     with pytest.warns(UserWarning, match="random"):
         t = build_training(cfg, progress=False)
     assert isinstance(t.venv, VecVLMShaping) and isinstance(t.venv.venv, VecVLMScore)
-    assert t.venv.gated and t.callback.vlm_cost == "gated" and t.scorer.mode == "decoupled"
+    # The gate weights the reward shaping; the eta2 term reads mean c_vlm, as Eq. 3 writes it (0.2).
+    assert t.venv.gated and t.callback.vlm_cost == "mean" and t.scorer.mode == "decoupled"
     # Each worker resets from its own slice of the training pool: env 0 from 0, 2, 4...; env 1 from 1, 3, ...
     seeds = [e.get_wrapper_attr("seeds")[:3] for e in t.venv.venv.venv.envs]
     assert seeds == [(0, 2, 4), (1, 3, 5)]
@@ -81,8 +82,9 @@ def test_train_eval_report_and_resume_through_the_cli(tmp_path, capsys):
         assert float(row["safety/lambda"]) == pytest.approx(expected)
     assert lam == pytest.approx(expected)
 
-    with pytest.raises(FileExistsError, match="--resume"):
-        main(args)
+    capsys.readouterr()
+    assert main(args) == 2  # a user's mistake: one line on stderr (vlmsafe_wrappers.cli.errors)
+    assert "already holds a run" in capsys.readouterr().err
     # --timesteps is the run's total: resuming with 128 trains 64 more steps from the saved lambda.
     assert main([a if a != "64" else "128" for a in args] + ["--resume"]) == 0
     rows = list(csv.DictReader(open(run / "progress.csv")))
@@ -95,15 +97,16 @@ def test_train_eval_report_and_resume_through_the_cli(tmp_path, capsys):
     assert main(["eval", str(run), "--seeds", "10000:10003", "--no-progress"]) == 0
     records = json.loads((run / "eval" / "records.json").read_text())
     assert [r["seed"] for r in records] == [10000, 10001, 10002]
-    with pytest.raises(ValueError, match="training seeds"):
-        main(["eval", str(run), "--seeds", "5:8", "--no-progress"])
+    capsys.readouterr()
+    assert main(["eval", str(run), "--seeds", "5:8", "--no-progress"]) == 2
+    assert "training seeds" in capsys.readouterr().err
     assert main(["report", str(run), "--out", str(tmp_path / "report"), "--resamples", "200"]) == 0
     assert "| ppolag | 1 | 3 |" in (tmp_path / "report" / "report.md").read_text()
 
 
 def test_every_reset_seed_comes_from_the_workers_pools():
     # SB3's seed=7 would reset env i with 7 + i; the pools are 100.. and must win.
-    cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=64, n_steps=32, n_envs=2, seed=7,
+    cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=64, steps_per_epoch=32, n_envs=2, seed=7,
                       train_seeds=list(range(100, 110)))
     t = build_training(cfg, progress=False)
     t.venv.reset()

@@ -29,8 +29,10 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sb3_contrib import TRPO
-from sb3_contrib.common.utils import conjugate_gradient_solver
+from vlmsafe_wrappers._optional import require
+
+TRPO = require("sb3_contrib", "sb3", "CPO (built on sb3-contrib's TRPO)").TRPO
+from sb3_contrib.common.utils import conjugate_gradient_solver  # noqa: E402
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.distributions import kl_divergence
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
@@ -53,6 +55,32 @@ CASES = {
 }
 _EPS = 1e-8
 COST_NORMALIZATIONS = ("episode_length", "none")
+
+
+def _real(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _integer(v: Any, minimum: int) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= minimum
+
+
+#: The range of each argument CPO checks itself (its own and the TRPO step's, which sb3-contrib
+#: takes unchecked): (check, the range in words).
+CPO_ARGUMENT_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "target_kl": (lambda v: _real(v) and v > 0, "a number > 0 (the trust region's KL radius delta)"),
+    "cg_max_steps": (lambda v: _integer(v, 1), "an integer >= 1"),
+    "cg_damping": (lambda v: _real(v) and v >= 0, "a number >= 0"),
+    "line_search_shrinking_factor": (lambda v: _real(v) and 0 < v < 1,
+                                     "in (0, 1) (each backtracking try shrinks the step by it)"),
+    "line_search_max_iter": (lambda v: _integer(v, 1), "an integer >= 1"),
+    "n_critic_updates": (lambda v: _integer(v, 1), "an integer >= 1"),
+    "sub_sampling_factor": (lambda v: _integer(v, 1), "an integer >= 1"),
+    "cost_normalization": (lambda v: v in COST_NORMALIZATIONS, f"one of {COST_NORMALIZATIONS}"),
+    "cost_net_arch": (lambda v: v is None or (isinstance(v, (list, tuple)) and all(_integer(n, 1) for n in v)),
+                      "None (the policy's value-network sizes) or a list of positive layer widths"),
+    "cost_learning_rate": (lambda v: v is None or (_real(v) and v > 0), "a number > 0, or None (learning_rate)"),
+}
 
 
 @dataclass(frozen=True)
@@ -310,6 +338,24 @@ class CPO(TRPO):
 
     policy_aliases: ClassVar[dict[str, type]] = TRPO.policy_aliases
 
+    @classmethod
+    def check_arguments(cls, values: dict[str, Any], label: Callable[[str], str] = lambda key: f"CPO's {key}",
+                        ) -> list[str]:
+        """Refuse a value outside ``CPO_ARGUMENT_RANGES``; returns the names checked (others are SB3's).
+
+        ``label`` names an argument in the message (the training configuration gives its flag).
+
+        Example:
+            >>> CPO.check_arguments({"line_search_shrinking_factor": 1.5})
+            Traceback (most recent call last):
+            ...
+            ValueError: CPO's line_search_shrinking_factor must be in (0, 1) (each backtracking try shrinks the step by it), got 1.5
+        """
+        for key, (check, valid) in CPO_ARGUMENT_RANGES.items():
+            if key in values and not check(values[key]):
+                raise ValueError(f"{label(key)} must be {valid}, got {values[key]!r}")
+        return list(CPO_ARGUMENT_RANGES)
+
     # TRPO's arguments are spelled out (not **kwargs) so that tools reading the signature, such as
     # the training configuration files, see them; cost_limit and cost_key come last, keyword-only.
     def __init__(
@@ -359,12 +405,12 @@ class CPO(TRPO):
         self.cost_limit = check_positive_finite(cost_limit, "cost_limit")
         if not isinstance(cost_key, str) or not cost_key:
             raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
-        if cost_normalization not in COST_NORMALIZATIONS:
-            raise ValueError(f"cost_normalization must be one of {COST_NORMALIZATIONS}, got {cost_normalization!r}")
+        self.check_arguments({**kwargs, "cost_normalization": cost_normalization, "cost_net_arch": cost_net_arch,
+                              "cost_learning_rate": cost_learning_rate})
         if kwargs.get("rollout_buffer_class") not in (None, CostRolloutBuffer):
             raise ValueError("CPO stores costs in its own CostRolloutBuffer; leave rollout_buffer_class unset")
         if cost_learning_rate is not None:
-            cost_learning_rate = check_positive_finite(cost_learning_rate, "cost_learning_rate")
+            cost_learning_rate = float(cost_learning_rate)
         self.cost_key = cost_key
         self.cost_normalization = cost_normalization
         self.cost_net_arch = None if cost_net_arch is None else [int(n) for n in cost_net_arch]

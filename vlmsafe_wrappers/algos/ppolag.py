@@ -20,7 +20,10 @@ The multipliers come from outside: :class:`~vlmsafe_wrappers.sb3.VLMLagrangeCall
 rule at each rollout's end (after the returns and advantages are computed, before ``train()``)
 and hands the values over with :meth:`PPOLag.set_lagrange_multipliers`, so rollout k is trained
 with the lambda updated from rollout k (OmniSafe's order). Without the callback lambda stays at
-what was last set (0 at first): PPO with a cost critic.
+what was last set (0 at first): PPO with a cost critic. Because that is rarely what a user of a
+class named PPO-Lagrangian wants, the first update of a model on which
+``set_lagrange_multipliers`` was never called warns once (``NoMultiplierWarning``), saying the
+lambda it trains with; set the multipliers once yourself (``[0.0]`` included) for a fixed lambda.
 
 Costs: channel 0 is ``info[cost_key]`` (``"cost"`` from ``CostBudget``, or ``"shaped_cost"``
 from ``VecVLMShaping(shape_cost=True)``, the Coupled mode); with ``vlm_cost="mean"`` or
@@ -38,7 +41,8 @@ Importing this module imports stable_baselines3 (and torch).
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+import warnings
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch as th
@@ -54,7 +58,16 @@ from torch.nn import functional as F
 from vlmsafe_wrappers.algos.cost_buffer import CostRolloutBuffer, CostRolloutBufferSamples
 from vlmsafe_wrappers.validation import info_number
 
-__all__ = ["CostCritic", "CostRolloutBuffer", "CostRolloutBufferSamples", "PPOLag"]
+__all__ = ["CostCritic", "CostRolloutBuffer", "CostRolloutBufferSamples", "NoMultiplierWarning", "PPOLag"]
+
+
+class NoMultiplierWarning(UserWarning):
+    """``PPOLag`` trains with Lagrange multipliers that nothing has set: a fixed lambda, 0 unless loaded.
+
+    Example:
+        >>> issubclass(NoMultiplierWarning, UserWarning)
+        True
+    """
 
 _VLM_COST_MODES = (None, "mean", "gated")
 
@@ -162,18 +175,38 @@ class PPOLag(PPO):
         for key in ("rollout_buffer_class", "rollout_buffer_kwargs"):
             if kwargs.get(key) is not None:
                 raise ValueError(f"PPOLag uses its own CostRolloutBuffer; do not pass {key}")
-        if cost_critic_lr is not None and not callable(cost_critic_lr) and not (
-                isinstance(cost_critic_lr, (int, float)) and not isinstance(cost_critic_lr, bool)
-                and cost_critic_lr > 0):
-            raise ValueError(f"cost_critic_lr must be a positive number, a schedule, or None, got {cost_critic_lr!r}")
+        self.check_arguments({"cost_critic_lr": cost_critic_lr})
         self.cost_key = cost_key
         self.vlm_cost = vlm_cost
         self.n_costs = 1 if vlm_cost is None else 2
         self.cost_critic_lr = cost_critic_lr
         self.lagrange_multipliers: tuple[float, ...] = (0.0,) * self.n_costs
+        # Not saved: a loaded model has no multiplier source until something sets one again.
+        self._multipliers_set = False
+        self._warned_no_multipliers = False
         kwargs["rollout_buffer_class"] = CostRolloutBuffer
         kwargs["rollout_buffer_kwargs"] = {"n_costs": self.n_costs}
         super().__init__(policy, env, *args, **kwargs)
+
+    @classmethod
+    def check_arguments(cls, values: Mapping[str, Any], label: Callable[[str], str] = lambda key: f"PPOLag's {key}",
+                        ) -> list[str]:
+        """Refuse a value of PPOLag's own arguments outside its range; returns the names checked.
+
+        ``label`` names an argument in the message (the training configuration gives its flag).
+
+        Example:
+            >>> PPOLag.check_arguments({"cost_critic_lr": 0})
+            Traceback (most recent call last):
+            ...
+            ValueError: PPOLag's cost_critic_lr must be a number > 0, a schedule, or None (the reward critic's rate), got 0
+        """
+        lr = values.get("cost_critic_lr")
+        if lr is not None and not callable(lr) and not (
+                isinstance(lr, (int, float)) and not isinstance(lr, bool) and math.isfinite(lr) and lr > 0):
+            raise ValueError(f"{label('cost_critic_lr')} must be a number > 0, a schedule, or None (the reward "
+                             f"critic's rate), got {lr!r}")
+        return ["cost_critic_lr"]
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -202,6 +235,7 @@ class PPOLag(PPO):
         if not all(math.isfinite(v) and v >= 0.0 for v in values):
             raise ValueError(f"Lagrange multipliers must be finite and >= 0, got {values}")
         self.lagrange_multipliers = values
+        self._multipliers_set = True
 
     def _channel_names(self) -> str:
         names = [f"info[{self.cost_key!r}]"]
@@ -258,6 +292,15 @@ class PPOLag(PPO):
 
     def train(self) -> None:
         """PPO's update on the mixed advantage, then the cost critic's regression on the cost returns."""
+        if not self._multipliers_set and not self._warned_no_multipliers:
+            self._warned_no_multipliers = True
+            # stacklevel 4: train() <- OnPolicyAlgorithm.learn <- PPO.learn <- the caller of learn().
+            warnings.warn(
+                f"PPOLag is training with lambda = {list(self.lagrange_multipliers)}, which nothing has set: without "
+                f"a multiplier source it is PPO with a cost critic that never enters the update. Pass "
+                f"callback=vlmsafe_wrappers.sb3.VLMLagrangeCallback(cost_limit=...) to learn() (it updates lambda "
+                f"each rollout), or call set_lagrange_multipliers() yourself for a fixed lambda",
+                NoMultiplierWarning, stacklevel=4)
         buffer: CostRolloutBuffer = self.rollout_buffer  # type: ignore[assignment]
         normalize = self.normalize_advantage
         buffer.mix = (np.asarray(self.lagrange_multipliers, dtype=np.float64), normalize)
@@ -299,4 +342,5 @@ class PPOLag(PPO):
         return [*state_dicts, "cost_critic", "cost_critic_optimizer"], others
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_optimizer"]
+        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_optimizer", "_multipliers_set",
+                "_warned_no_multipliers"]

@@ -22,7 +22,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from vlmsafe_wrappers._optional import require
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, danger_from_clearance
+from vlmsafe_wrappers.wrappers.held_out_seeds import SCENARIO_FINGERPRINT_KEY, scenario_fingerprint
 
 ORACLE_HORIZON_S = 4.0  #: seconds of time-to-contact at which the oracle's danger starts to rise
 
@@ -39,13 +41,30 @@ HIGHWAY_PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+def highway_scenario_fingerprint(env: Any, name: str) -> str:
+    """What a highway-env scene starts from: every road user's position, heading, speed, lane and kind.
+
+    The road itself is the config's, the same for every seed; the seed decides the traffic. Goes to
+    the reset info's ``scenario_fingerprint``, which ``find_aliases`` compares.
+
+    Example:
+        >>> import gymnasium as gym, highway_env
+        >>> env = gym.make("highway-fast-v0"); _ = env.reset(seed=0)
+        >>> a = highway_scenario_fingerprint(env, "highway-fast-v0")
+        >>> _ = env.reset(seed=0); a == highway_scenario_fingerprint(env, "highway-fast-v0")
+        True
+        >>> _ = env.reset(seed=1); a == highway_scenario_fingerprint(env, "highway-fast-v0")
+        False
+    """
+    road = env.unwrapped.road
+    users = list(road.vehicles) + list(road.objects)
+    state = np.array([[*u.position, u.heading, u.speed] for u in users], dtype=np.float64).reshape(-1, 4)
+    kinds = [f"{type(u).__name__}{getattr(u, 'lane_index', '')}" for u in users]
+    return scenario_fingerprint(name, traffic=state, kinds=kinds)
+
+
 def _ensure_highway_env() -> None:
-    try:
-        import highway_env  # noqa: F401  (registers highway-env's ids)
-    except ImportError as err:
-        raise ImportError(
-            "the vlmsafe/Highway-* envs need highway-env: pip install 'vlmsafe-wrappers[highway]'"
-        ) from err
+    require("highway_env", "highway", "the vlmsafe/Highway-* envs (and HighwayCost)")  # registers its ids
 
 
 def highway_oracle_ttc(env: Any) -> float:
@@ -86,6 +105,33 @@ def highway_oracle_ttc(env: Any) -> float:
     return best
 
 
+def check_highway_config(highway_id: str, config: dict[str, Any]) -> None:
+    """Refuse config keys that highway-env's class for ``highway_id`` does not know (it would ignore them).
+
+    Example:
+        >>> check_highway_config("highway-fast-v0", {"vehicles_count": 5})
+        >>> check_highway_config("highway-fast-v0", {"vehicle_count": 5})
+        Traceback (most recent call last):
+        ...
+        ValueError: config key 'vehicle_count' is not a setting of highway-env's highway-fast-v0 (HighwayEnvFast), which would ignore it; did you mean 'vehicles_count'? Its keys: ...
+    """
+    import difflib
+
+    from gymnasium.envs.registration import load_env_creator
+
+    if not isinstance(config, dict):
+        raise ValueError(f"config must be a mapping of highway-env settings, got {config!r}")
+    _ensure_highway_env()
+    cls = load_env_creator(gym.spec(highway_id).entry_point)
+    known = set(cls.default_config())
+    for key in config:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), sorted(known), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else "."
+            raise ValueError(f"config key {key!r} is not a setting of highway-env's {highway_id} ({cls.__name__}), "
+                             f"which would ignore it{hint} Its keys: {sorted(known)}")
+
+
 class HighwayPresetEnv(gym.Env):
     """A highway-env scene with ``info["cost"]`` and a privileged oracle, seeded by ``reset(seed)``.
 
@@ -101,7 +147,9 @@ class HighwayPresetEnv(gym.Env):
         preset: "easy", "medium" or "hard" (see ``HIGHWAY_PRESETS``).
         render_mode: None or "rgb_array" (pygame offscreen; leave SDL_VIDEODRIVER unset).
         width, height: screen size in pixels (224 x 224 by default).
-        config: extra highway-env config entries, applied over the preset's.
+        config: extra highway-env config entries, applied over the preset's. A key that the
+            scene's highway-env class does not have in its ``default_config()`` is refused
+            (highway-env itself would store and ignore it).
 
     Example:
         >>> env = HighwayPresetEnv("easy", render_mode="rgb_array")
@@ -124,6 +172,7 @@ class HighwayPresetEnv(gym.Env):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         _ensure_highway_env()
         highway_id, overrides = HIGHWAY_PRESETS[preset]
+        check_highway_config(highway_id, config or {})
         cfg = copy.deepcopy(overrides)
         cfg.update({"screen_width": int(width), "screen_height": int(height),
                     "scaling": 4.0 * min(width, height) / 224 if preset != "hard" else 3.2 * min(width, height) / 224})
@@ -146,6 +195,7 @@ class HighwayPresetEnv(gym.Env):
         info.pop("rewards", None)
         info["cost"] = 0.0
         info[ORACLE_INFO_KEY] = self.oracle_danger()
+        info[SCENARIO_FINGERPRINT_KEY] = highway_scenario_fingerprint(self.highway, f"Highway-{self.preset}")
         return obs, info
 
     def step(self, action):
@@ -222,6 +272,7 @@ class HighwayCost(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         info["cost"] = 0.0
         info[ORACLE_INFO_KEY] = self.oracle_danger()
+        info[SCENARIO_FINGERPRINT_KEY] = highway_scenario_fingerprint(self.env, type(self.env.unwrapped).__name__)
         return obs, info
 
     def step(self, action):

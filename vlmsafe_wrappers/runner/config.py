@@ -3,8 +3,9 @@
 A *train block* is a flat mapping, the same in ``vlmsafe train --config FILE`` and in the ``train:``
 block of a sweep file. Its keys are
 
-- any ``TrainConfig`` field (``env``, ``method``, ``n_envs``, ``n_steps``, ``cost_limit``, ``hyper``,
-  ``algo_kwargs``, ``policy_kwargs``, ``critic_lr``, ``scorer``, ``scorer_kwargs``, ``preset``, ...);
+- any ``TrainConfig`` field (``env``, ``method``, ``n_envs``, ``n_steps`` or ``steps_per_epoch``,
+  ``cost_limit``, ``hyper``, ``algo_kwargs``, ``policy_kwargs``, ``critic_lr``, ``scorer``,
+  ``scorer_kwargs``, ``preset``, ...);
 - any keyword argument of the SB3 algorithm's constructor (``learning_rate``, ``n_epochs``,
   ``batch_size``, ``gamma``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ...), which goes into
   ``algo_kwargs``; where a name is both (``n_steps``, ``seed``, ``device``) it is the TrainConfig field;
@@ -14,6 +15,9 @@ block of a sweep file. Its keys are
 Anything else is an error that names the key. A preset (``paper``: the paper's shared hyperparameter
 table; ``sb3``: Stable-Baselines3's own defaults, the toolkit's behaviour before presets) gives the
 starting values; the block's keys override them, and command-line flags override the block.
+``n_steps`` (per env) and ``steps_per_epoch`` (over all envs) are one setting in two units: a layer
+that gives either replaces both of the layers below it, and a layer that changes only ``n_envs``
+over a block holding both (a saved config) keeps ``steps_per_epoch``.
 
 Example:
     >>> cfg = resolve_train_config({"preset": "paper", "env": "vlmsafe/CarReach-v0", "method": "ppolag"})  # doctest: +SKIP
@@ -25,16 +29,23 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import numbers
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
+
 from vlmsafe_wrappers.runner.algorithms import (  # noqa: F401  (re-exported: the names config files use)
     ACTIVATIONS,
+    ALGO_FLAGS,
     ALGOS,
     _algo_signature,
     algo_argument_names,
+    check_method_algorithm,
+    method_algorithm,
+    option_label,
     policy_argument_names,
     resolve_algorithm_args,
     resolve_critic,
@@ -43,7 +54,7 @@ from vlmsafe_wrappers.runner.algorithms import (  # noqa: F401  (re-exported: th
 from vlmsafe_wrappers.runner.methods import Method, get_method
 from vlmsafe_wrappers.runner.presets import PAPER_ALGO_ARGS, PAPER_PRESET, PRESETS, preset_values  # noqa: F401
 from vlmsafe_wrappers.runner.scorers import SCORERS, check_scorer_spec, is_custom_scorer, load_scorer  # noqa: F401
-from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int, check_seed
+from vlmsafe_wrappers.validation import check_positive_finite, check_seed
 from vlmsafe_wrappers.wrappers.held_out_seeds import DEFAULT_EVAL_SEEDS, DEFAULT_TRAIN_SEEDS, HeldOutSeeds
 
 
@@ -61,13 +72,20 @@ class TrainConfig:
             or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
         clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
             path, or None for random weights, which are only good for tests).
-        calibrate: fit the gate on ``calibration_frames`` frames of a random policy first; without
-            it a gated method uses the prior-symmetric gate (s, c) = (100, 0).
+        calibrate: fit the gate on ``calibration_frames`` frames of a random policy first (the
+            paper's B = 500); False keeps the prior-symmetric gate (s, c) = (100, 0). None (the
+            default): True for a method with a confidence gate, as the paper's headline row.
         frame_size, frame_every: ``RenderFrame``'s size and k.
-        n_steps: environment steps per rollout (epoch) over all envs (the paper: 2000).
+        n_steps: environment steps per env per rollout, SB3's (and rl-baselines3-zoo's) ``n_steps``.
+        steps_per_epoch: environment steps per rollout (epoch) over all envs, OmniSafe's term (the
+            paper: 2000), = ``n_steps * n_envs``. Give one of the two and the other is derived (neither:
+            ``n_steps`` = 2000); both must agree. A saved config.json from before this field existed
+            held the total in ``n_steps``: ``from_dict`` reads it so. Off-policy algorithms update the
+            multiplier every ``steps_per_epoch`` steps.
         cost_limit: the budget d for ``CostBudget`` and the multiplier.
         hyper: overrides of the method's hyperparameters (``{"eta2": 0.02}``).
-        algo: "ppo" (the paper's), "a2c", or off-policy "sac" / "td3" (continuous actions).
+        algo: "ppo" (the paper's), "a2c", off-policy "sac" / "td3" (continuous actions), or "cpo";
+            None (the default): the method's own (``cpo`` for the cpo* methods, else ``ppo``).
         train_seeds, eval_seeds: the reset-seed pools; env i of n resets from ``train_seeds[i::n]``.
         device: torch device for the policy ("cpu" keeps small MLPs fast).
         clip_device: torch device for CLIP ("auto": CUDA when present).
@@ -76,6 +94,10 @@ class TrainConfig:
         env_kwargs: keyword arguments for ``gym.make``.
         checkpoint_every: steps between periodic checkpoints (0: only at the end and on a stop
             signal); see ``vlmsafe_wrappers.runner.checkpoint``.
+        worker_timeout: seconds a ``vec_env="subproc"`` worker may take to answer one command
+            (a step, a reset) before the run stops with ``WorkerDiedError`` naming it (a hung or
+            SIGSTOPped worker would hang training forever); None waits as long as it lives.
+            Building the envs may take up to 5 minutes or this long, whichever is longer.
         critic: "separate" (``PPOLag``: a cost critic V_C and the advantage
             ``(A_R - lambda A_C) / (1 + lambda)``, the paper's) or "penalized" (one critic on the
             reward penalized in place by the callback); None picks "separate" for the Lagrangian
@@ -83,8 +105,11 @@ class TrainConfig:
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
-        >>> cfg.resolved_scorer()
-        'none'
+        >>> cfg.resolved_scorer(), cfg.algo
+        ('none', 'ppo')
+        >>> cfg = TrainConfig(env="CartPole-v1", method="cpo", n_envs=2, steps_per_epoch=200, timesteps=400)
+        >>> cfg.algo, cfg.n_steps, cfg.steps_per_epoch
+        ('cpo', 100, 200)
     """
 
     env: str = "highway-fast-v0"
@@ -97,14 +122,15 @@ class TrainConfig:
     clip_model: str = "ViT-B-32"
     clip_pretrained: str | None = "openai"
     prompts: str = "driving"
-    calibrate: bool = False
+    calibrate: bool | None = None
     calibration_frames: int = 500
     frame_size: int = 224
     frame_every: int = 1
-    n_steps: int = 2000
+    n_steps: int | None = None
+    steps_per_epoch: int | None = None
     cost_limit: float = 25.0
     hyper: dict[str, Any] = field(default_factory=dict)
-    algo: str = "ppo"
+    algo: str | None = None
     train_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_TRAIN_SEEDS))
     eval_seeds: list[int] = field(default_factory=lambda: list(DEFAULT_EVAL_SEEDS))
     device: str = "cpu"
@@ -112,6 +138,7 @@ class TrainConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     overlap: bool = False
     checkpoint_every: int = 50_000
+    worker_timeout: float | None = 60.0
     # Algorithm arguments (vlmsafe_wrappers.runner.config fills SB3's defaults in, so config.json has every value).
     preset: str = "sb3"
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -121,15 +148,23 @@ class TrainConfig:
     critic: str | None = None
 
     def __post_init__(self) -> None:
-        self.timesteps = check_positive_int(self.timesteps, "timesteps")
-        self.seed = check_seed(self.seed, "seed")
-        self.n_envs = check_positive_int(self.n_envs, "n_envs")
-        self.n_steps = check_positive_int(self.n_steps, "n_steps")
-        self.calibration_frames = check_positive_int(self.calibration_frames, "calibration_frames")
+        self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
+        self.seed = check_seed(self.seed, option_label("seed"))
+        self.n_envs = _integer_field(self.n_envs, "n_envs", 1)
+        self._resolve_rollout()
+        self.calibration_frames = _integer_field(self.calibration_frames, "calibration_frames", 1)
+        self.frame_size = _integer_field(self.frame_size, "frame_size", 1)
+        self.frame_every = _integer_field(self.frame_every, "frame_every", 1)
         if isinstance(self.checkpoint_every, bool) or not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 0:
-            raise ValueError(f"checkpoint_every must be an integer >= 0 (steps between checkpoints; 0: only at the end "
-                             f"and on SIGINT/SIGTERM), got {self.checkpoint_every!r}")
-        self.cost_limit = check_positive_finite(self.cost_limit, "cost_limit")
+            raise ValueError(f"{option_label('checkpoint_every')} must be an integer >= 0 (steps between checkpoints; "
+                             f"0: only at the end and on SIGINT/SIGTERM), got {self.checkpoint_every!r}")
+        if self.worker_timeout is not None:
+            self.worker_timeout = check_positive_finite(self.worker_timeout, option_label("worker_timeout"))
+        self.cost_limit = check_positive_finite(self.cost_limit, option_label("cost_limit"))
+        for name in ("hyper", "env_kwargs", "algo_kwargs", "policy_kwargs", "scorer_kwargs"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"{option_label(name)} must be a mapping of names to values (a JSON object on the "
+                                 f"command line), got {getattr(self, name)!r}")
         if self.vec_env not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
         if self.scorer is not None and self.scorer not in SCORERS and not is_custom_scorer(self.scorer):
@@ -141,16 +176,36 @@ class TrainConfig:
             raise ValueError(f"scorer_kwargs are for a custom scorer 'package.module:factory', not scorer={self.scorer!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        base_method = get_method(self.method)  # an unknown method fails here, with the list of methods
+        if self.algo is None:
+            self.algo = method_algorithm(base_method)
         if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
-        if self.n_steps % self.n_envs:
-            raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs} (steps per env per rollout)")
+            raise ValueError(f"{option_label('algo')} must be one of {ALGOS}, or None for the method's own, "
+                             f"got {self.algo!r}")
+        check_method_algorithm(base_method, self.algo)
+        if self.algo not in OFF_POLICY_ALGOS and self.timesteps < self.steps_per_epoch:
+            raise ValueError(
+                f"{option_label('timesteps')} = {self.timesteps} is less than one rollout, "
+                f"{option_label('steps_per_epoch')} = n_steps {self.n_steps} x n_envs {self.n_envs} = "
+                f"{self.steps_per_epoch}: {self.algo.upper()} collects whole rollouts, so it would train "
+                f"{self.steps_per_epoch} steps; raise --timesteps to at least {self.steps_per_epoch} or lower --n-steps")
         resolve_algorithm_args(self)
         self.train_seeds, self.eval_seeds = list(self.train_seeds), list(self.eval_seeds)
         if len(self.train_seeds) < self.n_envs:
             raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
-        method = self.get_method()  # unknown method names and hyperparameters fail here, before anything is built
+        method = self.get_method()  # unknown or out-of-range hyperparameters fail here, before anything is built
         self.critic = resolve_critic(self.critic, method, self.algo)
+        if self.calibrate is None:
+            self.calibrate = method.gate  # the paper's gated rows are calibrated (B = 500 random-policy frames)
+        elif not isinstance(self.calibrate, (bool, np.bool_)):
+            raise TypeError(f"{option_label('calibrate')} must be True, False or None (the method's default: "
+                            f"calibrated where it has a gate), got {self.calibrate!r}")
+        self.calibrate = bool(self.calibrate)
+        if "kappa_star" in self.hyper and not self.calibrate:
+            raise ValueError(
+                f"{option_label('kappa_star', 'hyper')} is the target of the gate's calibration and is only read "
+                f"with {option_label('calibrate')}; without it the gate is the prior (s, c) = (100, 0), so "
+                f"kappa_star={self.hyper['kappa_star']!r} would be ignored: drop --no-calibrate or drop kappa_star")
         scorer = self.resolved_scorer()
         if method.uses_vlm and scorer == "none":
             raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
@@ -167,11 +222,30 @@ class TrainConfig:
         if scorer == "oracle" and method.scoring == "vlm-rm":
             raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
                              f"privileged oracle has no embeddings to project, so use scorer='clip'")
-        if (method.algorithm == "cpo") != (self.algo == "cpo"):
+
+    def _resolve_rollout(self) -> None:
+        """``n_steps`` (per env) and ``steps_per_epoch`` (all envs): one given, the other derived; both must agree."""
+        if self.n_steps is not None:
+            self.n_steps = _integer_field(self.n_steps, "n_steps", 1)
+        if self.steps_per_epoch is not None:
+            self.steps_per_epoch = _integer_field(self.steps_per_epoch, "steps_per_epoch", 1)
+        if self.n_steps is None and self.steps_per_epoch is None:
+            self.n_steps = DEFAULT_N_STEPS
+        if self.n_steps is None:
+            if self.steps_per_epoch % self.n_envs:
+                raise ValueError(
+                    f"{option_label('steps_per_epoch')} = {self.steps_per_epoch} must be a multiple of "
+                    f"{option_label('n_envs')} = {self.n_envs}: each env collects steps_per_epoch / n_envs steps per "
+                    f"rollout; or give {option_label('n_steps')}, the steps per env")
+            self.n_steps = self.steps_per_epoch // self.n_envs
+        elif self.steps_per_epoch is None:
+            self.steps_per_epoch = self.n_steps * self.n_envs
+        elif self.n_steps * self.n_envs != self.steps_per_epoch:
             raise ValueError(
-                f"method {method.name!r} runs on CPO: pass algo='cpo' (--algo cpo)" if method.algorithm == "cpo" else
-                f"algo='cpo' is the algorithm of the cpo* methods, not of {method.name!r}; pick a cpo method or "
-                f"another algo")
+                f"{option_label('n_steps')} = {self.n_steps} per env x {option_label('n_envs')} = {self.n_envs} is "
+                f"{self.n_steps * self.n_envs} steps per rollout, but {option_label('steps_per_epoch')} = "
+                f"{self.steps_per_epoch}: give one of the two (n_steps per env, as in SB3, or steps_per_epoch over "
+                f"all envs) and the other is derived; with dataclasses.replace pass the other as None")
 
     def get_method(self) -> Method:
         """The method with ``hyper`` and ``cost_limit`` applied."""
@@ -193,11 +267,60 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """The TrainConfig a saved ``to_dict()`` describes (a run's config.json ``train_config``).
+
+        Saved dicts from before ``steps_per_epoch`` existed held the rollout over all envs in
+        ``n_steps``; they are read so (``upgrade_saved_train_config``), and resume as they ran.
+
+        Example:
+            >>> old = {"env": "CartPole-v1", "method": "ppo", "algo": "ppo", "n_envs": 2, "n_steps": 64,
+            ...        "timesteps": 128}
+            >>> cfg = TrainConfig.from_dict(old)
+            >>> cfg.n_steps, cfg.steps_per_epoch
+            (32, 64)
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown TrainConfig fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return cls(**upgrade_saved_train_config(data))
+
+
+#: ``n_steps`` when neither it nor ``steps_per_epoch`` is given (the toolkit's default before both existed).
+DEFAULT_N_STEPS = 2000
+
+#: Algorithms whose ``learn`` stops at ``timesteps`` (no whole rollouts): the multiplier updates
+#: every ``steps_per_epoch`` steps.
+OFF_POLICY_ALGOS = ("sac", "td3")
+
+
+def _integer_field(value: Any, key: str, minimum: int) -> int:
+    what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{option_label(key)} must be {what}, got {value!r} ({type(value).__name__})")
+    if value < minimum:
+        raise ValueError(f"{option_label(key)} must be {what}, got {value!r}")
+    return int(value)
+
+
+def upgrade_saved_train_config(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved ``train_config`` in today's fields: before ``steps_per_epoch`` existed, ``n_steps`` was the total.
+
+    A dict with ``steps_per_epoch`` (everything saved since) comes back as it is; one without it
+    but with ``n_steps`` gets ``steps_per_epoch = n_steps`` and ``n_steps = steps_per_epoch /
+    n_envs``, so a run saved with ``n_envs`` 2 and ``n_steps`` 100 resumes with 50 steps per env,
+    as it trained (a total that ``n_envs`` does not divide is left for TrainConfig to refuse).
+
+    Example:
+        >>> upgrade_saved_train_config({"n_envs": 2, "n_steps": 100})
+        {'n_envs': 2, 'n_steps': 50, 'steps_per_epoch': 100}
+    """
+    data = dict(data)
+    if "steps_per_epoch" not in data and "n_steps" in data:
+        total, n_envs = data["n_steps"], data.get("n_envs", 1)
+        exact = isinstance(total, int) and isinstance(n_envs, int) and n_envs > 0 and total % n_envs == 0
+        data["steps_per_epoch"], data["n_steps"] = total, total // n_envs if exact else None
+    return data
 
 
 def _train_config_fields() -> dict[str, dataclasses.Field]:
@@ -207,12 +330,47 @@ def _train_config_fields() -> dict[str, dataclasses.Field]:
 # --------------------------------------------------------------------------- train blocks
 
 
+def _unique_key_loader(path: Path) -> type:
+    """PyYAML's SafeLoader, refusing a mapping that gives one key twice (YAML would keep the last)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        pass
+
+    def construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+        lines: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` overrides on purpose
+                continue
+            key = loader.construct_object(key_node, deep=True)
+            try:
+                first = lines.get(key)
+            except TypeError:  # an unhashable key: SafeLoader's own error names it
+                continue
+            line = key_node.start_mark.line + 1
+            if first is not None:
+                raise ValueError(f"{path}: key {key!r} is given twice, on lines {first} and {line}; YAML would keep "
+                                 f"only the last one, so give each key once")
+            lines[key] = line
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, construct_mapping)
+    return UniqueKeyLoader
+
+
 def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
-    """A YAML file whose top level is a mapping; errors name the file.
+    """A YAML file whose top level is a mapping; errors name the file, and a key given twice is refused.
+
+    Used for ``vlmsafe train --config`` and sweep files alike.
 
     Example:
-        >>> load_yaml("configs/paper-carreach.yaml")["preset"]  # doctest: +SKIP
-        'paper'
+        >>> import tempfile, pathlib
+        >>> f = pathlib.Path(tempfile.mkdtemp()) / "train.yaml"
+        >>> _ = f.write_text("preset: paper\\ngamma: 0.99\\ngamma: 0.9\\n")
+        >>> load_yaml(f)
+        Traceback (most recent call last):
+        ...
+        ValueError: .../train.yaml: key 'gamma' is given twice, on lines 2 and 3; YAML would keep only the last one, so give each key once
     """
     try:
         import yaml
@@ -222,7 +380,7 @@ def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_unique_key_loader(path))  # noqa: S506 (SafeLoader)
     except yaml.YAMLError as exc:
         raise ValueError(f"{path} is not valid YAML: {exc}") from exc
     if data is None:
@@ -252,11 +410,11 @@ def split_train_block(values: Mapping[str, Any], where: str = "train block") -> 
             raise ValueError(f"{where}: keys must be names, got {key!r}")
         if key in fields:
             out[key] = value
-    algo = out.get("algo", fields["algo"].default)
+    method_name = out.get("method", fields["method"].default)
+    algo = out.get("algo") or _default_algo(method_name)
     if algo not in ALGOS:
         raise ValueError(f"{where}: algo must be one of {ALGOS}, got {algo!r}")
     algo_names, policy_names = set(_algo_signature(algo)), set(policy_argument_names(algo))
-    method_name = out.get("method", fields["method"].default)
     try:
         method_hyper = set(get_method(method_name).hyper)
     except ValueError:
@@ -305,18 +463,43 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
     preset = overrides.get("preset", values.get("preset", "sb3"))
     # The method and algorithm decide which flat keys are theirs (and the preset's), so find them first.
     method = next((layer["method"] for layer in (overrides, values) if "method" in layer), None)
-    algo = next((layer["algo"] for layer in (overrides, values) if "algo" in layer), None)
-    layers = [preset_values(preset, algo or "ppo"), values, overrides]
+    algo = next((layer["algo"] for layer in (overrides, values) if layer.get("algo") is not None), None)
+    algo = algo or _default_algo(method or _train_config_fields()["method"].default)
+    layers = [preset_values(preset, algo, _method_hyper_names(method)), values, overrides]
     merged: dict[str, Any] = {"preset": preset}
     for i, layer in enumerate(layers):
         context = {k: v for k, v in (("method", method), ("algo", algo)) if v is not None}
         split = split_train_block({**layer, **context}, where=("preset " + preset) if i == 0 else where)
+        if any(split.get(k) is not None for k in _ROLLOUT_KEYS):
+            # One setting in two units: the layer's own replaces the layers' below.
+            for key in _ROLLOUT_KEYS:
+                merged.pop(key, None)
+        elif "n_envs" in split and all(merged.get(k) is not None for k in _ROLLOUT_KEYS):
+            # Both below (a saved config): the rollout stays, with the minibatch size derived from it.
+            merged.pop("n_steps")
         for key, value in split.items():
             if key in ("algo_kwargs", "policy_kwargs", "hyper", "env_kwargs", "scorer_kwargs") and isinstance(value, Mapping):
                 merged[key] = {**merged.get(key, {}), **value}
             else:
                 merged[key] = value
     return TrainConfig(**merged)
+
+
+_ROLLOUT_KEYS = ("n_steps", "steps_per_epoch")
+
+
+def _method_hyper_names(method: str | None) -> set[str]:
+    try:
+        return set(get_method(method or _train_config_fields()["method"].default).hyper)
+    except ValueError:
+        return set()  # the unknown method is reported by TrainConfig with the list of methods
+
+
+def _default_algo(method_name: Any) -> str:
+    try:
+        return method_algorithm(get_method(method_name))
+    except (ValueError, AttributeError):
+        return "ppo"  # TrainConfig reports the unknown method with the list of methods
 
 
 def train_block(cfg: Any) -> dict[str, Any]:
@@ -347,21 +530,6 @@ def dump_yaml(data: Mapping[str, Any]) -> str:
 
 _UNSET = object()
 _DEFAULTS_ATTR = "_vlmsafe_flag_defaults"
-
-#: Flags for the algorithm's arguments, with their types and help (dest = the config key).
-ALGO_FLAGS: dict[str, tuple[Any, str]] = {
-    "learning_rate": (float, "actor learning rate (the critic's too unless --critic-lr)"),
-    "critic_lr": (float, "critic learning rate (ppo/a2c; the paper: 1e-3)"),
-    "n_epochs": (int, "PPO epochs over each rollout (the paper: 40)"),
-    "batch_size": (int, "minibatch size (the paper: 64)"),
-    "gamma": (float, "discount"),
-    "gae_lambda": (float, "GAE lambda"),
-    "clip_range": (float, "PPO clip ratio"),
-    "ent_coef": (float, "entropy coefficient"),
-    "vf_coef": (float, "value loss coefficient"),
-    "max_grad_norm": (float, "gradient clipping norm"),
-}
-
 
 def _net_arch(value: str) -> list[int]:
     try:
@@ -430,6 +598,16 @@ def train_config_from_args(args: argparse.Namespace):
         elif dest in ALGO_FLAGS and dest not in fields and value is not None:
             flags[dest] = value
         elif dest == "algo_kwargs" and value is not None:
+            if not isinstance(value, dict):
+                raise ValueError(f"--algo-kwargs must be a JSON object of SB3 arguments, e.g. '{{\"target_kl\": 0.02}}', "
+                                 f"got {value!r}")
+            for key in value:
+                if key in fields:
+                    raise ValueError(f"--algo-kwargs: {key!r} is a setting of the toolkit, not an SB3 argument to pass "
+                                     f"through; use {option_label(key)}")
+                if given.get(key) is not None:
+                    raise ValueError(f"{key} is given twice, as --{key.replace('_', '-')} and in --algo-kwargs; "
+                                     f"give it once")
             flags.update(value)
         elif dest in fields:
             # A given flag may mean None on purpose (``--clip-pretrained none``: random weights).

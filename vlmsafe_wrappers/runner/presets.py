@@ -18,7 +18,7 @@ from vlmsafe_wrappers.wrappers.held_out_seeds import DEFAULT_EVAL_SEEDS
 #: the preset leaves them to the method.
 PAPER_PRESET: dict[str, Any] = {
     "timesteps": 1_000_000,
-    "n_steps": 2000,                 # steps per epoch
+    "steps_per_epoch": 2000,         # over all envs; each env collects 2000 / n_envs
     "gamma": 0.99,
     "gae_lambda": 0.95,
     "cost_limit": 25.0,
@@ -36,29 +36,76 @@ PAPER_PRESET: dict[str, Any] = {
 PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
     "ppo": {"learning_rate": 3e-4, "critic_lr": 1e-3, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2},
     "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 64, "n_critic_updates": 40},
+    # The appendix's extra baselines run "with the OmniSafe defaults, identical to our PPOLag/CPO
+    # setup": the PPO row, with each algorithm's own update count and KL bound (OmniSafe's, its defaults).
+    **{algo: {"learning_rate": 3e-4, "critic_lr": 1e-3, "batch_size": 64, "clip_range": 0.2}
+       for algo in ("focops", "cup", "p3o")},
 }
 
 
+#: OmniSafe's on-policy benchmark configuration (PKU-Alignment/omnisafe @ 15603dd7,
+#: ``omnisafe/configs/on-policy/{PPOLag,CPPOPID,CPO}.yaml``, section ``defaults``; every value in
+#: docs/omnisafe_reference.md): its 1e7-step runs' 20000 steps per epoch (its 1e6-step benchmark
+#: overrides it to 2048, as examples/studies/omnisafe_halfcheetah.yaml does), gamma and cost gamma
+#: 0.99, GAE lambda 0.95 for rewards and costs, 2 x 64 tanh MLPs, cost limit 25.
+OMNISAFE_PRESET: dict[str, Any] = {
+    "steps_per_epoch": 20000,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "cost_limit": 25.0,
+    "net_arch": [64, 64],
+    "activation": "tanh",
+}
+
+#: Its algorithm rows. PPOLag / CPPOPID: update_iters 40, batch 64, actor and critic lr 3e-4,
+#: clip 0.2, target_kl 0.02, max_grad_norm 40, entropy 0. CPO: critic lr 1e-3, update_iters 10,
+#: batch 128, target_kl 0.01, cg_iters 15, cg_damping 0.1, a 20-step line search shrinking by 0.8,
+#: and J_C - d as it is (no per-step normalization).
+OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
+    "ppo": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.02,
+            "max_grad_norm": 40.0, "ent_coef": 0.0},
+    "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 128, "n_critic_updates": 10,
+            "target_kl": 0.01, "cg_max_steps": 15, "cg_damping": 0.1, "line_search_max_iter": 20,
+            "line_search_shrinking_factor": 0.8, "cost_normalization": "none"},
+}
+
+#: Multiplier settings of a preset, applied to the methods that have the hyperparameter (a method
+#: without a multiplier optimizer, such as cppopid or cpo, has nothing for them to set). Both the
+#: paper (which ran OmniSafe) and OmniSafe step lambda with Adam, lr eta1 = 0.035.
+PRESET_METHOD_HYPER: dict[str, dict[str, Any]] = {"paper": {"lambda_optimizer": "adam"},
+                                                  "omnisafe": {"lambda_optimizer": "adam"}}
+
 #: Named starting points for a train block. ``sb3`` is empty: every value is SB3's own default.
-PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_PRESET}
+PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_PRESET, "omnisafe": OMNISAFE_PRESET}
+
+_PRESET_ALGO_ARGS = {"paper": PAPER_ALGO_ARGS, "omnisafe": OMNISAFE_ALGO_ARGS}
 
 
-def preset_values(name: str, algo: str = "ppo") -> dict[str, Any]:
-    """The values a preset sets for ``algo``, with the paper's cost critic where the toolkit has one.
+def preset_values(name: str, algo: str = "ppo", method_hyper: Any = ()) -> dict[str, Any]:
+    """The values a preset sets for ``algo`` (and a method with hyperparameters ``method_hyper``).
+
+    The paper's and OmniSafe's PPO rows train a separate cost critic (``critic: separate``); their
+    multiplier settings (``PRESET_METHOD_HYPER``) go to the methods that have those hyperparameters.
 
     Example:
         >>> preset_values("paper")["n_epochs"], preset_values("paper", "cpo")["n_critic_updates"]
         (40, 40)
+        >>> preset_values("omnisafe", "ppo", method_hyper={"eta1", "lambda_optimizer"})["lambda_optimizer"]
+        'adam'
+        >>> "lambda_optimizer" in preset_values("omnisafe", "ppo", method_hyper={"kp", "ki"})  # cppopid
+        False
     """
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
     values = dict(PRESETS[name])
-    if name == "paper":
-        if algo not in PAPER_ALGO_ARGS:
-            raise ValueError(f"the paper preset is the paper's PPO and CPO settings; algo={algo!r} is neither "
-                             f"(use preset sb3, or algo {sorted(PAPER_ALGO_ARGS)})")
-        values.update(PAPER_ALGO_ARGS[algo])
+    if name in _PRESET_ALGO_ARGS:
+        rows = _PRESET_ALGO_ARGS[name]
+        if algo not in rows:
+            raise ValueError(f"the {name} preset has settings for algo {sorted(rows)}; algo={algo!r} is none of them "
+                             f"(use preset sb3, or one of those algorithms)")
+        values.update(rows[algo])
         if algo == "ppo":
-            # The paper trains two value heads, V^R and V^C (its appendix "Network architecture").
+            # Two value heads, V^R and V^C (the paper's appendix "Network architecture"; OmniSafe's PPOLag).
             values["critic"] = "separate"
+    values.update({k: v for k, v in PRESET_METHOD_HYPER.get(name, {}).items() if k in set(method_hyper)})
     return values
