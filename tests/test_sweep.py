@@ -76,8 +76,9 @@ def test_without_ray_the_command_says_how_to_install_it(monkeypatch, capsys, tmp
     from vlmsafe_wrappers.cli.main import main
 
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    (tmp_path / "x.yaml").write_text("envs: [CartPole-v1]\nmethods: [ppo]\n")
     assert main(["sweep", "--config", str(tmp_path / "x.yaml"), "--out", str(tmp_path / "o")]) == 2
-    assert "pip install 'vlmsafe-wrappers[sweep]'" in capsys.readouterr().out
+    assert "pip install 'vlmsafe-wrappers[sweep]'" in capsys.readouterr().err
 
 
 def _write_sweep(path: Path, marker: Path) -> None:

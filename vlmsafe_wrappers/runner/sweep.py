@@ -7,7 +7,7 @@ A sweep file (YAML; every key optional but ``envs`` and ``methods``)::
     seeds: [0, 1, 2]
     timesteps: 1000000
     scorer: oracle            # clip | oracle | none | "package.module:factory" (for the methods that use a VLM)
-    train: {n_envs: 4, n_steps: 2000, cost_limit: 25, preset: paper}   # a train block (vlmsafe_wrappers.runner.config)
+    train: {n_envs: 4, steps_per_epoch: 2000, cost_limit: 25, preset: paper}   # a train block (vlmsafe_wrappers.runner.config)
     grid: {eta2: [0.0, 0.01, 0.05], tau: [0.3, 0.5]}        # crossed with the rest
     eval: {seeds: "10000:10020"}                            # held-out evaluation in each trial
     resources: {cpu: 1, gpu: 0}                             # per trial
@@ -16,8 +16,11 @@ A sweep file (YAML; every key optional but ``envs`` and ``methods``)::
 
 Each trial is one combination and writes the ordinary run directory ``OUT/<env>__<method>[__k=v]__seed<s>``
 (``vlmsafe eval`` and ``vlmsafe report`` read it), with its held-out records in ``eval/`` and a
-``sweep-trial.json`` marker once it has finished. Ray Tune schedules the trials: Ray starts in
-this process on this machine (``ray.init(num_cpus=...)``) unless ``address`` names a cluster. A
+``sweep-trial.json`` marker once it has finished. Ray Tune schedules the trials: the sweep starts a
+Ray of its own on this machine (``ray.init(address="local", num_cpus=...)``, never attaching to
+another one running there) unless ``address`` names a cluster. The whole file is checked, and
+every trial resolved, before Ray starts (``SweepConfigError``); a cluster that cannot be reached,
+or has no node that can run a trial, fails before Tune starts (``RayClusterError``). A
 failed trial is retried up to ``max_failures`` times and resumes from its run directory's last
 checkpoint; ``resume=True`` continues an interrupted sweep, skipping the finished trials.
 ``scorer`` (and ``train.scorer_kwargs``, the arguments of a custom scorer factory) apply to the
@@ -36,15 +39,25 @@ Example:
 from __future__ import annotations
 
 import csv
+import importlib
+import inspect
 import io
 import itertools
 import json
+import math
 import os
+import shutil
+import socket
+import tempfile
 import threading
 import time
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
+
+from vlmsafe_wrappers.runner.lock import holding_dir_lock
+from vlmsafe_wrappers.runner.scorers import is_custom_scorer
 
 SWEEP_KEYS = ("envs", "methods", "seeds", "timesteps", "scorer", "train", "grid", "eval", "resources",
               "max_failures", "report")
@@ -52,6 +65,32 @@ FINISHED_FILE = "sweep-trial.json"
 SWEEP_FILE = "sweep.json"
 VLM_ONLY_HYPER = frozenset({"eta2", "tau", "lambda_r", "lambda_c", "kappa_star"})
 INSTALL_HINT = "pip install 'vlmsafe-wrappers[sweep]'  (or: pip install 'ray[tune]>=2.9,<3')"
+#: seconds ``run_sweep`` waits for a TCP connection to ``address`` before calling the cluster unreachable
+CONNECT_TIMEOUT_S = 10.0
+
+
+class SweepConfigError(ValueError):
+    """A sweep file (or a ``run_sweep`` argument) that cannot run; the message names the key and the trial.
+
+    Raised before Ray starts: every trial is resolved and checked when the file is read.
+
+    Example:
+        >>> SweepConfig.from_dict({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grid": {"eta1": 0.1}})
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.SweepConfigError: sweep config: grid.eta1 must be a list of values to sweep, got 0.1; write grid: {eta1: [0.1]}, or set one value in the train block (train: {eta1: 0.1})
+    """
+
+
+class RayClusterError(RuntimeError):
+    """Ray cannot run the sweep: the cluster at ``address`` is unreachable, or no node can run a trial.
+
+    Example:
+        >>> run_sweep({"envs": ["CartPole-v1"], "methods": ["ppo"]}, "sweeps/x", address="10.0.0.9:6379")  # doctest: +SKIP
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.RayClusterError: cannot reach the Ray cluster at 10.0.0.9:6379 ...
+    """
 
 
 def require_ray():
@@ -99,6 +138,110 @@ def _slug(value: Any) -> str:
     return "".join(c if c.isalnum() or c in "-_.+=" else "-" for c in text)
 
 
+def check_env_id(env_id: str) -> str:
+    """Raise ``SweepConfigError`` unless ``env_id`` is a registered Gymnasium id; return it.
+
+    It imports what registers ids the way training does (the ``vlmsafe/*`` ids, highway-env's, and the
+    module of a ``module:EnvId`` id) and builds nothing.
+
+    Example:
+        >>> check_env_id("CartPole-v1")
+        'CartPole-v1'
+        >>> check_env_id("CartPol-v1")
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.SweepConfigError: sweep config: envs: 'CartPol-v1' is not a registered Gymnasium environment (Environment `CartPol` doesn't exist. Did you mean: `CartPole`?); check the spelling, install the package that registers it, or give it as 'module:EnvId' so the module is imported first
+    """
+    import gymnasium as gym
+
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise SweepConfigError(f"sweep config: envs: {env_id!r}: cannot import module {module!r} ({exc}); is it "
+                                   f"installed, or on PYTHONPATH?") from None
+    if name.startswith("vlmsafe/"):
+        import vlmsafe_wrappers.envs  # noqa: F401  (registers the vlmsafe/* ids)
+    try:
+        gym.spec(name)
+        return env_id
+    except gym.error.Error:
+        pass
+    try:
+        import highway_env  # noqa: F401  (registers highway-env's ids, as make_env does on a miss)
+    except ImportError:
+        pass  # not installed: the id is reported as unknown just below
+    try:
+        gym.spec(name)
+    except gym.error.Error as exc:
+        raise SweepConfigError(f"sweep config: envs: {env_id!r} is not a registered Gymnasium environment ({exc}); "
+                               f"check the spelling, install the package that registers it, or give it as "
+                               f"'module:EnvId' so the module is imported first") from None
+    return env_id
+
+
+def check_scorer_factory(spec: str, kwargs: Mapping[str, Any]) -> None:
+    """Raise ``SweepConfigError`` unless ``package.module:factory`` imports and accepts ``kwargs``.
+
+    The factory is not called: it may load a large model, which each trial does for itself. Its
+    signature is checked against ``train.scorer_kwargs``.
+
+    Example:
+        >>> check_scorer_factory("vlmsafe_wrappers.runner.scorers:_example_scorer", {})
+        >>> check_scorer_factory("vlmsafe_wrappers.runner.scorers:nope", {})
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.SweepConfigError: sweep config: scorer 'vlmsafe_wrappers.runner.scorers:nope': module 'vlmsafe_wrappers.runner.scorers' has no attribute 'nope'
+    """
+    from vlmsafe_wrappers.runner.scorers import check_scorer_spec
+
+    where = f"sweep config: scorer {spec!r}"
+    try:
+        check_scorer_spec(spec)
+    except ValueError as exc:
+        raise SweepConfigError(f"sweep config: {exc}") from None
+    module_name, _, attr = spec.partition(":")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise SweepConfigError(f"{where}: cannot import module {module_name!r} ({exc}); install it or put it on "
+                               f"PYTHONPATH (Ray's workers import it too)") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise SweepConfigError(f"{where}: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise SweepConfigError(f"{where} is a {type(obj).__name__}, not a factory; give a class or a function that "
+                               f"returns a scorer")
+    try:
+        signature = inspect.signature(obj)
+    except (TypeError, ValueError):
+        return  # no introspectable signature (some C callables): the trial's own call checks the arguments
+    try:
+        signature.bind(**dict(kwargs))
+    except TypeError as exc:
+        raise SweepConfigError(f"{where}: train.scorer_kwargs {dict(kwargs)} do not fit {attr}{signature} ({exc})") from None
+
+
+def _check_baseline(baseline: str, trials: Sequence[Trial]) -> None:
+    # The report names variants as runner.report does (method, scorer, hyperparameters); the baseline
+    # must pick one of them, or else the report would fail only after every trial had run.
+    from vlmsafe_wrappers.runner.report import _resolve_baseline, _variant
+
+    variants = {}
+    for t in trials:
+        cfg = t.train_config
+        hyper = {k: v for k, v in (cfg.get("hyper") or {}).items() if k != "cost_limit"}
+        scorer = cfg.get("scorer") or "none"
+        variants[_variant(t.method, scorer, hyper, bool(cfg.get("calibrate")), str(cfg.get("algo", "ppo")))] = None
+    if _resolve_baseline(baseline, variants) is None:
+        several = [v for v in variants if v.split(" ")[0] == baseline]
+        why = (f"method {baseline!r} has {len(several)} variants in this sweep; name one of them" if several
+               else "it is none of the sweep's methods or variants")
+        raise SweepConfigError(f"sweep config: report.baseline {baseline!r}: {why}: {sorted(variants)}")
+
+
 @dataclass(frozen=True)
 class Trial:
     """One combination of a sweep: its run directory name and its resolved training configuration."""
@@ -126,7 +269,7 @@ class SweepConfig:
         >>> SweepConfig.from_dict({"envs": ["vlmsafe/CarReach-v0"]})
         Traceback (most recent call last):
         ...
-        ValueError: sweep config: 'methods' is required (a list of method names, e.g. [ppolag, vlmppolag+conf])
+        vlmsafe_wrappers.runner.sweep.SweepConfigError: sweep config: 'methods' is required (a list of method names, e.g. [ppolag, vlmppolag+conf])
     """
 
     envs: list[str]
@@ -143,68 +286,136 @@ class SweepConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "SweepConfig":
+        """Check a sweep file's mapping completely: every key, every trial's TrainConfig, the env ids, the
+        scorer's import path and the report's baseline; raise ``SweepConfigError`` naming what is wrong.
+
+        Nothing here starts Ray or builds an environment, so a bad file fails in about a second.
+        """
         if not isinstance(data, Mapping):
-            raise ValueError(f"sweep config: the top level must be a mapping, got {type(data).__name__}")
+            raise SweepConfigError(f"sweep config: the top level must be a mapping, got {type(data).__name__}")
         unknown = sorted(set(data) - set(SWEEP_KEYS))
         if unknown:
-            raise ValueError(f"sweep config: unknown key {unknown[0]!r}; a sweep file takes {list(SWEEP_KEYS)}")
+            raise SweepConfigError(f"sweep config: unknown key {unknown[0]!r}; a sweep file takes {list(SWEEP_KEYS)}")
         for key, example in (("envs", "[vlmsafe/CarReach-v0]"), ("methods", "[ppolag, vlmppolag+conf]")):
             if key not in data:
                 what = "env ids" if key == "envs" else "method names"
-                raise ValueError(f"sweep config: {key!r} is required (a list of {what}, e.g. {example})")
+                raise SweepConfigError(f"sweep config: {key!r} is required (a list of {what}, e.g. {example})")
         envs = [data["envs"]] if isinstance(data["envs"], str) else data["envs"]
         methods = [data["methods"]] if isinstance(data["methods"], str) else data["methods"]
         for key, values in (("envs", envs), ("methods", methods)):
             if not isinstance(values, list) or not values or not all(isinstance(v, str) for v in values):
-                raise ValueError(f"sweep config: {key} must be a non-empty list of names, got {data[key]!r}")
+                raise SweepConfigError(f"sweep config: {key} must be a non-empty list of names, got {data[key]!r}")
             if len(set(values)) != len(values):
-                raise ValueError(f"sweep config: {key} repeats a name: {values}")
+                raise SweepConfigError(f"sweep config: {key} repeats a name: {values}")
         from vlmsafe_wrappers.runner.methods import get_method
 
         for m in methods:
-            get_method(m)  # unknown names fail here, listing the methods
+            try:
+                get_method(m)
+            except ValueError as exc:
+                raise SweepConfigError(f"sweep config: methods: {exc}") from None
         grid = data.get("grid") or {}
         if not isinstance(grid, Mapping):
-            raise ValueError(f"sweep config: grid must map names to lists of values, got {grid!r}")
-        grid = {k: (v if isinstance(v, list) else [v]) for k, v in grid.items()}
+            raise SweepConfigError(f"sweep config: grid must map names to lists of values, got {grid!r}")
         for k, v in grid.items():
+            if not isinstance(k, str):
+                raise SweepConfigError(f"sweep config: grid keys must be names, got {k!r}")
+            if not isinstance(v, list):
+                # A scalar would sweep one value; that is a train-block setting, and most likely a missing [ ].
+                raise SweepConfigError(f"sweep config: grid.{k} must be a list of values to sweep, got {v!r}; write "
+                                       f"grid: {{{k}: [{v}]}}, or set one value in the train block (train: {{{k}: {v}}})")
             if not v:
-                raise ValueError(f"sweep config: grid.{k} is an empty list")
+                raise SweepConfigError(f"sweep config: grid.{k} is an empty list")
+            if any(a == b for i, a in enumerate(v) for b in v[i + 1:]):
+                raise SweepConfigError(f"sweep config: grid.{k} repeats a value: {v}")
             reserved = {"env", "method", "seed", "timesteps", "scorer"}
             if k in reserved:
-                raise ValueError(f"sweep config: grid.{k}: sweep {k!r} with the top-level key instead")
+                raise SweepConfigError(f"sweep config: grid.{k}: sweep {k!r} with the top-level key instead")
         ev = dict(data.get("eval") or {})
         bad = sorted(set(ev) - {"seeds", "episodes_per_seed"})
         if bad:
-            raise ValueError(f"sweep config: eval: unknown key {bad[0]!r}; eval takes seeds, episodes_per_seed")
-        res = dict(data.get("resources") or {"cpu": 1, "gpu": 0})
-        bad = sorted(set(res) - {"cpu", "gpu"})
+            raise SweepConfigError(f"sweep config: eval: unknown key {bad[0]!r}; eval takes seeds, episodes_per_seed")
+        given_res = data.get("resources") or {}
+        if not isinstance(given_res, Mapping):
+            raise SweepConfigError(f"sweep config: resources must be a mapping such as {{cpu: 1, gpu: 0}}, got {given_res!r}")
+        bad = sorted(set(given_res) - {"cpu", "gpu"})
         if bad:
-            raise ValueError(f"sweep config: resources: unknown key {bad[0]!r}; resources takes cpu, gpu")
+            raise SweepConfigError(f"sweep config: resources: unknown key {bad[0]!r}; resources takes cpu, gpu")
+        res = {"cpu": 1, "gpu": 0, **given_res}  # the documented per-trial defaults
         for k, v in res.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-                raise ValueError(f"sweep config: resources.{k} must be a number >= 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise SweepConfigError(f"sweep config: resources.{k} must be a number >= 0, got {v!r}")
+            if v > 1 and v != int(v):
+                raise SweepConfigError(f"sweep config: resources.{k} = {v}: Ray takes a fraction of one {k.upper()} "
+                                       f"(at most 1) or a whole number of them")
+        if res["cpu"] == 0:
+            # Ray would start every trial at once with no CPU to run on: each trial needs a share of one.
+            raise SweepConfigError("sweep config: resources.cpu must be > 0 (each trial trains on a CPU; a fraction such "
+                                   "as 0.5 runs two trials per CPU), got 0")
         rep = dict(data.get("report") or {})
         bad = sorted(set(rep) - {"baseline", "resamples", "last_epochs"})
         if bad:
-            raise ValueError(f"sweep config: report: unknown key {bad[0]!r}; report takes baseline, resamples, last_epochs")
+            raise SweepConfigError(f"sweep config: report: unknown key {bad[0]!r}; report takes baseline, resamples, last_epochs")
+        for key in ("resamples", "last_epochs"):
+            v = rep.get(key, 1)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise SweepConfigError(f"sweep config: report.{key} must be a positive integer, got {v!r}")
+        if "baseline" in rep and not isinstance(rep["baseline"], str):
+            raise SweepConfigError(f"sweep config: report.baseline must be a method name (or a variant of the report), "
+                                   f"got {rep['baseline']!r}")
         train = data.get("train") or {}
         if not isinstance(train, Mapping):
-            raise ValueError(f"sweep config: train must be a mapping (a train block), got {train!r}")
+            raise SweepConfigError(f"sweep config: train must be a mapping (a train block), got {train!r}")
         for key in ("env", "method", "seed"):
             if key in train:
-                raise ValueError(f"sweep config: train.{key}: give {key}s with the top-level key {key}s")
+                raise SweepConfigError(f"sweep config: train.{key}: give {key}s with the top-level key {key}s")
+        # The sweep sets these in every trial; a train-block value would be overridden without a word.
+        if "scorer" in train:
+            raise SweepConfigError("sweep config: train.scorer: give the scorer with the top-level key scorer")
+        if "eval_seeds" in train:
+            raise SweepConfigError("sweep config: train.eval_seeds: give held-out seeds with eval: {seeds: ...}")
+        if "timesteps" in train and data.get("timesteps") is not None:
+            raise SweepConfigError("sweep config: timesteps is given both at the top level and in train; give it once")
+        both = sorted(set(grid) & set(train))
+        if both:
+            raise SweepConfigError(f"sweep config: {both[0]!r} is both in grid and in train; the grid's values would "
+                                   f"replace the train block's, so give it once")
         max_failures = data.get("max_failures", 2)
         if isinstance(max_failures, bool) or not isinstance(max_failures, int) or max_failures < 0:
-            raise ValueError(f"sweep config: max_failures must be an integer >= 0, got {max_failures!r}")
+            raise SweepConfigError(f"sweep config: max_failures must be an integer >= 0, got {max_failures!r}")
         timesteps = data.get("timesteps")
         if timesteps is not None and (isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps <= 0):
-            raise ValueError(f"sweep config: timesteps must be a positive integer, got {timesteps!r}")
-        sweep = cls(envs=list(envs), methods=list(methods), seeds=parse_seeds(data.get("seeds", [0]), "seeds"),
+            raise SweepConfigError(f"sweep config: timesteps must be a positive integer, got {timesteps!r}")
+        try:
+            seeds = parse_seeds(data.get("seeds", [0]), "seeds")
+        except ValueError as exc:
+            raise SweepConfigError(f"sweep config: {exc}") from None
+        sweep = cls(envs=list(envs), methods=list(methods), seeds=seeds,
                     timesteps=timesteps, scorer=data.get("scorer"), train=dict(train), grid=dict(grid), eval=ev,
                     resources=res, max_failures=max_failures, report=rep)
-        sweep.trials()  # every combination resolves, or the error names the key and the trial
+        sweep._check_grid_and_scorer_apply()
+        trials = sweep.trials()  # every combination resolves, or the error names the key and the trial
+        for env in sweep.envs:
+            check_env_id(env)
+        if is_custom_scorer(sweep.scorer):
+            check_scorer_factory(sweep.scorer, sweep.train.get("scorer_kwargs") or {})
+        if "baseline" in sweep.report:
+            _check_baseline(sweep.report["baseline"], trials)
         return sweep
+
+    def _check_grid_and_scorer_apply(self) -> None:
+        from vlmsafe_wrappers.runner.methods import get_method
+
+        for key in self.grid:
+            if not any(key in self._grid_for(m) for m in self.methods):
+                raise SweepConfigError(
+                    f"sweep config: grid.{key} varies none of the methods {self.methods}: {key} is a VLM term, and "
+                    f"none of them uses a VLM; drop it, or add a method that uses one (e.g. vlmppolag)")
+        if not any(get_method(m).uses_vlm for m in self.methods):
+            for key, value in (("scorer", self.scorer), ("train.scorer_kwargs", self.train.get("scorer_kwargs"))):
+                if value and value != "none":
+                    raise SweepConfigError(f"sweep config: {key} is for the methods that use a VLM, and none of "
+                                           f"{self.methods} does; drop it")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SweepConfig":
@@ -212,8 +423,9 @@ class SweepConfig:
 
         try:
             return cls.from_dict(load_yaml(path))
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        except ValueError as exc:  # SweepConfigError, and load_yaml's invalid YAML and duplicate keys
+            message = str(exc)
+            raise SweepConfigError(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
     def to_dict(self) -> dict[str, Any]:
         return {"envs": self.envs, "methods": self.methods, "seeds": self.seeds, "timesteps": self.timesteps,
@@ -239,11 +451,15 @@ class SweepConfig:
         from vlmsafe_wrappers.runner.config import resolve_train_config
         from vlmsafe_wrappers.runner.methods import get_method
 
-        eval_seeds = parse_seeds(self.eval.get("seeds", "10000:10020"), "eval.seeds")
+        try:
+            eval_seeds = parse_seeds(self.eval.get("seeds", "10000:10020"), "eval.seeds")
+        except ValueError as exc:
+            raise SweepConfigError(f"sweep config: {exc}") from None
         episodes = self.eval.get("episodes_per_seed", 1)
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-            raise ValueError(f"sweep config: eval.episodes_per_seed must be a positive integer, got {episodes!r}")
+            raise SweepConfigError(f"sweep config: eval.episodes_per_seed must be a positive integer, got {episodes!r}")
         out: list[Trial] = []
+        checked_pools: set[tuple[int, ...]] = set()
         for env, method in itertools.product(self.envs, self.methods):
             keys = self._grid_for(method)
             for values in itertools.product(*(self.grid[k] for k in keys)):
@@ -262,11 +478,19 @@ class SweepConfig:
                     try:
                         cfg = resolve_train_config(train, overrides, where="sweep train block")
                     except ValueError as exc:
-                        raise ValueError(f"sweep config, trial {name}: {exc}") from None
+                        raise SweepConfigError(f"sweep config, trial {name}: {exc}") from None
+                    if tuple(cfg.train_seeds) not in checked_pools:  # most trials share one pool: check it once
+                        try:
+                            cfg.seed_pools().check()
+                        except ValueError as exc:
+                            raise SweepConfigError(
+                                f"sweep config, trial {name}: eval.seeds must be held out from the training reset "
+                                f"seeds (train.train_seeds, by default 0..999): {exc}") from None
+                        checked_pools.add(tuple(cfg.train_seeds))
                     out.append(Trial(name, env, method, seed, combo, cfg.to_dict(), eval_seeds, episodes))
         names = [t.name for t in out]
         if len(set(names)) != len(names):
-            raise ValueError("sweep config: two trials got the same directory name; make the env ids or grid values distinct")
+            raise SweepConfigError("sweep config: two trials got the same directory name; make the env ids or grid values distinct")
         return out
 
 
@@ -441,7 +665,8 @@ def _tune_callback():
     return PrintProgress()
 
 
-def _check_resume(out: Path, sweep: SweepConfig, resume: bool) -> None:
+def _check_resume(out: Path, sweep: SweepConfig, resume: bool, save: bool = True) -> None:
+    """Refuse a sweep into a folder that holds another (or a ``resume`` of none); save a new one's file."""
     from vlmsafe_wrappers.fileio import read_json
     from vlmsafe_wrappers.runner.rundir import write_json
 
@@ -458,20 +683,191 @@ def _check_resume(out: Path, sweep: SweepConfig, resume: bool) -> None:
                              f"(saved: {', '.join(f'{k}={saved.get(k)!r}' for k in diff)}); resume with the same file")
     elif resume:
         raise FileNotFoundError(f"cannot resume: {saved_path} does not exist (no sweep was started in {out})")
-    else:
+    elif save:
         out.mkdir(parents=True, exist_ok=True)
         write_json(saved_path, sweep.to_dict())
 
 
+def _positive_int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise SweepConfigError(f"{what} must be a positive integer, got {value!r}")
+    return value
+
+
+def parse_ray_address(address: str) -> tuple[str, int]:
+    """The ``(host, port)`` of a Ray address ``host:port`` or ``ray://host:port`` (Ray Client).
+
+    Example:
+        >>> parse_ray_address("10.0.0.5:6379"), parse_ray_address("ray://head:10001")
+        (('10.0.0.5', 6379), ('head', 10001))
+        >>> parse_ray_address("head")
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.SweepConfigError: address 'head': give the head node as HOST:PORT (its GCS port, 6379 unless `ray start --head --port` chose another) or ray://HOST:PORT (Ray Client)
+    """
+    hint = ("give the head node as HOST:PORT (its GCS port, 6379 unless `ray start --head --port` chose another) "
+            "or ray://HOST:PORT (Ray Client)")
+    if not isinstance(address, str) or not address.strip():
+        raise SweepConfigError(f"address must be a non-empty string: {hint}, got {address!r}")
+    rest = address.strip()
+    scheme, sep, after = rest.partition("://")
+    if sep:
+        if scheme != "ray":
+            raise SweepConfigError(f"address {address!r}: {hint}")
+        rest = after
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")  # an IPv6 literal [::1]:6379
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SweepConfigError(f"address {address!r}: {hint}")
+    return host, int(port)
+
+
+def _probe_address(address: str, timeout_s: float) -> None:
+    # ray.init on an address where nothing answers retries for many minutes, printing the same
+    # warnings; one TCP connection with a deadline tells an unreachable head in seconds.
+    host, port = parse_ray_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise RayClusterError(
+            f"cannot reach the Ray cluster at {address}: no connection to {host}:{port} within {timeout_s:g} s "
+            f"({exc.strerror or exc}); start the head node (ray start --head) or fix --address (the head's GCS "
+            f"port, printed by `ray start --head` and `ray status` there)") from None
+
+
+def _resolve_auto_address() -> str:
+    # Ray's "auto": RAY_ADDRESS, else the cluster this machine's Ray temp dir names as current.
+    from ray._private.services import canonicalize_bootstrap_address
+
+    try:
+        found = canonicalize_bootstrap_address("auto")
+    except ConnectionError as exc:
+        found, why = None, str(exc)
+    else:
+        why = "no address was found"
+    if not found:
+        raise RayClusterError(f"--address auto: no running Ray cluster found on this machine ({why}); start one "
+                              f"(ray start --head) or give its HOST:PORT")
+    return found
+
+
+@contextmanager
+def _bounded_gcs_connect() -> Iterator[None]:
+    # A port that accepts TCP but is no GCS (the dashboard's, another service's) makes ray.init
+    # retry 20 times ~35 s each; Ray's own budget variable cuts that to one try. A value the user
+    # set is theirs and is kept.
+    key = "RAY_gcs_server_port_wait_time_s"
+    if key in os.environ:
+        yield
+        return
+    os.environ[key] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(key, None)
+
+
+def _format_resources(res: Mapping[str, float]) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in sorted(res.items()) if k in ("CPU", "GPU") or k.startswith("accelerator"))
+
+
+def check_cluster_fits(nodes: Sequence[Mapping[str, Any]], request: Mapping[str, float], where: str) -> None:
+    """Raise ``RayClusterError`` unless one alive node has every resource a trial asks for.
+
+    ``nodes`` is ``ray.nodes()``; ``request`` the sweep's ``resources`` (``{"cpu": 1, "gpu": 0}``).
+    A trial runs on one node, so the cluster's total is not enough; without this check Ray Tune
+    waits for such a node for ever, repeating a warning.
+
+    Example:
+        >>> node = {"Alive": True, "NodeManagerAddress": "10.0.0.5", "Resources": {"CPU": 2.0}}
+        >>> check_cluster_fits([node], {"cpu": 1, "gpu": 0}, "the cluster")
+        >>> check_cluster_fits([node], {"cpu": 1, "gpu": 1}, "the cluster")
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.sweep.RayClusterError: no node of the cluster can run a trial: each trial asks for CPU 1, GPU 1 (resources in the sweep file), and the nodes have: node 1 (10.0.0.5): CPU 2; lower resources, or add a node that has them
+    """
+    need = {"CPU": float(request.get("cpu", 1)), "GPU": float(request.get("gpu", 0))}
+    alive = [n for n in nodes if n.get("Alive")]
+    if any(all(n.get("Resources", {}).get(k, 0.0) >= v for k, v in need.items() if v > 0) for n in alive):
+        return
+    have = "; ".join(f"node {i} ({n.get('NodeManagerAddress', '?')}): "
+                     f"{_format_resources(n.get('Resources', {})) or 'no CPU or GPU'}"
+                     for i, n in enumerate(alive, 1)) or "no alive node"
+    raise RayClusterError(f"no node of {where} can run a trial: each trial asks for {_format_resources(need)} "
+                          f"(resources in the sweep file), and the nodes have: {have}; lower resources, or add a "
+                          f"node that has them")
+
+
+@contextmanager
+def _ray_for_sweep(ray, address: str | None, num_cpus: int | None, request: Mapping[str, float],
+                   connect_timeout_s: float) -> Iterator[None]:
+    """Ray for the sweep's trials: the one this process already has, the cluster at ``address``, or a new
+    local instance of its own (never one that happens to run on this machine)."""
+    temp_dir = None
+    if ray.is_initialized():
+        where, started = "the Ray this process is connected to", False
+    elif address is None:
+        if os.environ.get("RAY_ADDRESS"):
+            print(f"[sweep] RAY_ADDRESS={os.environ['RAY_ADDRESS']} is not used: without --address the sweep starts "
+                  f"its own Ray on this machine; pass --address to run on that cluster", flush=True)
+        cpus = num_cpus or os.cpu_count() or 1
+        # address="local" starts a new instance even where another one runs (plain ray.init() would
+        # attach to it), and a temp dir of its own keeps the two instances' files apart. A short
+        # path: Ray's socket paths under it must fit the 107 bytes of a Unix socket name.
+        temp_dir = tempfile.mkdtemp(prefix="vlmsafe-ray-")
+        try:
+            ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=True, _temp_dir=temp_dir)
+        except BaseException:
+            shutil.rmtree(temp_dir, ignore_errors=True)
+            raise
+        where, started = f"the Ray this sweep started on this machine (num_cpus {cpus}; Ray finds the GPUs)", True
+    else:
+        if address == "auto":
+            address = _resolve_auto_address()
+        _probe_address(address, connect_timeout_s)
+        try:
+            with _bounded_gcs_connect():
+                ray.init(address=address, log_to_driver=True)
+        except (ConnectionError, RuntimeError) as exc:
+            # Ray's AuthenticationError is a ConnectionError whose own text says how to fix it.
+            from ray.exceptions import AuthenticationError
+
+            hint = "" if isinstance(exc, AuthenticationError) else (
+                "; something answers on that port, but no Ray head let this process in: check that it is the "
+                "head's GCS port (printed by `ray status` there; not the dashboard's 8265) and that both run "
+                f"the same Ray version (here {ray.__version__})")
+            raise RayClusterError(f"cannot connect to the Ray cluster at {address}: {exc}{hint}") from None
+        where, started = f"the Ray cluster at {address}", True
+    try:
+        check_cluster_fits(ray.nodes(), request, where)
+        yield
+    finally:
+        if started:
+            ray.shutdown()
+        if temp_dir is not None:
+            # Ray's own logs of this instance; the trials' results and errors are under OUT/.ray.
+            shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@holding_dir_lock("out", what="sweep directory")  # one sweep process per --out (RunDirLocked names the holder)
 def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: str | os.PathLike,
               address: str | None = None, max_concurrent: int | None = None, resume: bool = False,
-              num_cpus: int | None = None, report: bool = True) -> dict[str, Any]:
+              num_cpus: int | None = None, report: bool = True,
+              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict[str, Any]:
     """Run every trial of a sweep on Ray Tune, then write ``out/report/report.md``.
 
     ``config`` is a ``SweepConfig``, its mapping, or the path of a sweep YAML file. Returns
     ``{"finished": [...], "failed": [...], "unfinished": [...], "skipped": [...], "report": path or None}``:
     failed trials ran out of retries, unfinished ones were stopped (Ctrl-C) or never started, and
     skipped ones had finished before a ``resume``.
+
+    Without ``address`` the sweep starts a Ray instance of its own on this machine (``num_cpus``
+    CPUs, by default all), also where another Ray runs; with it, it connects to that cluster,
+    failing within ``connect_timeout_s`` seconds when nothing answers there. Everything is checked
+    before Ray starts (``SweepConfigError``), and before Tune starts that some node can run a
+    trial (``RayClusterError``); a process already connected to Ray (``ray.init`` before the call)
+    runs the trials there.
 
     Example:
         >>> run_sweep("examples/sweeps/carreach_racetrack.yaml", "sweeps/demo")  # doctest: +SKIP
@@ -483,26 +879,41 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
         sweep = SweepConfig.from_dict(config)
     else:
         sweep = SweepConfig.load(config)
-    if max_concurrent is not None and (isinstance(max_concurrent, bool) or max_concurrent < 1):
-        raise ValueError(f"max_concurrent must be a positive integer, got {max_concurrent!r}")
+    if max_concurrent is not None:
+        _positive_int(max_concurrent, "max_concurrent (--max-concurrent)")
+    if num_cpus is not None:
+        _positive_int(num_cpus, "num_cpus (--num-cpus)")
+    if isinstance(connect_timeout_s, bool) or not isinstance(connect_timeout_s, (int, float)) \
+            or not math.isfinite(connect_timeout_s) or connect_timeout_s <= 0:
+        raise SweepConfigError(f"connect_timeout_s must be a positive number of seconds, got {connect_timeout_s!r}")
+    if address is not None:
+        if address != "auto":  # Ray's "auto" (the cluster running on this machine) is resolved when connecting
+            parse_ray_address(address)
+        if num_cpus is not None:
+            raise SweepConfigError("num_cpus (--num-cpus) sizes the Ray the sweep starts on this machine; with an "
+                                   "address the cluster's nodes bring their own CPUs, so drop one of the two")
+    if ray.is_initialized() and (address is not None or num_cpus is not None):
+        raise SweepConfigError("this process is already connected to Ray (ray.init was called), so address and "
+                               "num_cpus cannot apply; drop them, or call ray.shutdown() first")
+    if address is None and not ray.is_initialized():
+        cpus = num_cpus or os.cpu_count() or 1
+        if sweep.resources["cpu"] > cpus:
+            raise SweepConfigError(f"each trial asks for {sweep.resources['cpu']:g} CPUs (resources.cpu) but the Ray "
+                                   f"this sweep starts has {cpus} (--num-cpus); lower resources.cpu or raise --num-cpus")
     out = Path(out).resolve()
-    _check_resume(out, sweep, resume)
+    _check_resume(out, sweep, resume, save=False)  # a wrong --resume (or a missing one) is refused before Ray starts
     trials = sweep.trials()
     skipped = [t.name for t in trials if is_finished(out / t.name)]
     todo = [t for t in trials if t.name not in skipped]
-    print(f"[sweep] {len(trials)} trials ({len(skipped)} already finished, {len(todo)} to run) in {out}", flush=True)
     failed: list[str] = []
-    if todo:
-        # Ray's workers inherit the environment; MuJoCo needs EGL there too.
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        started_here = not ray.is_initialized()
-        if started_here:
-            if address is not None:
-                ray.init(address=address, include_dashboard=False, log_to_driver=True)
-            else:
-                cpus = num_cpus or os.cpu_count() or 1
-                ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=True)
-        try:
+    # Ray's workers inherit the environment; MuJoCo needs EGL there too.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    with _ray_for_sweep(ray, address, num_cpus, sweep.resources, connect_timeout_s) if todo else nullcontext():
+        # Saved only now that Ray is up and can run a trial, so a cluster that cannot leaves no sweep
+        # behind that would need --resume.
+        _check_resume(out, sweep, resume)
+        print(f"[sweep] {len(trials)} trials ({len(skipped)} already finished, {len(todo)} to run) in {out}", flush=True)
+        if todo:
             attempt = 1 + sum(1 for p in (out / ".ray").glob("sweep-*")) if (out / ".ray").is_dir() else 1
             trainable = tune.with_resources(_trainable, {k: v for k, v in sweep.resources.items() if v})
             tuner = tune.Tuner(
@@ -519,11 +930,8 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
                 name = (result.config or {}).get("trial", {}).get("name")
                 if result.error is not None and name:
                     failed.append(name)
-                    print(f"[sweep] {name}: failed after {sweep.max_failures} retries: {result.error!r}"[:2000],
-                          flush=True)
-        finally:
-            if started_here:
-                ray.shutdown()
+                    print(f"[sweep] {name}: failed after {sweep.max_failures} retries: {result.error!r}"[:2000]
+                          + f" (the whole error: {out / '.ray' / f'sweep-{attempt}' / name / 'error.txt'})", flush=True)
     finished = [t.name for t in trials if is_finished(out / t.name)]
     unfinished = [t.name for t in trials if t.name not in finished and t.name not in failed]
     if unfinished:
