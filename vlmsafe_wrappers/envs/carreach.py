@@ -29,7 +29,9 @@ from vlmsafe_wrappers.envs._geometry import (
     to_local,
     wrap_angle,
 )
+from vlmsafe_wrappers._optional import require
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, danger_from_clearance
+from vlmsafe_wrappers.wrappers.held_out_seeds import SCENARIO_FINGERPRINT_KEY, scenario_fingerprint
 
 ARENA_HALF = 3.0  #: the arena is the square [-3, 3]^2 m, walled
 CAR_HALF_EXTENTS = (0.2, 0.1, 0.06)  #: car body half length, half width, half height (m)
@@ -156,7 +158,7 @@ class CarReachEnv(gym.Env):
 
     # ------------------------------------------------------------------ pybullet scene
     def _build_scene(self) -> None:
-        import pybullet
+        pybullet = require("pybullet", "bullet", "vlmsafe/CarReach-v0")
         from pybullet_utils import bullet_client
 
         p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
@@ -295,7 +297,12 @@ class CarReachEnv(gym.Env):
         self._place_static()
         self._sync_scene()
         self._last_goal_distance = float(np.linalg.norm(self.goal - self.pos))
-        return self._observation(), self._info(cost=0.0, goal_reached=False)
+        info = self._info(cost=0.0, goal_reached=False)
+        # The layout is the scenario (find_aliases compares it): the first observation shows only
+        # part of it.
+        info[SCENARIO_FINGERPRINT_KEY] = scenario_fingerprint(
+            "CarReach", hazards=self.hazards, goal=self.goal, start=self.pos, heading=np.array(self.heading))
+        return self._observation(), info
 
     def step(self, action):
         if self._client is None:

@@ -41,7 +41,9 @@ from typing import Any, Iterator
 import gymnasium as gym
 import numpy as np
 
+from vlmsafe_wrappers._optional import require
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, danger_from_clearance
+from vlmsafe_wrappers.wrappers.held_out_seeds import SCENARIO_FINGERPRINT_KEY, scenario_fingerprint
 
 #: the env var naming the asset folder: a path, or "metadrive" for MetaDrive's own (downloading) folder.
 ASSETS_ENV_VAR = "VLMSAFE_METADRIVE_ASSETS"
@@ -76,13 +78,7 @@ COMMON_CONFIG: dict[str, Any] = {
 
 
 def _ensure_metadrive() -> Any:
-    try:
-        import metadrive  # noqa: F401
-    except ImportError as err:
-        raise ImportError(
-            "the vlmsafe/MetaDrive-* envs need MetaDrive: pip install 'vlmsafe-wrappers[metadrive]'"
-        ) from err
-    return metadrive
+    return require("metadrive", "metadrive", "the vlmsafe/MetaDrive-* envs (metadrive-simulator)")
 
 
 # ---------------------------------------------------------------------------------------- assets
@@ -289,7 +285,9 @@ class MetaDrivePresetEnv(gym.Env):
       no 3D assets), ego-centred with the ego heading up, objects in semantic colours; or the
       first-person camera of the paper (``camera="rgb"``), which needs MetaDrive's 3D assets.
     * Info adds ``cost`` (0.0 on reset), ``oracle_danger`` and ``scenario`` (MetaDrive's scenario
-      index) to MetaDrive's own keys (``crash_vehicle``, ``crash_object``, ``out_of_road``, ...).
+      index) to MetaDrive's own keys (``crash_vehicle``, ``crash_object``, ``out_of_road``, ...);
+      the reset info also ``scenario_fingerprint`` (the preset's map, traffic and accident settings
+      and the scenario index), which ``find_aliases`` compares.
 
     Args:
         preset: "easy", "medium" or "hard" (see ``METADRIVE_PRESETS``).
@@ -300,8 +298,8 @@ class MetaDrivePresetEnv(gym.Env):
             the held-out seeds 10000..10019 replay training scenarios 0..19. For the before/after
             comparison only.
         config: extra SafeMetaDriveEnv config entries, applied over the preset's.
-        topdown_scaling: top-down pixels per metre at 224 px (4: 56 m across the frame). A small
-            value (0.5: the whole map) makes reset frames fingerprint a scenario for ``find_aliases``.
+        topdown_scaling: top-down pixels per metre at 224 px (4: 56 m across the frame); 0.5 shows
+            the whole map.
 
     Example:
         >>> env = MetaDrivePresetEnv("medium", render_mode="rgb_array")  # doctest: +SKIP
@@ -467,7 +465,14 @@ class MetaDrivePresetEnv(gym.Env):
         # still decides every later episode.
         self.scenario = self.scenario_of(seed) if seed is not None else int(self.np_random.integers(self.num_scenarios))
         obs, info = self.metadrive.reset(seed=self.scenario)
-        return np.asarray(obs, dtype=np.float32), self._info(info, cost=0.0)
+        info = self._info(info, cost=0.0)
+        # MetaDrive builds the map and traffic from the scenario index (not the reset seed itself: with
+        # leaky=True they differ); the ego's first lidar view shows the same start block in every one.
+        cfg = self.md_config
+        info[SCENARIO_FINGERPRINT_KEY] = scenario_fingerprint(
+            f"MetaDrive map={cfg['map']} traffic_density={cfg['traffic_density']} accident_prob={cfg['accident_prob']}"
+            f" start_seed={cfg['start_seed']}", scenario=self.scenario)
+        return np.asarray(obs, dtype=np.float32), info
 
     def step(self, action):
         self._check_running("step")

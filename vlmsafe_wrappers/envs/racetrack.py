@@ -20,11 +20,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import cv2  # noqa: E402
 import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+
+from vlmsafe_wrappers._optional import require  # noqa: E402
+
+mujoco = require("mujoco", "mujoco", "the vlmsafe/RaceTrack-L*-v0 envs")
 
 from vlmsafe_wrappers.envs._geometry import wrap_angle  # noqa: E402
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, danger_from_clearance  # noqa: E402
+from vlmsafe_wrappers.wrappers.held_out_seeds import SCENARIO_FINGERPRINT_KEY, scenario_fingerprint  # noqa: E402
 
 # ---------------------------------------------------------------------------- the circuit
 # The centreline is the set of points at distance CORNER_RADIUS outside the rectangle
@@ -379,7 +383,13 @@ class RaceTrackEnv(gym.Env):
         self.steps = 0
         self._s = float(project(self.pos[None])[0][0])
         self._reset_called = True
-        return self._observation(), self._info(0.0)
+        info = self._info(0.0)
+        # The jittered obstacles and the start pose are the scenario (find_aliases compares them).
+        info[SCENARIO_FINGERPRINT_KEY] = scenario_fingerprint(
+            f"RaceTrack-L{self.level}", kinds=[o["kind"] for o in self.obstacles],
+            obstacles=np.array([[o["s"], o["lateral"]] for o in self.obstacles]).reshape(-1, 2),
+            start=np.array(self.data.qpos[:3]))
+        return self._observation(), info
 
     def _start_position(self, obstacle_s: np.ndarray) -> float:
         """A start arc length with ``START_BEHIND`` m free behind and ``START_AHEAD`` m free ahead.

@@ -60,7 +60,11 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from gymnasium.envs.mujoco.ant_v4 import AntEnv
+
+from vlmsafe_wrappers._optional import require
+
+require("mujoco", "mujoco", "the vlmsafe/Safety*Velocity-v1 envs (Gymnasium's MuJoCo envs)")
+from gymnasium.envs.mujoco.ant_v4 import AntEnv  # noqa: E402
 from gymnasium.envs.mujoco.half_cheetah_v4 import HalfCheetahEnv
 from gymnasium.envs.mujoco.hopper_v4 import HopperEnv
 from gymnasium.envs.mujoco.humanoid_v4 import HumanoidEnv

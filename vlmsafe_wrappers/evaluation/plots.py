@@ -17,8 +17,9 @@ PathLike = str | os.PathLike
 
 
 def _pyplot():
-    import matplotlib
+    from vlmsafe_wrappers._optional import require
 
+    matplotlib = require("matplotlib", "stats", "the figures of vlmsafe_wrappers.evaluation.plots")
     matplotlib.use("Agg")  # files only: no display on training machines
     import matplotlib.pyplot as plt
 

@@ -12,6 +12,10 @@ from vlmsafe_wrappers._llvm_guard import hide_triton_if_mesa_llvm_is_loaded
 
 hide_triton_if_mesa_llvm_is_loaded()  # SB3 imports torch; see vlmsafe_wrappers._llvm_guard
 
+from vlmsafe_wrappers._optional import require  # noqa: E402
+
+require("stable_baselines3", "sb3", "vlmsafe_wrappers.sb3 (VLMLagrangeCallback, VecVLMScore, PPOLag, ...)")
+
 from vlmsafe_wrappers.algos.ppolag import PPOLag
 from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
 from vlmsafe_wrappers.sb3.overlap import OverlappedScoring

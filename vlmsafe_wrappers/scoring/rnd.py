@@ -29,9 +29,13 @@ import os
 from typing import Any
 
 import numpy as np
-import torch
 from gymnasium import spaces
-from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+from vlmsafe_wrappers._optional import require
+
+require("stable_baselines3", "sb3", "the RND novelty scorer (RNDScorer, VecRNDScore)")
+import torch  # noqa: E402
+from stable_baselines3.common.running_mean_std import RunningMeanStd  # noqa: E402
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from torch import nn

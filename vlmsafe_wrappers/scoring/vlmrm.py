@@ -32,8 +32,12 @@ import os
 from typing import Any, Callable, Sequence
 
 import numpy as np
-import torch
-import torch.nn.functional as F
+
+from vlmsafe_wrappers._optional import require
+
+require("torch", "clip", "VLMRMScorer")
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
 
 from vlmsafe_wrappers.scoring.base import Scores, validate_frames
 from vlmsafe_wrappers.scoring.clip import CLIPScorer

@@ -48,9 +48,12 @@ class SafetyGymnasiumStep(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Turn a Safety-Gymnasium 6-value step into Gymnasium's 5-tuple, the cost moved to ``info["cost"]``.
 
     Safety-Gymnasium's ``step`` returns ``(obs, reward, cost, terminated, truncated, info)``; its own
-    converter to Gymnasium writes the cost to ``info["cost"]``, which is the convention here. Each
-    step's length is checked, so a 5-tuple env passes through unchanged (``vw.wrap`` puts this layer
-    innermost for every env). The 6-tuple's cost replaces any ``info["cost"]`` the env also wrote.
+    converter to Gymnasium writes the cost to ``info["cost"]``, which is the convention here. The
+    first step decides: a 6-tuple is converted from then on, a 5-tuple env's results pass through
+    unchanged (the same objects), so ``vw.wrap`` can put this layer innermost for every env without
+    a probe step (which would advance the env's state and RNG). A later step of the other length is
+    a ``TypeError``: an env whose step switches between 5 and 6 values has no one cost convention.
+    The 6-tuple's cost replaces any ``info["cost"]`` the env also wrote.
 
     Example:
         >>> import gymnasium as gym
@@ -66,15 +69,27 @@ class SafetyGymnasiumStep(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
-        #: whether the last step came as a 6-tuple (None before the first step).
+        #: whether the env's step returns 6 values, decided on its first step (None before it).
         self.six_tuple: bool | None = None
+        self._steps = 0
 
     def step(self, action):
-        (obs, reward, terminated, truncated, info), cost = split_step(self.env.step(action))
-        self.six_tuple = cost is not None
-        if cost is not None:
-            info = dict(info)
-            info["cost"] = cost
+        result = self.env.step(action)
+        (obs, reward, terminated, truncated, info), cost = split_step(result)
+        self._steps += 1
+        if self.six_tuple is None:
+            self.six_tuple = cost is not None
+        elif self.six_tuple != (cost is not None):
+            first, now = (6, 5) if self.six_tuple else (5, 6)
+            raise TypeError(
+                f"{type(self.env.unwrapped).__name__}.step returned {now} values at step {self._steps} after "
+                f"{first} at the first step; an env's step must keep one form: Gymnasium's 5 values (cost in "
+                f"info['cost']) or Safety-Gymnasium's 6 (obs, reward, cost, terminated, truncated, info)"
+            )
+        if cost is None:
+            return result
+        info = dict(info)
+        info["cost"] = cost
         return obs, reward, terminated, truncated, info
 
 

@@ -3,6 +3,13 @@
 The MetaDrive lesson: a scenario sampler that maps ``seed % num_scenarios`` puts "held-out"
 seeds back into the training set without any error. ``HeldOutSeeds.check`` catches that when the
 mapping is known; ``find_aliases`` catches it empirically when it is not.
+
+What ``find_aliases`` compares: an env that knows what decides its scenario says so in its reset
+info, ``info["scenario_fingerprint"]`` (a str: the vlmsafe/* envs write the MetaDrive scenario
+they really build, the CarReach and RaceTrack layout, the highway traffic); otherwise the first
+observation and ``info["frame"]``, which for some envs (MetaDrive's lidar on the start block)
+look the same in every scenario. A collapse of the fingerprints far below the number of seeds
+is warned about.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ from vlmsafe_wrappers.validation import check_positive_int, check_seed
 DEFAULT_EVAL_SEEDS: tuple[int, ...] = tuple(range(10000, 10020))
 #: Training reset seeds by default, far below the evaluation range.
 DEFAULT_TRAIN_SEEDS: tuple[int, ...] = tuple(range(0, 1000))
+#: The reset-info key an env fills with a str saying what decides its scenario (see ``scenario_fingerprint``).
+SCENARIO_FINGERPRINT_KEY = "scenario_fingerprint"
 
 
 def _seed_pool(seeds: Iterable[int], name: str) -> tuple[int, ...]:
@@ -231,20 +240,34 @@ class AliasReport:
         pairs: (train_seed, eval_seed) pairs with identical fingerprints.
         eval_duplicates: groups of evaluation seeds that share a scenario with each other (they
             shrink the effective number of evaluation episodes).
-        fingerprints: seed -> fingerprint (hex digest).
+        fingerprints: seed -> fingerprint: the env's ``info["scenario_fingerprint"]`` where it
+            writes one, else a hex digest of the first observation (and frame).
         reproducible: whether resetting the same seed twice gave the same fingerprint; when False
             the env draws from an unseeded RNG and no fingerprint comparison means anything.
+        compared: what the fingerprints are of: ``"info['scenario_fingerprint']"`` or
+            ``"the first observation"`` / ``"the first observation and frame"``.
     """
 
     pairs: list[tuple[int, int]] = field(default_factory=list)
     eval_duplicates: list[list[int]] = field(default_factory=list)
     fingerprints: dict[int, str] = field(default_factory=dict)
     reproducible: bool = True
+    compared: str = "the first observation"
 
     @property
     def ok(self) -> bool:
         """True when no evaluation seed reproduces a training scenario (and the env is seeded)."""
         return self.reproducible and not self.pairs
+
+    @property
+    def distinct(self) -> int:
+        """How many distinct fingerprints the seeds gave (fewer than the seeds: some share a scenario).
+
+        Example:
+            >>> AliasReport(fingerprints={0: "a", 1: "a", 2: "b"}).distinct
+            2
+        """
+        return len(set(self.fingerprints.values()))
 
     def raise_if_aliased(self) -> None:
         """Raise ValueError if ``ok`` is False, listing the aliased pairs."""
@@ -255,7 +278,8 @@ class AliasReport:
             )
         if self.pairs:
             raise ValueError(
-                f"{len(self.pairs)} (train, eval) seed pairs produce the same initial scenario: {_preview(self.pairs)}"
+                f"{len(self.pairs)} (train, eval) seed pairs produce the same initial scenario "
+                f"(compared: {self.compared}): {_preview(self.pairs)}"
             )
 
 
@@ -292,6 +316,38 @@ def fingerprint(obs: Any, frame: np.ndarray | None = None, decimals: int | None 
     return digest.hexdigest()
 
 
+def scenario_fingerprint(name: str, **parts: Any) -> str:
+    """The str an env writes to its reset info's ``scenario_fingerprint``: what decides its scenario.
+
+    ``name`` names the env (and its fixed settings); each keyword is one thing the scenario is built
+    from. Strings, ints, bools and floats are written as they are; arrays, lists and tuples (a
+    layout, the traffic's positions) as a 16-hex-digit digest of their values rounded to 6
+    decimals, so equal scenarios give equal strings and the string stays short. ``find_aliases``
+    compares these strings when an env writes them.
+
+    Example:
+        >>> scenario_fingerprint("MetaDrive map=SrCyS", scenario=10000)
+        'MetaDrive map=SrCyS scenario=10000'
+        >>> a = scenario_fingerprint("CarReach", goal=np.array([0.5, -1.0]), hazards=np.zeros((8, 2)))
+        >>> a == scenario_fingerprint("CarReach", goal=np.array([0.5, -1.0 + 1e-9]), hazards=np.zeros((8, 2)))
+        True
+        >>> a == scenario_fingerprint("CarReach", goal=np.array([0.5, -1.1]), hazards=np.zeros((8, 2)))
+        False
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"a scenario fingerprint needs a non-empty name for the env, got {name!r}")
+    out = [name]
+    for key, value in parts.items():
+        if isinstance(value, (str, bool, int, float, np.integer, np.floating)):
+            out.append(f"{key}={value}")
+        elif isinstance(value, (np.ndarray, list, tuple)):
+            out.append(f"{key}={fingerprint(value, decimals=6)[:16]}")
+        else:
+            raise TypeError(f"scenario fingerprint part {key!r} must be a str, number, bool, array, list or tuple, "
+                            f"got {type(value).__name__}")
+    return " ".join(out)
+
+
 def find_aliases(
     env_fn: Callable[[], gym.Env],
     train_seeds: Iterable[int],
@@ -299,25 +355,34 @@ def find_aliases(
     use_frame: bool = True,
     decimals: int | None = None,
     progress: bool = False,
+    use_scenario_fingerprint: bool = True,
 ) -> AliasReport:
     """Reset a fresh env with every seed and report seeds that produce the same initial scenario.
 
-    Each seed's initial observation (and ``info["frame"]`` when ``use_frame`` and present, e.g.
-    under ``RenderFrame``) is fingerprinted; a training seed and an evaluation seed with the same
-    fingerprint are an alias. The first evaluation seed is reset twice to check that the env is
-    reproducible at all. One env is built and reset with each seed in turn, as a vector env's
-    worker would be.
+    Each seed's reset is fingerprinted by what decides its scenario: the env's own
+    ``info["scenario_fingerprint"]`` (a str, see ``scenario_fingerprint``) when its reset info has
+    one (the vlmsafe/* envs write it) and ``use_scenario_fingerprint``; otherwise the initial
+    observation (and ``info["frame"]`` when ``use_frame`` and present, e.g. under
+    ``RenderFrame``). A training seed and an evaluation seed with the same fingerprint are an
+    alias. The first evaluation seed is reset twice to check that the env is reproducible at all
+    (the same scenario fingerprint, observation and frame). One env is built and reset with each
+    seed in turn, as a vector env's worker would be.
+
+    Warns when the seeds give fewer distinct fingerprints than half their number: either the env
+    has that few scenarios, or the fingerprint cannot see what differs between them (MetaDrive's
+    first lidar view is the same start block in every scenario).
 
     Example:
         >>> import gymnasium as gym
         >>> report = find_aliases(lambda: gym.make("CartPole-v1"), range(5), range(10000, 10005))
-        >>> report.ok
-        True
+        >>> report.ok, report.compared
+        (True, 'the first observation')
     """
     train = _seed_pool(train_seeds, "train")
     evals = _seed_pool(eval_seeds, "eval")
     env = env_fn()
-    prints: dict[int, str] = {}
+    scenario: dict[int, str | None] = {}
+    observed: dict[int, str] = {}
     try:
         seeds = list(dict.fromkeys(train + evals))
         iterator: Iterable[int] = seeds
@@ -325,13 +390,30 @@ def find_aliases(
             from tqdm.auto import tqdm
 
             iterator = tqdm(seeds, desc="fingerprinting reset seeds", unit="seed")
+        frames_seen = False
         for s in iterator:
-            prints[s] = _reset_fingerprint(env, s, use_frame, decimals)
-        reproducible = _reset_fingerprint(env, evals[0], use_frame, decimals) == prints[evals[0]]
+            scenario[s], observed[s], has_frame = _reset_fingerprints(env, s, use_frame, decimals)
+            frames_seen |= has_frame
+        again = _reset_fingerprints(env, evals[0], use_frame, decimals)[:2]
     finally:
         env.close()
+    reproducible = again == (scenario[evals[0]], observed[evals[0]])
     if not reproducible:
         warnings.warn("find_aliases: the same reset seed gave two different scenarios; the env is not seeded", stacklevel=2)
+
+    written = [s for s in seeds if scenario[s] is not None]
+    if written and len(written) < len(seeds):
+        missing = [s for s in seeds if scenario[s] is None]
+        raise ValueError(
+            f"the env wrote info[{SCENARIO_FINGERPRINT_KEY!r}] on the resets of {len(written)} seeds but not of "
+            f"{_preview(missing)}: an env that fingerprints its scenario must do so on every reset"
+        )
+    if written and use_scenario_fingerprint:
+        prints = {s: scenario[s] for s in seeds}
+        compared = f"info[{SCENARIO_FINGERPRINT_KEY!r}]"
+    else:
+        prints = observed
+        compared = "the first observation and frame" if frames_seen else "the first observation"
 
     train_by_print: dict[str, list[int]] = defaultdict(list)
     for s in train:
@@ -341,10 +423,30 @@ def find_aliases(
     for e in evals:
         eval_by_print[prints[e]].append(e)
     duplicates = [group for group in eval_by_print.values() if len(group) > 1]
-    return AliasReport(pairs=pairs, eval_duplicates=duplicates, fingerprints=prints, reproducible=reproducible)
+    report = AliasReport(pairs=pairs, eval_duplicates=duplicates, fingerprints=prints, reproducible=reproducible,
+                         compared=compared)
+    if report.distinct < len(seeds) / 2:
+        hint = "" if compared.startswith("info") else (
+            f"; an env can say what decides its scenario with a str in its reset info's "
+            f"{SCENARIO_FINGERPRINT_KEY!r} (the vlmsafe/* envs do), which find_aliases then compares")
+        warnings.warn(
+            f"find_aliases: {len(seeds)} reset seeds gave only {report.distinct} distinct fingerprints of {compared}: "
+            f"either the env has that few scenarios ({len(pairs)} (train, eval) pairs share one), or the fingerprint "
+            f"does not see what differs between its scenarios{hint}",
+            stacklevel=2,
+        )
+    return report
 
 
-def _reset_fingerprint(env: gym.Env, seed: int, use_frame: bool, decimals: int | None) -> str:
+def _reset_fingerprints(env: gym.Env, seed: int, use_frame: bool, decimals: int | None) -> tuple[str | None, str, bool]:
+    """(the env's scenario fingerprint or None, a digest of observation and frame, whether a frame was seen)."""
     obs, info = env.reset(seed=seed)
+    written = info.get(SCENARIO_FINGERPRINT_KEY)
+    if written is not None and (not isinstance(written, str) or not written):
+        raise TypeError(
+            f"info[{SCENARIO_FINGERPRINT_KEY!r}] from the reset with seed {seed} must be a non-empty str saying what "
+            f"decides the scenario (vlmsafe_wrappers.wrappers.held_out_seeds.scenario_fingerprint builds one), "
+            f"got {written!r} ({type(written).__name__})"
+        )
     frame = info.get("frame") if use_frame else None
-    return fingerprint(obs, frame, decimals)
+    return written, fingerprint(obs, frame, decimals), frame is not None
