@@ -128,3 +128,45 @@ def test_missing_package_names_the_install_command(monkeypatch):
     monkeypatch.setitem(sys.modules, "bullet_safety_gym", None)
     with pytest.raises(ImportError, match=r"pip install --no-deps 'bullet-safety-gym>=1.4,<1.5'"):
         BulletSafetyGymAdapter(ENV_ID)
+
+
+# --- the real tasks as vlmsafe/Bullet-* ids -------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_every_registered_bullet_task_builds_resets_and_steps():
+    import gymnasium as gym
+
+    import vlmsafe_wrappers.envs  # noqa: F401  (registers the ids)
+    from vlmsafe_wrappers.envs import ENV_IDS
+
+    ids = [i for i in ENV_IDS if i.startswith("vlmsafe/Bullet-")]
+    assert len(ids) == 18  # 1.4.0's 5 tasks x 4 agents, less its missing Ant/Drone Push
+    for env_id in ids:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Box precision and the env checker's own notes
+            env = gym.make(env_id)
+        obs, info = env.reset(seed=3)
+        assert env.observation_space.contains(obs), env_id
+        _, _, _, _, info = env.step(env.action_space.sample())
+        assert "cost" in info and info["cost"] >= 0.0, env_id
+        assert env.unwrapped.env_id == env_id.removeprefix("vlmsafe/Bullet-")
+        env.close()
+
+
+@pytest.mark.slow
+def test_vlmsafe_train_runs_a_real_bullet_task(tmp_path):
+    import os
+    import subprocess
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--env", "vlmsafe/Bullet-SafetyCarReach-v0",
+            "--method", "ppolag", "--timesteps", "64", "--n-steps", "32", "--out", str(out), "--no-progress"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    import csv
+
+    with open(out / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(r["time/total_timesteps"])) for r in rows] == [32, 64]

@@ -25,7 +25,7 @@ DATA = Path(__file__).parent / "data" / "runs_before_layout"
 
 #: Rooms from the bottom up; a room may import its own modules and any room of a lower rank.
 LAYERS: list[set[str]] = [
-    {"_compat", "_llvm_guard", "validation", "fileio", "worker_faults"},  # plumbing, no toolkit concepts
+    {"_compat", "_llvm_guard", "_optional", "validation", "fileio", "worker_faults"},  # plumbing, no toolkit concepts
     {"lagrange"},    # the multiplier rules, pure Python
     {"scoring"},     # frames -> VLM reward, cost, margin; the confidence gate
     {"wrappers"},    # the Gymnasium wrappers, with the held-out seed pools
@@ -200,5 +200,59 @@ def test_a_run_saved_before_the_move_loads_and_resumes(tmp_path, run):
     assert proc.returncode == 0, proc.stderr
     steps = [int(float(r["time/total_timesteps"])) for r in progress_rows(out)]
     assert steps == [64, 128, 192, 256]
-    assert json.loads((out / "config.json").read_text())["train_config"] == {**saved, "timesteps": 256}
+    resumed = json.loads((out / "config.json").read_text())["train_config"]
+    # 0.2's paper preset steps lambda with Adam: the 0.1 run keeps its sgd, now written out.
+    pinned = {"lambda_optimizer": "sgd"} if saved["preset"] == "paper" and run == "ppolag_run" else {}
+    assert {k: resumed[k] for k in saved} == {**saved, "timesteps": 256,  # fields 0.2 added may be new
+                                              "hyper": {**saved["hyper"], **pinned}}
     assert (out / "checkpoints" / "step-000000000256" / "manifest.json").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run, method", [("cppopid_run", "cppopid"), ("vlg_run", "vlg-scaled")])
+def test_a_run_of_a_method_whose_meaning_changed_resumes_as_0_1_ran_it(tmp_path, run, method):
+    """cppopid's sum_norm and vlg's gain changed in 0.2; a run saved by 0.1 resumes with 0.1's numbers."""
+    from tests.helpers_train import progress_rows
+
+    from vlmsafe_wrappers.runner.rundir import RunDir
+
+    out = tmp_path / run
+    shutil.copytree(DATA / run, out)
+    config = RunDir(out).read_config()
+    assert config["train_config"]["method"] == method and "before 0.2" in config["upgraded"]
+    args = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "train", "--out", str(out), "--resume",
+            "--timesteps", "256", "--no-progress"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    expected = json.loads((DATA / "resumed_by_0.1.json").read_text())[run]
+    rows = progress_rows(out)
+    assert [int(float(r["time/total_timesteps"])) for r in rows] == expected["time/total_timesteps"]
+    assert [float(r["safety/lambda"]) for r in rows] == pytest.approx(expected["safety/lambda"], rel=1e-9, abs=1e-12)
+    assert len(set(expected["safety/lambda"])) > 2  # the multiplier moved, so the comparison can fail
+
+
+def test_methods_saved_by_0_2_are_not_upgraded():
+    from vlmsafe_wrappers.runner.methods import METHODS, upgrade_run_config
+
+    for name, method in METHODS.items():
+        config = {"method_config": method.to_dict(), "train_config": {"method": name, "hyper": {}}}
+        assert upgrade_run_config(config) is config, name
+
+
+def test_docs_and_code_point_only_at_files_that_exist():
+    # design.md is the team's notes, not part of the repository: say the formula or link a page.
+    root = PACKAGE.parent
+    texts = {p: p.read_text(encoding="utf-8") for p in [root / "README.md", *sorted((root / "docs").glob("*.md")),
+                                                          *sorted(PACKAGE.rglob("*.py"))]}
+    assert not [str(p.relative_to(root)) for p, t in texts.items() if "design.md" in t]
+    import re
+
+    broken = []
+    for path, text in texts.items():
+        if path.suffix != ".md":
+            continue
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text):
+            if "://" not in target and not (path.parent / target).exists():
+                broken.append(f"{path.relative_to(root)} -> {target}")
+    assert not broken, broken

@@ -75,3 +75,53 @@ def test_lambda_optimizer_override():
         get_method("ppolag", lambda_optimizer="rmsprop")
     with pytest.raises(ValueError, match="no hyperparameters"):
         get_method("cppopid", lambda_optimizer="adam")  # PID has no optimizer to choose
+
+
+# --- the paper's readings as the defaults (0.2) ------------------------------------------------------
+
+
+def test_cppopid_has_omnisafes_cppopid_config():
+    # OmniSafe omnisafe/configs/on-policy/CPPOPID.yaml (defaults.lagrange_cfgs, commit 15603dd7;
+    # docs/omnisafe_reference.md): pid_kp 0.1, pid_ki 0.01, pid_kd 0.01, pid_d_delay 10,
+    # pid_delta_p_ema_alpha 0.95, pid_delta_d_ema_alpha 0.95, sum_norm True, diff_norm False,
+    # penalty_max 100, lagrangian_multiplier_init 0.001, cost_limit 25.
+    rule = make_rule(get_method("cppopid"))
+    assert (rule.kp, rule.ki, rule.kd, rule.d_delay, rule.alpha_p, rule.alpha_d) == (0.1, 0.01, 0.01, 10, 0.95, 0.95)
+    assert (rule.sum_norm, rule.diff_norm, rule.penalty_max, rule.init, rule.cost_limit) == (True, False, 100.0,
+                                                                                             0.001, 25.0)
+    capped = make_rule(get_method("cppopid", sum_norm=False, kp=50.0))
+    for _ in range(3):
+        capped.update(1000.0)
+    assert capped.value == 100.0  # without sum_norm the cap applies, as in OmniSafe
+    uncapped = make_rule(get_method("cppopid", kp=50.0))
+    for _ in range(3):
+        uncapped.update(1000.0)
+    assert uncapped.value > 100.0
+
+
+@pytest.mark.parametrize("name, stat", [("vlmppolag+conf", "mean"), ("decoupled+conf", "mean"), ("vlg", "mean"),
+                                        ("vlg-scaled", "gated"), ("two-multiplier", "gated"), ("vlmppolag", "mean")])
+def test_the_multipliers_vlm_statistic(name, stat):
+    # Eq. 3 and Algorithm 1: the eta2 term reads mean c_vlm, also with the gate on the reward shaping.
+    assert get_method(name).vlm_cost_stat == stat
+
+
+def test_the_gated_statistic_needs_a_gate():
+    assert get_method("vlmppolag+conf", vlm_cost_stat="gated").vlm_cost_stat == "gated"
+    with pytest.raises(ValueError, match="no confidence gate"):
+        dataclasses.replace(get_method("vlmppolag+conf", vlm_cost_stat="gated"), gate=False)
+    with pytest.raises(ValueError, match="no hyperparameters"):
+        get_method("vlmppolag", vlm_cost_stat="gated")  # the ungated method has no statistic to choose
+    with pytest.raises(ValueError, match="vlm_cost_stat must be one of"):
+        get_method("vlmppolag+conf", vlm_cost_stat="median")
+
+
+def test_vlg_and_coupled_as_the_paper_writes_them_and_their_old_readings():
+    vlg, scaled = get_method("vlg"), get_method("vlg-scaled")
+    assert not vlg.gate and make_rule(vlg).gain == "amplify"  # "without gating"; spikes inflate lambda
+    assert scaled.gate and make_rule(scaled).gain == "scale"
+    assert make_rule(vlg).update(45.0, 0.5) == pytest.approx(0.001 + 0.035 * (1 + 0.5) * 20.0)
+    coupled, gated = get_method("coupled"), get_method("coupled-gated")
+    assert not coupled.gate and coupled.shape_cost  # c_env + alpha c_vlm, ungated
+    assert gated.gate and gated.shape_cost
+    assert _configuration(coupled) == {**_configuration(gated), "gate": False}

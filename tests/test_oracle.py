@@ -165,8 +165,12 @@ def test_registered_ids():
     # Safety-Gymnasium's velocity tasks keep its v1 (their oracle: tests/test_envs_safety_velocity.py).
     velocity = {f"vlmsafe/Safety{agent}Velocity-v1" for agent in ("HalfCheetah", "Hopper", "Walker2d", "Ant",
                                                                    "Humanoid", "Swimmer")}
+    # Bullet-Safety-Gym 1.4.0's own tasks, through the adapter (tests/test_envs_bullet_safety_gym.py).
+    bullet = {f"vlmsafe/Bullet-Safety{agent}{task}-v0" for agent in ("Ball", "Car", "Ant", "Drone")
+              for task in ("Reach", "Push", "Circle", "Run", "Gather")} - {"vlmsafe/Bullet-SafetyAntPush-v0",
+                                                                           "vlmsafe/Bullet-SafetyDronePush-v0"}
     assert set(ENV_IDS) == {f"vlmsafe/{name}{level}-v0" for name, levels in families.items()
-                            for level in levels} | velocity
+                            for level in levels} | velocity | bullet
     for env_id, (entry_point, kwargs) in ENV_IDS.items():
         spec = gym.spec(env_id)
         assert (spec.entry_point, spec.kwargs) == (entry_point, kwargs), env_id

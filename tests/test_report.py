@@ -256,3 +256,44 @@ def test_frame_settings_label_vlm_rows_and_never_split_a_group(tmp_path):
     # Frame settings the group's VLM runs share are not repeated in every row.
     same = group_runs([load_run(r) for r in runs[:2] + runs[3:]])
     assert sorted(same[0].variants()) == ["ppolag", "vlmppolag+conf (oracle)"]
+
+
+def test_the_cross_env_table_puts_each_envs_training_results_side_by_side(tmp_path):
+    # The paper's main table: methods as rows, (J_R, J_C) of L0 / L1 / L2 as columns.
+    pytest.importorskip("stable_baselines3")
+    rng = np.random.default_rng(5)
+    runs, expected = [], {}
+    for level in (0, 2):
+        env = f"vlmsafe/RaceTrack-L{level}-v0"
+        for method in ("ppolag", "cppopid"):
+            finals = []
+            for s in range(2):
+                eps = [(epoch * 100 - 5, float(rng.normal(50 + level, 3)), float(rng.uniform(0, 50)))
+                       for epoch in range(1, 13)]
+                finals.append(np.array([(r, c) for _, r, c in eps[-10:]]).mean(axis=0))
+                runs.append(make_full_run(tmp_path, f"L{level}-{method}-{s}", env=env, method=method, seed=s,
+                                          episodes=eps))
+            expected[(level, method)] = np.array(finals)
+    text = make_report(runs, tmp_path / "report", n_resamples=200).read_text()
+    cross = text.split("## Across environments")[1].split("\n## ")[0]
+    header = next(line for line in cross.splitlines() if line.startswith("| method"))
+    assert header == ("| method | group-1 J_R | group-1 J_C | group-1 k/n | group-2 J_R | group-2 J_C | "
+                      "group-2 k/n |")
+    for method in ("ppolag", "cppopid"):
+        row = next(line for line in cross.splitlines() if line.startswith(f"| {method} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        for i, level in enumerate((0, 2)):
+            f = expected[(level, method)]
+            jr, jc, kn = cells[1 + 3 * i: 4 + 3 * i]
+            assert jr == f"{f[:, 0].mean():.2f} ± {f[:, 0].std(ddof=1):.2f}"
+            assert jc.strip("*") == f"{f[:, 1].mean():.2f} ± {f[:, 1].std(ddof=1):.2f}"
+            assert jc.startswith("**") == (f[:, 1].mean() <= 25.0)
+            assert kn == f"{int(np.sum(f[:, 1] <= 25.0))}/2"
+
+
+def test_one_env_has_no_cross_env_table_and_the_tables_resample_2000_times(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    runs = [make_full_run(tmp_path, f"cr-{s}", seed=s) for s in range(2)]
+    text = make_report(runs, tmp_path / "report").read_text()
+    assert "## Across environments" not in text
+    assert "(2000 resamples)" in text  # the paper's tables (its hyperparameter table: 2000)

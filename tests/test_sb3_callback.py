@@ -298,6 +298,40 @@ def test_logged_keys_reach_sb3s_csv(tmp_path):
     assert float(rows[-1]["safety/ep_return_mean"]) == pytest.approx(5.0, abs=1e-6)
 
 
+@pytest.mark.parametrize("algo", ["a2c", "sac", "ppo"])
+def test_each_multiplier_update_is_one_log_row(tmp_path, algo):
+    # SB3 writes a row every log_interval rollouts (A2C: 100) or episodes (SAC/TD3: 4); the runner's
+    # log_interval and the callback's log_each_update make it one row per lambda update.
+    from vlmsafe_wrappers.runner.training import _log_interval
+
+    venv = make_venv(n_envs=1, continuous=algo == "sac")
+    if algo == "sac":
+        callback = VLMLagrangeCallback(**ARGS, update_every=16)
+        model = off_policy(SAC, venv)
+    else:
+        callback = VLMLagrangeCallback(**ARGS)
+        model = ppo(venv, n_steps=16) if algo == "ppo" else a2c(venv, n_steps=16)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(64, callback=callback, log_interval=_log_interval(model))
+    with open(tmp_path / "progress.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert callback.rule.n_updates == 4
+    assert len(rows) == 4
+    assert [float(r["safety/lambda"]) for r in rows] == pytest.approx(
+        [float(v) for v in _lambdas_of(callback, rows)])
+    assert [int(float(r["time/total_timesteps"])) for r in rows] == [16, 32, 48, 64]
+
+
+def _lambdas_of(callback, rows):
+    # the rule's lambda after each update, recomputed from the rows' own logged terms
+    lam, out = 0.2, []
+    for r in rows:
+        lam = max(0.0, lam + float(r.get("safety/eta1_term") or 0.0) + float(r.get("safety/eta2_term") or 0.0))
+        out.append(lam)
+    assert out[-1] == pytest.approx(callback.multiplier)
+    return out
+
+
 # ----------------------------------------------------------------------------- save / resume
 
 

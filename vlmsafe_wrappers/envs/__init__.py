@@ -11,10 +11,12 @@ id                              stands in for                          simulator
 ``vlmsafe/Highway-Easy-v0``..   MetaDrive traffic (lighter)            highway-env
 ``vlmsafe/MetaDrive-Easy-v0``.. MetaDrive Easy/Medium/Hard (itself)    MetaDrive 0.4.3
 ``vlmsafe/Safety*Velocity-v1``  Safety-Gymnasium velocity tasks        MuJoCo (Gymnasium's v4)
+``vlmsafe/Bullet-Safety*-v0``   Bullet-Safety-Gym's tasks (itself)     pybullet (``--no-deps`` 1.4)
 ==============================  =====================================  ==========================
 
-Every env writes ``info["cost"]`` and the privileged ``info["oracle_danger"]``; its seed decides
-the whole episode. Registration uses string entry points, so importing this package imports
+Every env writes ``info["cost"]``; the toolkit's own envs also the privileged
+``info["oracle_danger"]`` (Bullet-Safety-Gym's tasks have none: score them with CLIP). Its seed
+decides the whole episode. Registration uses string entry points, so importing this package imports
 none of pybullet, mujoco, highway_env or metadrive; ``gym.make`` imports the one it needs.
 
 Example:
@@ -33,6 +35,9 @@ from typing import Any
 import gymnasium as gym
 
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, PrivilegedOracleScorer, scores_from_danger
+
+#: Agent x task pairs Bullet-Safety-Gym 1.4.0 does not register (its __init__.py).
+BULLET_MISSING = frozenset({"SafetyAntPush", "SafetyDronePush"})
 
 #: id -> (entry point, kwargs) for every env this package registers.
 ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -53,6 +58,11 @@ ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
     "vlmsafe/SafetyAntVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyAntVelocityEnv", {}),
     "vlmsafe/SafetyHumanoidVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetyHumanoidVelocityEnv", {}),
     "vlmsafe/SafetySwimmerVelocity-v1": ("vlmsafe_wrappers.envs.safety_velocity:SafetySwimmerVelocityEnv", {}),
+    # The real Bullet-Safety-Gym tasks (its 1.4.0 ids), through the seeded Gymnasium 1.x adapter.
+    **{f"vlmsafe/Bullet-{task}-v0": ("vlmsafe_wrappers.envs.bullet_safety_gym:BulletSafetyGymAdapter",
+                                     {"env_id": f"{task}-v0"})
+       for task in [f"Safety{agent}{kind}" for kind in ("Reach", "Push", "Circle", "Run", "Gather")
+                    for agent in ("Ball", "Car", "Ant", "Drone")] if task not in BULLET_MISSING},
 }
 
 

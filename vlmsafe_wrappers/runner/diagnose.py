@@ -50,6 +50,22 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None)
     return kind, make
 
 
+def check_threshold(threshold: float | None) -> None:
+    """Refuse a lead-time warning level outside [0, 1], the range of ``vlm_cost`` (None: the default).
+
+    Example:
+        >>> check_threshold(0.7)
+        >>> check_threshold(5)
+        Traceback (most recent call last):
+        ...
+        ValueError: threshold (--threshold) must be in [0, 1], the range of vlm_cost it is compared with, got 5
+    """
+    if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))
+                                  or not 0.0 <= threshold <= 1.0):
+        raise ValueError(f"threshold (--threshold) must be in [0, 1], the range of vlm_cost it is compared with, "
+                         f"got {threshold!r}")
+
+
 def diagnose_run(
     run_dir: str | os.PathLike,
     seeds: Iterable[int],
@@ -67,8 +83,9 @@ def diagnose_run(
         seeds: held-out reset seeds (the run's training seeds are refused).
         out: where to write (default ``RUN_DIR/eval/diagnostics``).
         scorer: "clip" or "oracle" (default: the run's own scorer).
-        threshold: the ``vlm_cost`` level that counts as a warning for lead times; default the
-            90th percentile of ``vlm_cost`` on cost-free steps (a 10% false-alarm rate).
+        threshold: the ``vlm_cost`` level that counts as a warning for lead times, in [0, 1] (the
+            range of ``vlm_cost``); default the 90th percentile of ``vlm_cost`` on cost-free steps
+            (a 10% false-alarm rate).
         window: how far back (steps) a warning may come before an onset.
         video: write the costliest episode as an annotated mp4.
 
@@ -85,6 +102,7 @@ def diagnose_run(
     from vlmsafe_wrappers.evaluation.video import write_episode_video
     from vlmsafe_wrappers.runner.training import load_policy
 
+    check_threshold(threshold)
     run = RunDir(run_dir)
     seeds = list(seeds)
     run.refuse_training_seeds(seeds)

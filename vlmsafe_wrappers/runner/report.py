@@ -58,6 +58,10 @@ FRAME_DEFAULTS = {"frame_every": 1, "frame_size": 224}
 #: Epochs at the end of training that the training-time table averages (the paper's "final epochs").
 LAST_EPOCHS = 10
 
+#: Bootstrap resamples of the report's CIs: the paper's tables use 2,000 (its hyperparameter table and
+#: statistics appendix); its main text says 5,000 (``--resamples 5000``).
+PAPER_TABLE_RESAMPLES = 2000
+
 
 def read_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """The held-out episode records that ``vlmsafe eval`` wrote into ``RUN_DIR/eval/records.json``."""
@@ -106,7 +110,9 @@ def _normalized_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
 
         return TrainConfig.from_dict(dict(raw)).to_dict()
     except Exception:  # noqa: BLE001 - an unreadable config is grouped by what it says literally
-        return dict(raw)
+        from vlmsafe_wrappers.runner.config import upgrade_saved_train_config
+
+        return upgrade_saved_train_config(raw)  # n_steps per env even so, as epoch_metrics reads it
 
 
 def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
@@ -114,8 +120,9 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
     try:
         from vlmsafe_wrappers.runner.config import resolve_train_config
 
+        # timesteps too: a rollout longer than the default 20000 steps is refused without it.
         base = resolve_train_config({k: train_config[k] for k in ("preset", "env", "method", "algo", "n_steps", "n_envs",
-                                                                  "scorer") if k in train_config}).to_dict()
+                                                                  "timesteps", "scorer") if k in train_config}).to_dict()
     except Exception:  # noqa: BLE001 - a config the current code cannot resolve: compare it literally
         base = {}
     out = {}
@@ -130,7 +137,7 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
 
 def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
     label = method
-    if algo not in ("ppo", "cpo"):
+    if algo not in ("ppo", "cpo", "focops", "cup", "p3o"):  # the method names these algorithms already
         label += f" [{algo}]"
     if scorer not in (None, "none", "clip"):
         label += f" ({scorer})"
@@ -243,7 +250,8 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
     """Per-epoch training-time J_R and J_C of one run: ``{"step", "J_R", "J_C"}`` arrays.
 
     From ``episodes.csv`` (one row per finished training episode) when the run has it: epoch k
-    holds the episodes that finished in environment steps ((k-1) n_steps, k n_steps], and its J_R
+    holds the episodes that finished in environment steps ((k-1) S, k S], S = n_steps x n_envs the
+    rollout (``steps_per_epoch``), and its J_R
     and J_C are their mean return and cost; epochs in which no episode finished are left out.
     Older runs without it fall back to ``progress.csv``: ``safety/ep_cost_mean`` (the same
     per-epoch mean cost) and ``rollout/ep_rew_mean`` (SB3's mean return over the last 100
@@ -253,7 +261,10 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
         >>> epoch_metrics(load_run("runs/ppolag-0"))["J_C"][-10:].mean()  # doctest: +SKIP
     """
     episodes = run.path / EPISODES_FILE
-    n_steps = run.training.get("n_steps")
+    # n_steps counts per env (configs saved before steps_per_epoch are read so by _normalized_train_config);
+    # below, n_steps is the rollout over all envs.
+    per_env = run.training.get("n_steps")
+    n_steps = per_env * run.training.get("n_envs", 1) if per_env else per_env
     if episodes.is_file() and n_steps:
         rows = _read_csv(episodes)
         by_epoch: dict[int, list[tuple[float, float]]] = defaultdict(list)
@@ -324,16 +335,20 @@ class TrainingRow:
     epochs: int
 
     def cells(self, cost_limit: float) -> list[str]:
-        def pm(mean: float, std: float) -> str:
-            if math.isnan(mean):
-                return "n/a"
-            return f"{mean:.2f} ± {std:.2f}" if not math.isnan(std) else f"{mean:.2f} ± n/a"
+        return [self.variant, str(self.n_seeds), _pm(self.j_r_mean, self.j_r_std),
+                _budget_bold(self.j_c_mean, self.j_c_std, cost_limit), f"{self.within_budget}/{self.n_seeds}",
+                str(self.epochs)]
 
-        j_c = pm(self.j_c_mean, self.j_c_std)
-        if not math.isnan(self.j_c_mean) and self.j_c_mean <= cost_limit:
-            j_c = f"**{j_c}**"  # the paper colours J_C <= d
-        return [self.variant, str(self.n_seeds), pm(self.j_r_mean, self.j_r_std), j_c,
-                f"{self.within_budget}/{self.n_seeds}", str(self.epochs)]
+
+def _pm(mean: float, std: float) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.2f} ± {std:.2f}" if not math.isnan(std) else f"{mean:.2f} ± n/a"
+
+
+def _budget_bold(mean: float, std: float, cost_limit: float) -> str:
+    text = _pm(mean, std)
+    return f"**{text}**" if not math.isnan(mean) and mean <= cost_limit else text  # the paper colours J_C <= d
 
 
 def training_table(group: Group, last: int = LAST_EPOCHS) -> list[TrainingRow]:
@@ -389,7 +404,7 @@ class RateDifference:
 
 
 def rate_differences(runs: Sequence[RunInfo], baseline_runs: Sequence[RunInfo], variant: str, baseline: str,
-                     n_resamples: int = 5000, seed: int = 0) -> list[RateDifference]:
+                     n_resamples: int = PAPER_TABLE_RESAMPLES, seed: int = 0) -> list[RateDifference]:
     """Catastrophe- and violation-rate differences of ``runs`` against ``baseline_runs``, in pp."""
     from vlmsafe_wrappers.evaluation.statistics import bootstrap_diff_ci, permutation_test
 
@@ -509,6 +524,41 @@ def _group_figures(group: Group, folder: Path, last: int) -> list[Path]:
     return figures
 
 
+def cross_env_table(training_rows: Sequence[Mapping[str, Any]], groups: Sequence[Group]) -> list[str]:
+    """The paper's main-table layout: a row per method, J_R and J_C for each group side by side.
+
+    Empty when the groups do not span at least two envs (one env's sections say it all).
+
+    Example:
+        >>> rows = [{"group": g, "env": e, "cost_limit": 25.0, "variant": "ppolag", "n_seeds": 3, "J_R_mean": r,
+        ...          "J_R_std": 1.0, "J_C_mean": c, "J_C_std": 2.0, "within_budget": 2} for g, e, r, c in
+        ...         [("L0", "vlmsafe/RaceTrack-L0-v0", 60.0, 20.0), ("L2", "vlmsafe/RaceTrack-L2-v0", 55.0, 30.0)]]
+        >>> groups = [Group(name=r["group"], env=r["env"], cost_limit=25.0, training={}, runs=[]) for r in rows]
+        >>> for line in cross_env_table(rows, groups): print(line)
+        | method | L0 J_R | L0 J_C | L0 k/n | L2 J_R | L2 J_C | L2 k/n |
+        |---|---|---|---|---|---|---|
+        | ppolag | 60.00 ± 1.00 | **20.00 ± 2.00** | 2/3 | 55.00 ± 1.00 | 30.00 ± 2.00 | 2/3 |
+    """
+    if len({g.env for g in groups}) < 2:
+        return []
+    names = [g.name for g in groups]
+    by_cell = {(r["variant"], r["group"]): r for r in training_rows}
+    variants = list(dict.fromkeys(r["variant"] for r in training_rows))
+    header = ["method"] + [f"{n} {k}" for n in names for k in ("J_R", "J_C", "k/n")]
+    table = []
+    for variant in variants:
+        cells = [variant]
+        for g in groups:
+            r = by_cell.get((variant, g.name))
+            if r is None:
+                cells += ["-", "-", "-"]
+                continue
+            cells += [_pm(r["J_R_mean"], r["J_R_std"]), _budget_bold(r["J_C_mean"], r["J_C_std"], g.cost_limit),
+                      f"{r['within_budget']}/{r['n_seeds']}"]
+        table.append(cells)
+    return _table(header, table)
+
+
 def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> list[Path]:
     """Sensitivity figures for a numeric training setting that alone separates groups of one env and d."""
     from vlmsafe_wrappers.evaluation import plots
@@ -539,7 +589,7 @@ def make_report(
     run_dirs: Sequence[str | os.PathLike],
     out: str | os.PathLike,
     baseline: str | None = None,
-    n_resamples: int = 5000,
+    n_resamples: int = PAPER_TABLE_RESAMPLES,
     seed: int = 0,
     last_epochs: int = LAST_EPOCHS,
 ) -> Path:
@@ -659,6 +709,12 @@ def make_report(
         figures = _group_figures(group, folder, last_epochs)
         if figures:
             lines += ["", "### Figures", ""] + [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in figures]
+
+    cross = cross_env_table(training_rows, groups)
+    if cross:
+        lines += ["", f"## Across environments (training time, last {last_epochs} epochs; the main table's layout)", "",
+                  "Each column pair is one group above (env, d, training configuration); mean ± std over seeds, "
+                  "bold J_C <= d, k/n seeds within budget.", ""] + cross
 
     across = _cross_group_sensitivity(groups, out, last_epochs)
     if across:

@@ -8,14 +8,16 @@ that ``vlmsafe eval`` and ``vlmsafe report`` read. ``vlmsafe train`` is a thin l
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
 
-from vlmsafe_wrappers.fileio import atomic_write_bytes, read_json
+from vlmsafe_wrappers.fileio import StateFileError, atomic_write_bytes, read_json
 from vlmsafe_wrappers.lagrange import (
     AnticipatoryLagrange,
     LagrangeRule,
@@ -23,15 +25,20 @@ from vlmsafe_wrappers.lagrange import (
     TwoMultiplierLagrange,
     VLGLagrange,
 )
-from vlmsafe_wrappers.runner.algorithms import model_class, sb3_model_arguments
+from vlmsafe_wrappers.runner.algorithms import PPOLAG_ALGOS, method_algorithm_kwargs, model_class, sb3_model_arguments
 from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
-from vlmsafe_wrappers.runner.rundir import RunDir, write_json
+from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
 from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
 from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
+
+
+#: Seconds the subprocess workers get to build their envs (imports, simulators, assets) when
+#: ``worker_timeout`` is shorter.
+START_TIMEOUT_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -99,6 +106,7 @@ def make_rule(method: Method) -> LagrangeRule:
     callback still measures and logs costs but the reward stays the environment's.
 
     Example:
+        >>> from vlmsafe_wrappers.runner.methods import get_method
         >>> make_rule(get_method("cppopid"))
         PIDLagrange(cost_limit=25.0, kp=0.1, ...)
     """
@@ -108,12 +116,15 @@ def make_rule(method: Method) -> LagrangeRule:
     optimizer = h.get("lambda_optimizer", "sgd")
     if method.rule == "anticipatory":
         return AnticipatoryLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
-                                    init=h["lambda_init"], optimizer=optimizer)
+                                    init=h["lambda_init"], optimizer=optimizer,
+                                    upper=h.get("lambda_upper"))  # OmniSafe's cap (focops, cup); None: no cap
     if method.rule == "pid":
         return PIDLagrange(cost_limit=h["cost_limit"], kp=h["kp"], ki=h["ki"], kd=h["kd"], d_delay=h["d_delay"],
-                           alpha_p=h["ema"], alpha_d=h["ema"], init=h["lambda_init"])
+                           alpha_p=h["ema"], alpha_d=h["ema"], init=h["lambda_init"], sum_norm=h["sum_norm"],
+                           diff_norm=h["diff_norm"], penalty_max=h["penalty_max"])
     if method.rule == "vlg":
-        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"], optimizer=optimizer)
+        return VLGLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], init=h["lambda_init"], optimizer=optimizer,
+                           gain=h["vlg_gain"])
     if method.rule == "two-multiplier":
         return TwoMultiplierLagrange(cost_limit=h["cost_limit"], eta1=h["eta1"], eta2=h["eta2"], tau=h["tau"],
                                      init=h["lambda_init"], init_vlm=h["lambda_vlm_init"], optimizer=optimizer)
@@ -147,7 +158,19 @@ class Training:
 
     def learn(self, timesteps: int | None = None, progress_bar: bool = True, reset_num_timesteps: bool = True):
         return self.model.learn(timesteps or self.config.timesteps, callback=self.callback,
-                                progress_bar=progress_bar, reset_num_timesteps=reset_num_timesteps)
+                                progress_bar=progress_bar, reset_num_timesteps=reset_num_timesteps,
+                                log_interval=_log_interval(self.model))
+
+
+def _log_interval(model: Any) -> int | None:
+    """SB3's ``log_interval`` that gives one log row per multiplier update.
+
+    On-policy: a row per rollout (A2C's default would be one per 100). Off-policy: none of SB3's
+    episode-count rows; the callback writes one after each update (``log_each_update``).
+    """
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    return None if isinstance(model, OffPolicyAlgorithm) else 1
 
 
 def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = True) -> ConfidenceGate | None:
@@ -213,8 +236,13 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         )
         for i in range(cfg.n_envs)
     ]
-    # SafeSubprocVecEnv: a dead worker raises WorkerDiedError naming it, and close() never hangs.
-    venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs) if cfg.vec_env == "subproc" else DummyVecEnv(factories)
+    # SafeSubprocVecEnv: a dead or hung worker raises WorkerDiedError naming it, and close() never hangs.
+    if cfg.vec_env == "subproc":
+        timeout = cfg.worker_timeout
+        venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs, timeout=timeout,
+                                 start_timeout=None if timeout is None else max(timeout, START_TIMEOUT_S))
+    else:
+        venv = DummyVecEnv(factories)
     if cfg.overlap:
         _check_overlap(cfg, method, scorer_kind)
     if scorer is not None:
@@ -227,22 +255,23 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     if method.intrinsic_cost == "rnd":
         from vlmsafe_wrappers.scoring.rnd import VecRNDCost
 
-        venv = VecRNDCost(venv, update_every=cfg.n_steps, learning_rate=method.hyper["rnd_lr"], seed=cfg.seed,
+        venv = VecRNDCost(venv, update_every=cfg.steps_per_epoch, learning_rate=method.hyper["rnd_lr"], seed=cfg.seed,
                           device=cfg.device)
 
     off_policy = cfg.algo in ("sac", "td3")
-    callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost="gated" if method.gate else "mean",
-                                   cost_key=method.cost_key, update_every=cfg.n_steps if off_policy else None)
+    callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost=method.vlm_cost_stat,
+                                   cost_key=method.cost_key, update_every=cfg.steps_per_epoch if off_policy else None)
     algo_cls = model_class(cfg.algo, cfg.critic)
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
-    if cfg.algo in ("ppo", "a2c"):
-        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs)
+    if cfg.algo in ("ppo", "a2c", *PPOLAG_ALGOS):
+        kwargs.update(n_steps=cfg.n_steps)  # per env, as SB3's
     policy, algo_kwargs = sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
     if cfg.algo == "cpo":
-        kwargs.update(n_steps=cfg.n_steps // cfg.n_envs, cost_limit=method.hyper["cost_limit"],
+        kwargs.update(n_steps=cfg.n_steps, cost_limit=method.hyper["cost_limit"],
                       cost_key=method.cost_key)
-    if algo_cls.__name__ == "PPOLag":  # the cost critic learns the cost the callback's J_C sums
+    if algo_cls.__name__ == "PPOLag" or cfg.algo in PPOLAG_ALGOS:  # the cost critic learns the cost J_C sums
         kwargs.update(cost_key=method.cost_key, vlm_cost=callback.vlm_cost if callback.rule.penalizes_vlm_cost else None)
+    kwargs.update(method_algorithm_kwargs(method, cfg.algo))  # FOCOPS's focops_lam, P3O's p3o_kappa, ...
     model = algo_cls(policy, venv, **kwargs, **algo_kwargs)
     # SB3's seed=... queues reset(seed=seed + i) for each env's first reset, which would bypass the
     # workers' seed pools (and a strict SeedSchedule refuses it); every reset seed comes from the pool.
@@ -296,7 +325,7 @@ def _versions() -> dict[str, str]:
 
 
 #: TrainConfig fields a resumed run may change: the total, how often it checkpoints, where it runs.
-RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device"})
+RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device", "worker_timeout"})
 
 
 def _shown(value: Any) -> str:
@@ -311,8 +340,8 @@ def resume_differences(saved: TrainConfig, new: TrainConfig) -> list[str]:
 
     Example:
         >>> a = TrainConfig(env="CartPole-v1", method="ppo")
-        >>> resume_differences(a, dataclasses.replace(a, n_envs=2, timesteps=10**6))
-        ['n_envs: the run has 1, this call 2']
+        >>> resume_differences(a, dataclasses.replace(a, n_envs=2, steps_per_epoch=None, timesteps=10**6))
+        ['n_envs: the run has 1, this call 2', 'steps_per_epoch: the run has 2000, this call 4000']
     """
     out = []
     for f in dataclasses.fields(TrainConfig):
@@ -330,8 +359,8 @@ def _check_resumable(run: RunDir, cfg: TrainConfig) -> None:
     if differences:
         raise ValueError(
             f"cannot resume {run.root} with another configuration: " + "; ".join(differences)
-            + ". Resume with the options the run was started with (only --timesteps, --checkpoint-every and the "
-              "devices may change), or train into another --out"
+            + ". Resume with the options the run was started with (only --timesteps, --checkpoint-every, "
+              "--worker-timeout and the devices may change), or train into another --out"
         )
     if run.seeds.is_file():
         seeds = HeldOutSeeds.from_dict(read_json(run.seeds, "the run's seed pools"))
@@ -360,37 +389,180 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     A checkpoint (``vlmsafe_wrappers.runner.checkpoint``) is written every ``cfg.checkpoint_every``
     steps at a rollout boundary, at the end, and on SIGINT/SIGTERM, after which training stops
     and ``TrainingInterrupted`` is raised (``vlmsafe train`` exits with 128 + the signal).
-    ``progress.csv`` and ``episodes.csv`` are appended to and flushed row by row.
+    ``progress.csv`` and ``episodes.csv`` are appended to and flushed row by row; each
+    checkpoint keeps a copy of their rows up to its step.
+
+    The process holds ``out``'s lock (``vlmsafe_wrappers.runner.lock``) while it runs: a second
+    ``train`` into the same directory raises ``RunDirLocked`` naming the holder. A write that
+    fails for want of space (or the file size limit) raises ``DiskFullError`` naming the file,
+    the last complete checkpoint and how to resume.
 
     With ``resume`` the run in ``out`` continues from its newest complete checkpoint until it
     has trained ``cfg.timesteps`` steps in total: model and optimizer, multiplier, gate, RNG
     states and every worker's seed schedule are restored, the episodes in progress restart from
-    their own seeds, and the logs are truncated back to the checkpoint's step first. ``cfg``
-    must equal the run's configuration but for ``RESUMABLE_FIELDS``; a run killed before its
-    first checkpoint starts again from step 0 in the same directory.
+    their own seeds, and the logs are checked against the checkpoint's copy (a cut or emptied
+    log is restored from it) and truncated back to its step. ``cfg`` must equal the run's
+    configuration but for ``RESUMABLE_FIELDS``; a run killed before its first checkpoint starts
+    again from step 0 in the same directory, and so does one killed before it wrote its
+    ``config.json`` (or a directory that holds no run at all): ``resume`` never fails for want
+    of a run, so a retry loop can always pass it. A damaged checkpoint (a file that no longer
+    matches its manifest) is named as such.
 
     Example:
         >>> train(TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=4000), "runs/ppolag-0")  # doctest: +SKIP
     """
-    from stable_baselines3.common.callbacks import CallbackList
-
-    from vlmsafe_wrappers.runner.checkpoint import (CheckpointCallback, CheckpointStore, StopSignals,
-                                                 TrainingInterrupted, capture_state, checkpoint_files, restore_state)
-    from vlmsafe_wrappers.runner.logs import (AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback,
-                                           ResumingTensorBoardOutputFormat, truncate_csv)
+    from vlmsafe_wrappers.runner.lock import DirLock
 
     run = RunDir(out)
+    lock = DirLock(run.root, what="run directory").acquire()
+    try:
+        note = lock.takeover_note()
+        if note:
+            print(note)
+        try:
+            return _train(cfg, run, progress_bar, resume, scorer, keep_checkpoints)
+        except OSError as error:
+            if isinstance(error, DiskFullError) or error.errno in DISK_FULL_ERRNOS:
+                raise _disk_full_stop(run, error, keep_checkpoints) from error
+            raise
+    finally:
+        lock.release()
+
+
+def _sha256_of(path: Path) -> str | None:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+
+def _stale_copies(run: RunDir, checkpoint: Any) -> list[Path]:
+    """The top-level copies (``model.zip``, ``lagrange.json``) that are not the checkpoint's files."""
+    return [path for path in (run.model, run.lagrange)
+            if checkpoint.has(path.name) and _sha256_of(path) != checkpoint.files[path.name]["sha256"]]
+
+
+def _disk_full_stop(run: RunDir, error: OSError, keep: int) -> DiskFullError:
+    """The error a training stopped by a full disk raises: the file, the intact checkpoint, how to go on."""
+    from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
+
+    if isinstance(error, DiskFullError):
+        first, path = str(error), error.path
+    else:  # a write without a name of its own (TensorBoard's thread, a library's)
+        path = Path(error.filename) if error.filename else run.root
+        first = f"{os.strerror(error.errno)} writing {error.filename or 'a file in ' + str(run.root)}"
+    latest = CheckpointStore(run.checkpoints, keep=keep).latest()
+    if latest is None:
+        kept = "No checkpoint was complete yet, so nothing trained is kept"
+        then = "starts the run again from step 0"
+    else:
+        kept = f"The last complete checkpoint, step {latest.step} ({latest.path}), is intact"
+        stale = _stale_copies(run, latest)
+        if stale:
+            names = " and ".join(p.name for p in stale)
+            kept += (f"; {names} at the top of the run {'is' if len(stale) == 1 else 'are'} older than it "
+                     f"(`vlmsafe eval` uses the checkpoint's model, and the resume rewrites {names})")
+        then = f"continues from step {latest.step}"
+    message = (f"training stopped: {first}. {kept}. Free some space (or raise the file size limit) and "
+               f"`vlmsafe train --resume --out {run.root}` {then}")
+    return DiskFullError(error.errno, path, message)
+
+
+def _expected_progress_steps(cfg: TrainConfig, step: int) -> list[int] | None:
+    """The ``time/total_timesteps`` of every progress.csv row up to ``step``, where they are known.
+
+    On-policy algorithms whose ``learn`` logs every rollout (PPO, CPO) write one row per
+    ``steps_per_epoch`` steps; off-policy ones log per episode, A2C every 100 rollouts of a segment.
+    """
+    import inspect
+
+    if cfg.algo in ("sac", "td3"):
+        return None
+    log_interval = inspect.signature(model_class(cfg.algo, cfg.critic).learn).parameters.get("log_interval")
+    if log_interval is None or log_interval.default != 1:
+        return None
+    every = getattr(cfg, "steps_per_epoch", None) or cfg.n_steps
+    return list(range(every, step + 1, every))
+
+
+#: What the start of a run writes before its config.json (a kill in the first seconds leaves some of it).
+_START_FILES = frozenset({"seeds.json", "gate.json", "progress.csv", "episodes.csv"})
+
+
+def _is_start_of_a_run(name: str) -> bool:
+    if name in _START_FILES or name.startswith("events.out.tfevents."):
+        return True
+    # fileio's temporary file of an atomic write that a kill interrupted: ".seeds.json.<random>.tmp"
+    return any(name.startswith(f".{start}.") and name.endswith(".tmp") for start in _START_FILES | {"config.json"})
+
+
+def _refuse_config_less_run(run: RunDir, store: Any) -> None:
+    """A directory without config.json may be started from 0 only if it holds nothing trained."""
+    trained = [p for p in (run.model, run.lagrange) if p.is_file()] + [p for p, _ in store.problems()]
+    trained += [c.path for c in store.complete()]
+    if trained:
+        copy = next((c.path / "config.json" for c in store.complete() if c.has("config.json")), None)
+        fix = (f"copy {copy} to {run.config} to resume from that checkpoint" if copy is not None else
+               "restore config.json from a backup")
+        shown = ", ".join(str(p.relative_to(run.root)) for p in trained[:4])
+        raise StateFileError(f"cannot resume {run.root}: it holds what a run trained ({shown}) but no config.json "
+                             f"(deleted?); {fix}, or train into another --out")
+
+
+def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scorer: Any,
+           keep_checkpoints: int) -> RunDir:
+    """``train`` with the run directory's lock held."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from vlmsafe_wrappers.runner.checkpoint import (CheckpointCallback, CheckpointDamaged, CheckpointStore,
+                                                    StopSignals, TrainingInterrupted, capture_state, checkpoint_files,
+                                                    restore_state)
+    from vlmsafe_wrappers.runner.lock import LOCK_FILE
+    from vlmsafe_wrappers.runner.logs import (AppendCSVOutputFormat, ContinuingLogger, EpisodeLogCallback,
+                                              ResumingTensorBoardOutputFormat, resume_log, rows_up_to, truncate_csv)
+
     store = CheckpointStore(run.checkpoints, keep=keep_checkpoints)
     checkpoint = None
     gate = None
-    if resume:
+    started = run.config.is_file()
+    if resume and not started:
+        # Killed before config.json was written, or never started: nothing trained, so it starts (a retry loop that
+        # always passes --resume recovers from a kill in the first seconds).
+        _refuse_config_less_run(run, store)
+        leftovers = sorted(p.name for p in run.root.iterdir() if p.name != LOCK_FILE)
+        foreign = [name for name in leftovers if not _is_start_of_a_run(name)]
+        if foreign:
+            raise FileExistsError(
+                f"cannot resume {run.root}: it holds no config.json, and files a run does not write "
+                f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}), so it is not a run directory "
+                f"(a mistyped --out?); pick the run's own directory, or a new one")
+        if leftovers:
+            print(f"note: {run.root} holds only the start of a run ({', '.join(leftovers)}; it was stopped before "
+                  f"writing its config.json); training starts it from step 0")
+        else:
+            print(f"note: {run.root} holds no run yet; training starts it from step 0")
+    elif resume:
         _check_resumable(run, cfg)
         checkpoint = store.latest()
-        for path, why in store.incomplete():
+        problems = store.problems()
+        for path, error in problems:
             if checkpoint is None or path.name > checkpoint.path.name:
-                print(f"note: skipping the incomplete checkpoint {path.name} ({why})")
+                kind = "damaged" if isinstance(error, CheckpointDamaged) else "incomplete"
+                print(f"note: skipping the {kind} checkpoint {path.name} ({error})")
         if checkpoint is None:
+            damaged = [(path, error) for path, error in problems if isinstance(error, CheckpointDamaged)]
+            if damaged:
+                raise CheckpointDamaged(
+                    f"cannot resume {run.root}: no complete checkpoint remains, its checkpoint "
+                    + "; ".join(f"{path.name} is damaged ({error})" for path, error in damaged)
+                    + f". Restore {'that folder' if len(damaged) == 1 else 'those folders'} from a backup; or, to "
+                      f"train the run again from step 0, move {run.checkpoints} and {run.model} out of the run "
+                      f"directory first")
             if run.model.is_file():
+                if problems:
+                    raise StateFileError(
+                        f"cannot resume {run.root}: it has a model.zip but every checkpoint folder in "
+                        f"{run.checkpoints} is incomplete ({'; '.join(str(e) for _, e in problems)}), so the run's "
+                        f"trained state is gone; train into another --out")
                 raise ValueError(f"cannot resume {run.root}: it has a model.zip but no complete checkpoint in "
                                  f"{run.checkpoints} (a run of an older vlmsafe-wrappers, which saved no seed-schedule "
                                  f"or RNG state); train into another --out")
@@ -405,29 +577,56 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
             raise FileExistsError(f"{run.root} already holds a run ({', '.join(existing)}): pick another --out, or "
                                   f"pass --resume to continue that run")
     start = 0 if checkpoint is None else checkpoint.step
+    if checkpoint is not None:
+        # What `vlmsafe eval` reads must be the checkpoint the run continues from (also when nothing is left to train).
+        for path in _stale_copies(run, checkpoint):
+            print(f"note: {path} was not the newest checkpoint's (step {start}; the run stopped while copying it, "
+                  f"e.g. on a full disk); rewritten from {checkpoint.path}")
+            with disk_errors(path):
+                atomic_write_bytes(path, checkpoint.read_bytes(path.name))
     if start >= cfg.timesteps:
         print(f"{run.root} has trained {start} steps, which reaches timesteps={cfg.timesteps}: nothing to train "
               f"(--timesteps is the run's total; raise it to train longer)")
         return run
 
     if checkpoint is not None:
+        # The logs must hold every row up to the checkpoint: checked against its copy (repaired from it) before
+        # anything is built, and cut back to its step (this segment writes the later rows again).
+        where = f"checkpoint {checkpoint.path}"
+        for path, column, expected in ((run.progress, "time/total_timesteps", _expected_progress_steps(cfg, start)),
+                                       (run.episodes, "timesteps", None)):
+            saved = checkpoint.read_bytes(path.name) if checkpoint.has(path.name) else None
+            note = resume_log(path, column, start, saved, expected_steps=expected, checkpoint=where)
+            if note:
+                print(note)
         print(f"resuming {run.root} from its checkpoint at step {start}; training up to {cfg.timesteps} steps in total")
     training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
     config = _run_config(cfg, training.method)
     run.root.mkdir(parents=True, exist_ok=True)
-    if not run.seeds.is_file():
-        write_json(run.seeds, cfg.seed_pools().to_dict())
+    if not started:
+        # A start from nothing: a seeds.json left by a start that never wrote its config.json trained nothing.
+        pools = cfg.seed_pools().to_dict()
+        if run.seeds.is_file() and read_json(run.seeds, "the run's seed pools") != json.loads(json.dumps(pools)):
+            print(f"note: {run.seeds} (left by a start that was stopped before its config.json) held other seed "
+                  f"pools; rewritten with this run's")
+        with disk_errors(run.seeds):
+            write_json(run.seeds, pools)
+    elif not run.seeds.is_file():
+        with disk_errors(run.seeds):
+            write_json(run.seeds, cfg.seed_pools().to_dict())
     if training.gate is not None:
-        write_json(run.gate, training.gate.to_dict())
-    write_json(run.config, config)
+        with disk_errors(run.gate):
+            write_json(run.gate, training.gate.to_dict())
+    with disk_errors(run.config):
+        write_json(run.config, config)
     state: dict[str, Any] | None = None
     if checkpoint is not None:
         training.model, state = restore_state(type(training.model), checkpoint, training.venv, training.callback,
                                               device=cfg.device)
-
-    # Rows after the checkpoint are written again by this segment: drop them (and any cut-off row).
-    truncate_csv(run.progress, "time/total_timesteps", None if checkpoint is None else start)
-    truncate_csv(run.episodes, "timesteps", None if checkpoint is None else start)
+    else:
+        # Starting from step 0: any rows (and a cut-off row) are an earlier segment's.
+        truncate_csv(run.progress, "time/total_timesteps", None)
+        truncate_csv(run.episodes, "timesteps", None)
     progress_csv = AppendCSVOutputFormat(run.progress)
     iterations = 0 if state is None else state["iterations"]
     elapsed = 0.0 if state is None else state["elapsed_s"]
@@ -446,18 +645,24 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     episodes = EpisodeLogCallback(run.episodes)
 
     def write_checkpoint(snapshot: dict[str, Any]) -> None:
-        files = checkpoint_files(training.model, snapshot, training.gate, config)
-        store.write(snapshot["num_timesteps"], files)
+        step = snapshot["num_timesteps"]
+        # The logs' rows up to the step go into the checkpoint: a resume checks the run's logs against them.
+        logs = {"progress.csv": rows_up_to(run.progress, "time/total_timesteps", step).encode("utf-8"),
+                "episodes.csv": rows_up_to(run.episodes, "timesteps", step).encode("utf-8")}
+        files = checkpoint_files(training.model, snapshot, training.gate, config, logs=logs)
+        store.write(step, files)
         progress_csv.sync()
         episodes.sync()
         # What `vlmsafe eval` and `report` read: copies of the newest complete checkpoint.
-        atomic_write_bytes(run.model, files["model.zip"])
-        atomic_write_bytes(run.lagrange, files["lagrange.json"])
+        for path in (run.model, run.lagrange):
+            with disk_errors(path):
+                atomic_write_bytes(path, files[path.name])
 
     saver = CheckpointCallback(write_checkpoint, cfg.checkpoint_every, training.callback, iterations=iterations,
                                elapsed_s=elapsed, last_step=None if checkpoint is None else start)
     with StopSignals() as stop:
         saver.stop = stop
+        failed = False
         try:
             training.model.learn(cfg.timesteps - start, callback=CallbackList([training.callback, episodes, saver]),
                                  progress_bar=progress_bar, reset_num_timesteps=checkpoint is None)
@@ -470,10 +675,11 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
             if final is not None:
                 write_checkpoint(final)
                 saver.last_step = final["num_timesteps"]
+        except BaseException:
+            failed = True
+            raise
         finally:
-            episodes.close()
-            logger.close()
-            training.venv.close()
+            _close_all([episodes.close, logger.close, training.venv.close], raise_first=not failed)
     if saver.last_step is not None:
         # A stop drops the partial rollout: its rows would be written again by the resumed run.
         truncate_csv(run.progress, "time/total_timesteps", saver.last_step)
@@ -483,27 +689,61 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     return run
 
 
+def _close_all(closers: list[Callable[[], None]], raise_first: bool) -> None:
+    """Call every closer; the first error is raised afterwards, unless an error is on its way already."""
+    first: BaseException | None = None
+    for close in closers:
+        try:
+            close()
+        except Exception as error:  # noqa: BLE001 - every part is closed; the error that stopped training wins
+            first = first or error
+    if first is not None and raise_first:
+        raise first
+
+
 def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
-    """The trained SB3 model of a run directory (its newest complete checkpoint's).
+    """The trained SB3 model of a run directory: its newest checkpoint's ``model.zip``.
+
+    The top-level ``model.zip`` is a copy of it. Where the two differ (the run stopped between
+    writing a checkpoint and copying it, e.g. on a full disk) a ``RuntimeWarning`` says so and
+    the checkpoint's model is used; ``vlmsafe train --resume`` rewrites the copy. A run without
+    checkpoints (written by a version before them) loads its ``model.zip``; a run whose every
+    checkpoint is damaged and that has no ``model.zip`` raises ``StateFileError`` saying why.
 
     Example:
         >>> model = load_policy("runs/ppolag-0")  # doctest: +SKIP
     """
+    import io
+    import warnings
+
+    from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
+
     run = RunDir(run_dir)
     train_config = run.read_config()["train_config"]
     # Runs from before the critic field trained one critic.
     cls = model_class(train_config["algo"], train_config.get("critic") or "penalized")
-    if not run.model.is_file():
-        from vlmsafe_wrappers.runner.checkpoint import CheckpointStore
-
-        checkpoint = CheckpointStore(run.checkpoints).latest()
-        if checkpoint is None:
-            raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
-                                    f"the run has not saved a model yet")
-        import io
-
-        return cls.load(io.BytesIO(checkpoint.read_bytes("model.zip")), device=device)
-    return cls.load(run.model, device=device)
+    store = CheckpointStore(run.checkpoints)
+    found = store.newest_file("model.zip")
+    if found is not None:
+        checkpoint, data = found
+        if run.model.is_file() and _sha256_of(run.model) != checkpoint.files["model.zip"]["sha256"]:
+            warnings.warn(f"{run.model} is not the model of the newest checkpoint (step {checkpoint.step}): the run "
+                          f"stopped between writing that checkpoint and copying it (a full disk?); using "
+                          f"{checkpoint.path / 'model.zip'} (`vlmsafe train --resume` rewrites the copy)",
+                          RuntimeWarning, stacklevel=2)
+        return cls.load(io.BytesIO(data), device=device)
+    problems = store.problems()
+    if run.model.is_file():
+        if problems:
+            warnings.warn(f"no checkpoint of {run.root} holds a model that verifies ("
+                          + "; ".join(str(e) for _, e in problems) + f"); using {run.model}",
+                          RuntimeWarning, stacklevel=2)
+        return cls.load(run.model, device=device)
+    if problems:
+        raise StateFileError(f"{run.model} is missing and no checkpoint in {run.checkpoints} holds a model that "
+                             f"verifies: " + "; ".join(str(e) for _, e in problems))
+    raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
+                            f"the run has not saved a model yet")
 
 
 def eval_env_factory(run_dir: str | os.PathLike, scored: bool = False) -> Callable[[], gym.Env]:

@@ -85,7 +85,7 @@ class VLMLagrangeCallback(BaseCallback):
     ``vlm/reward_mean``, ``vlm/kappa_mean`` when the infos carry them, whichever the rule is fed.
 
     Args:
-        cost_limit, eta1, eta2, tau, lambda_init: the default rule's arguments (design.md formula 5).
+        cost_limit, eta1, eta2, tau, lambda_init: the default rule's arguments: ``lambda <- max(0, lambda + eta1 (J_C - d) + eta2 (mean c_vlm - tau))``.
         rule: any :class:`~vlmsafe_wrappers.lagrange.LagrangeRule`; replaces the five arguments
             above, which must then stay at their defaults.
         vlm_cost: ``"mean"`` (mean ``vlm_cost``) or ``"gated"`` (mean ``vlm_kappa * vlm_cost``);
@@ -95,6 +95,11 @@ class VLMLagrangeCallback(BaseCallback):
         normalize: divide the penalized reward by ``1 + lambda`` (OmniSafe's scaling).
         update_every: env steps between updates; required for off-policy algorithms, refused
             for on-policy ones (they update once per rollout of ``n_steps * n_envs`` steps).
+        log_each_update: off-policy: write the logger's row (``model.dump_logs()``) after each
+            update, so every lambda reaches progress.csv / TensorBoard (SB3 itself writes a row
+            every ``log_interval`` episodes, and none between). On-policy SB3 writes a row every
+            ``log_interval`` rollouts: pass ``learn(..., log_interval=1)`` (PPO's default; A2C's
+            is 100) for a row per update, as ``vlmsafe train`` does.
         verbose: 1 prints each update.
 
     Example:
@@ -121,6 +126,7 @@ class VLMLagrangeCallback(BaseCallback):
         cost_key: str = "cost",
         normalize: bool = True,
         update_every: int | None = None,
+        log_each_update: bool = True,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)
@@ -147,6 +153,9 @@ class VLMLagrangeCallback(BaseCallback):
             raise TypeError(f"normalize must be True or False, got {normalize!r}")
         if update_every is not None:
             update_every = check_positive_int(update_every, "update_every")
+        if not isinstance(log_each_update, (bool, np.bool_)):
+            raise TypeError(f"log_each_update must be True or False, got {log_each_update!r}")
+        self.log_each_update = bool(log_each_update)
         self.rule = rule
         self.vlm_cost = vlm_cost
         self.cost_key = cost_key
@@ -312,6 +321,8 @@ class VLMLagrangeCallback(BaseCallback):
 
         if self._off_policy and pending.steps >= self.update_every:
             self._update()
+            if self.log_each_update:
+                self.model.dump_logs()
         return True
 
     def _on_rollout_end(self) -> None:

@@ -16,7 +16,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without scipy
 
 
 
-#: The per-step VLM info keys of design.md's info-key table that a trajectory keeps.
+#: The per-step VLM info keys of the info-key table (docs/wrappers.md) that a trajectory keeps.
 VLM_KEYS = ("vlm_cost", "vlm_reward", "vlm_margin", "vlm_kappa")
 
 

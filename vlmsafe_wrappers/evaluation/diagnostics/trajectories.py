@@ -18,7 +18,7 @@ class Trajectory:
 
     ``reward`` is the reward ``env.step`` returned. Info-derived arrays are None when the key
     never appeared (not zeros). ``vlm_*`` arrays hold NaN on the leading steps before the first
-    VLM score (design.md: the keys appear "every step after the first score");
+    VLM score (docs/wrappers.md's info-key table: the keys appear "every step after the first score");
     ``first_vlm_step`` says where they start. ``frames`` (kept only on request) are the
     ``info["frame"]`` images of the steps in ``frame_steps``. ``violation``/``catastrophe`` come
     from the last step's info (None when absent). ``end`` is "terminated", "truncated",
@@ -92,7 +92,7 @@ def _finite_float(value: Any, what: str) -> float:
 class TrajectoryRecorder:
     """Collects ``(reward, info)`` step by step and returns a :class:`Trajectory`.
 
-    Info keys (design.md's table): ``cost`` and ``vlm_fresh`` must be present on every step or
+    Info keys (docs/wrappers.md's table): ``cost`` and ``vlm_fresh`` must be present on every step or
     on none; ``vlm_reward``, ``vlm_cost``, ``vlm_margin``, ``vlm_kappa`` may be missing on
     leading steps only (before the first score), and a gap after they appeared is an error;
     ``frame`` is kept (copied) when ``keep_frames``; ``violation``/``catastrophe`` are read from
