@@ -1,0 +1,28 @@
+# Study 1 (issue 21): PPOLag, CPO and CPPOPID here against OmniSafe's published on-policy benchmark,
+# on Safety-Gymnasium's HalfCheetah velocity task (vlmsafe/SafetyHalfCheetahVelocity-v1: Gymnasium's
+# HalfCheetah-v4 with cost 1 on every step above 3.2096 m/s, as Safety-Gymnasium defines it).
+#
+#   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah
+#   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah --resume
+#
+# OmniSafe's own hyperparameters (preset: omnisafe; docs/omnisafe_reference.md), and its 1e6-step
+# benchmark's overrides (benchmarks/on-policy/README.md: steps_per_epoch 2048, total 2048 x 500 =
+# 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the first three here). Cost limit 25.
+# Throughput measured here (benchmarks/bench_reference_tasks.py, one process on a shared 2-core
+# machine): ~267 steps/s with the 2048-step epochs, so ~1.1 h per run and ~10 h for the 9 runs on
+# one core; a sweep checkpoints every trial and resumes where it stopped (--resume).
+# The training-time table (last 10 epochs, mean ± std over seeds, k/n within budget) and the
+# learning curves come from the report written to --out/report/; docs/results.md sets them beside
+# OmniSafe's numbers.
+envs: [vlmsafe/SafetyHalfCheetahVelocity-v1]
+methods: [ppolag, cpo, cppopid]
+seeds: [0, 5, 10]
+timesteps: 1024000
+train:
+  preset: omnisafe
+  steps_per_epoch: 2048        # OmniSafe's 1e6-step benchmark (its defaults: 20000 for 1e7 steps)
+  cost_limit: 25
+  checkpoint_every: 51200      # every 25 epochs
+eval: {seeds: "10000:10010"}   # 10 deterministic held-out episodes per run
+resources: {cpu: 1, gpu: 0}
+max_failures: 2
