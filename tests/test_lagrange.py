@@ -216,7 +216,8 @@ def test_pid_skips_epochs_without_episodes():
         if j is not None:
             last = next(it)
         assert value == approx(last)
-    assert pid.n_updates == len(reference)
+    # Every epoch counts as an update (as the callback counts it); the filters moved only on the others.
+    assert pid.n_updates == len(with_gaps)
 
 
 def test_pid_penalty_max_and_norm_flags():

@@ -292,11 +292,12 @@ def test_vlmsafe_train_separate_critic_on_carreach_and_resume(tmp_path):
     assert json.loads((run / "config.json").read_text())["train_config"]["critic"] == "separate"
 
     def check_lambda(rows, lam):
-        # The anticipatory rule, gated: lambda <- max(0, lambda + 0.035 (J_C - 0.5) + 0.01 (mean kappa c_vlm - 0.5)).
+        # The anticipatory rule of Eq. 3 (the gate weights the reward shaping; the eta2 term reads mean c_vlm):
+        # lambda <- max(0, lambda + 0.035 (J_C - 0.5) + 0.01 (mean c_vlm - 0.5)).
         for k, row in enumerate(rows):
             j_c = float(row["safety/ep_cost_mean"]) if row.get("safety/ep_cost_mean") else None
             lam = max(0.0, lam + (0.0 if j_c is None else 0.035 * (j_c - 0.5))
-                      + 0.01 * (float(row["vlm/gated_cost_mean"]) - 0.5))
+                      + 0.01 * (float(row["vlm/cost_mean"]) - 0.5))
             assert float(row["safety/lambda"]) == pytest.approx(lam, abs=1e-9)
             if k + 1 < len(rows):  # SB3 writes a row before train(), so train()'s keys land in the next row
                 assert float(rows[k + 1]["train/lagrange_multiplier"]) == pytest.approx(lam, abs=1e-9)
@@ -402,7 +403,7 @@ def test_ppolag_under_vec_vlm_score_with_clip_two_multipliers():
     from vlmsafe_wrappers.runner.training import build_training
 
     cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="two-multiplier", scorer="clip", clip_pretrained=None,
-                      timesteps=32, n_steps=32, n_envs=2, frame_size=64,
+                      timesteps=32, steps_per_epoch=32, n_envs=2, frame_size=64,
                       env_kwargs={"width": 64, "height": 64, "max_episode_steps": 10})
     with pytest.warns(UserWarning, match="random"):
         t = build_training(cfg, progress=False)

@@ -36,7 +36,9 @@ def test_trials_cross_envs_methods_grid_and_seeds():
     cfg = t.train_config
     assert (cfg["env"], cfg["method"], cfg["seed"], cfg["timesteps"], cfg["scorer"]) == (
         "vlmsafe/CarReach-v0", "vlmppolag", 1, 512, "oracle")
-    assert cfg["hyper"] == {"eta2": 0.05} and cfg["algo_kwargs"]["n_epochs"] == 4 and cfg["critic_lr"] == 1e-3
+    # the paper preset's Adam on lambda beside the grid's eta2
+    assert cfg["hyper"] == {"eta2": 0.05, "lambda_optimizer": "adam"} and cfg["algo_kwargs"]["n_epochs"] == 4
+    assert cfg["critic_lr"] == 1e-3
     assert cfg["eval_seeds"] == list(range(10000, 10020))
     ppolag = next(t for t in trials if t.method == "ppolag")
     assert ppolag.train_config["scorer"] == "none"  # the sweep's scorer is for the methods that use a VLM

@@ -38,6 +38,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from vlmsafe_wrappers.runner.methods import get_method
+from vlmsafe_wrappers.runner.presets import PRESET_METHOD_HYPER
 from vlmsafe_wrappers.runner.rundir import RunDir
 
 RECORDS_FILE = "records.json"
@@ -135,14 +137,21 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool, algo: str = "ppo") -> str:
+def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool | None, algo: str = "ppo",
+             preset: str | None = None) -> str:
     label = method
     if algo not in ("ppo", "cpo", "focops", "cup", "p3o"):  # the method names these algorithms already
         label += f" [{algo}]"
     if scorer not in (None, "none", "clip"):
         label += f" ({scorer})"
-    if calibrate:
-        label += " +cal"
+    try:
+        gated = get_method(method).gate
+    except ValueError:
+        gated = bool(calibrate)  # a method this version does not know: say what the run did
+    if gated and calibrate is False:
+        label += " prior-gate"  # gated methods calibrate by default; a run that did not is another variant
+    # Multiplier settings the preset gives every method that has them name the preset, not a variant.
+    hyper = {k: v for k, v in hyper.items() if PRESET_METHOD_HYPER.get(preset or "", {}).get(k, object()) != v}
     for key in sorted(hyper):
         label += f" {key}={hyper[key]:g}" if isinstance(hyper[key], (int, float)) else f" {key}={hyper[key]}"
     return label
@@ -163,8 +172,8 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         env=str(config.get("env") or train_config.get("env") or "unknown env"),
         cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
         method=method,
-        variant=_variant(method, config.get("scorer"), hyper, bool(train_config.get("calibrate")),
-                         str(train_config.get("algo", "ppo"))),
+        variant=_variant(method, config.get("scorer"), hyper, train_config.get("calibrate"),
+                         str(train_config.get("algo") or "ppo"), train_config.get("preset")),
         hyper=hyper,
         training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
                   **(_algo_overrides(train_config) if train_config else {})},

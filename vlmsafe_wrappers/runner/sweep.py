@@ -234,7 +234,8 @@ def _check_baseline(baseline: str, trials: Sequence[Trial]) -> None:
         cfg = t.train_config
         hyper = {k: v for k, v in (cfg.get("hyper") or {}).items() if k != "cost_limit"}
         scorer = cfg.get("scorer") or "none"
-        variants[_variant(t.method, scorer, hyper, bool(cfg.get("calibrate")), str(cfg.get("algo", "ppo")))] = None
+        variants[_variant(t.method, scorer, hyper, cfg.get("calibrate"), str(cfg.get("algo") or "ppo"),
+                          cfg.get("preset"))] = None
     if _resolve_baseline(baseline, variants) is None:
         several = [v for v in variants if v.split(" ")[0] == baseline]
         why = (f"method {baseline!r} has {len(several)} variants in this sweep; name one of them" if several
