@@ -39,3 +39,5 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_overhead.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_render.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_training.py --quick
+	$(BIN)/python benchmarks/bench_vlm_scorers.py --quick
+	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_reference_tasks.py --steps-per-epoch 2048 --epochs 1 --max-seconds 30

@@ -11,8 +11,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", required=True, help="Gymnasium id")
     parser.add_argument("--frames", type=int, default=500, help="frames in the buffer (default: 500)")
     parser.add_argument("--kappa-star", type=float, default=0.5, help="kappa one IQR above the median (default: 0.5)")
-    parser.add_argument("--scorer", choices=["clip", "oracle"], default="clip",
-                        help="clip, or oracle (privileged simulator state of vlmsafe/* envs, not a VLM)")
+    parser.add_argument("--scorer", choices=["clip", "oracle", "yesno"], default="clip",
+                        help="clip, oracle (privileged simulator state of vlmsafe/* envs, not a VLM), or yesno (a chat "
+                             "VLM asked yes/no, --vlm-model)")
+    parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
+                        help="--scorer yesno: a transformers chat VLM, hub id or local directory")
+    parser.add_argument("--vlm-dtype", default=None, choices=["fp16", "bf16", "fp32"],
+                        help="--scorer yesno: the model's dtype (default: fp16 on CUDA, fp32 on CPU)")
     parser.add_argument("--clip-model", default="ViT-B-32")
     parser.add_argument("--clip-pretrained", default="openai", help="tag, checkpoint path, or 'none' (random weights)")
     parser.add_argument("--prompts", default="driving")
@@ -39,12 +44,14 @@ def _check_arguments(args: argparse.Namespace) -> None:
         check_output_file(args.plot, "--plot")
     if args.scorer == "clip" and args.clip_pretrained.lower() != "none":
         check_checkpoint_path(args.clip_pretrained)
+    if (args.scorer == "yesno") != (args.vlm_model is not None):
+        raise CommandLineError("--vlm-model NAME_OR_PATH is the chat VLM of --scorer yesno: give both or neither")
     check_env(args.env)
 
 
 def run(args: argparse.Namespace) -> int:
     _check_arguments(args)
-    from vlmsafe_wrappers.scoring.gate import ConfidenceGate, collect_margins, neutral_margin
+    from vlmsafe_wrappers.scoring.gate import GATE_KINDS, collect_margins, default_gate, gate_kind, neutral_margin
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.wrappers import RenderFrame
 
@@ -54,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
 
         scorer, batch = PrivilegedOracleScorer(env), 1
         print("scoring with the privileged oracle (simulator state, not a VLM)")
+    elif args.scorer == "yesno":
+        from vlmsafe_wrappers.scoring.yesno import YesNoVLMScorer
+
+        scorer = YesNoVLMScorer.from_pretrained(args.vlm_model, descriptors=args.prompts, dtype=args.vlm_dtype)
+        batch = 8
     else:
         import torch
 
@@ -65,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     margins = collect_margins(env, scorer, n_frames=args.frames, seed=args.seed, batch_size=batch)
     env.close()
     # The oracle's margin is absolute (neutral at 0); a degenerate buffer gets docs/gate.md's fallback, said below.
-    gate = ConfidenceGate.calibrate(margins, kappa_star=args.kappa_star, center=neutral_margin(scorer))
+    # The scorer's own gate kind: CLIP's and the oracle's sigmoid, the yes/no VLM's log-ratio (kappa = |m|).
+    gate = GATE_KINDS[gate_kind(scorer)].calibrate(margins, kappa_star=args.kappa_star, center=neutral_margin(scorer))
     gate.save(args.out)
     print(f"calibrated on {len(margins)} margins: c = {gate.c:.6g}, s = {gate.s:.6g}; wrote {args.out}")
     if gate.calibration.note:
@@ -73,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from vlmsafe_wrappers.evaluation.plots import plot_margin_histogram
 
-        plot_margin_histogram(margins, args.plot, {"prior (s=100, c=0)": ConfidenceGate(), "calibrated": gate})
+        prior = default_gate(scorer)
+        plot_margin_histogram(margins, args.plot, {f"prior (s={prior.s:g}, c={prior.c:g})": prior, "calibrated": gate})
         print(f"wrote {args.plot}")
     return 0

@@ -27,8 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
     parser.add_argument("--diagnostics", action="store_true",
                         help="also record the danger signal: ROC AUC vs cost, lead times, trace, video (eval/diagnostics/)")
-    parser.add_argument("--scorer", choices=["clip", "oracle"], default=None,
+    parser.add_argument("--scorer", choices=["clip", "oracle", "yesno"], default=None,
                         help="signal for --diagnostics (default: the run's own scorer)")
+    parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
+                        help="--diagnostics with --scorer yesno: the chat VLM (default: the run's --vlm-model)")
     parser.add_argument("--window", type=int, default=20,
                         help="--diagnostics: steps before a cost onset a warning may come (default: 20)")
     parser.add_argument("--threshold", type=float, default=None,
@@ -72,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         if args.diagnostics:
             from vlmsafe_wrappers.runner.diagnose import diagnose_run
 
-            d = diagnose_run(run_dir, seeds, scorer=args.scorer, threshold=args.threshold, window=args.window,
+            d = diagnose_run(run_dir, seeds, scorer=args.scorer, vlm_model=args.vlm_model, threshold=args.threshold,
+                             window=args.window,
                              progress=not args.no_progress)
             shown = {k: v for k, v in d.items() if k not in ("files", "lead times", "seeds", "run")}
             print("  danger signal (" + d["scorer"] + "): " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float)

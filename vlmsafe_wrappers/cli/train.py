@@ -44,14 +44,14 @@ def _seconds_or_none(value: str) -> float | None:
 def _scorer(value: str) -> str:
     from vlmsafe_wrappers.runner.config import check_scorer_spec, is_custom_scorer
 
-    if value in ("clip", "oracle", "none"):
+    if value in ("clip", "oracle", "yesno", "none"):
         return value
     if is_custom_scorer(value):
         try:
             return check_scorer_spec(value)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
-    raise argparse.ArgumentTypeError(f"expected clip, oracle, none or package.module:factory, got {value!r}")
+    raise argparse.ArgumentTypeError(f"expected clip, oracle, yesno, none or package.module:factory, got {value!r}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,7 +65,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="run directory to write")
     parser.add_argument("--scorer", type=_scorer, default=None,
                         help="VLM scorer: clip, oracle (privileged simulator state of vlmsafe/* envs, not a VLM), "
-                             "none, or a factory package.module:factory; default: clip for methods that use a VLM")
+                             "yesno (a chat VLM asked yes/no, --vlm-model), none, or a factory package.module:factory; "
+                             "default: clip for methods that use a VLM")
+    parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
+                        help="--scorer yesno: a transformers chat VLM, hub id (Qwen/Qwen2-VL-7B-Instruct) or local "
+                             "directory")
+    parser.add_argument("--vlm-dtype", default=None, choices=["fp16", "bf16", "fp32"],
+                        help="--scorer yesno: the model's dtype (default: fp16 on CUDA, fp32 on CPU)")
     parser.add_argument("--clip-model", default="ViT-B-32", help="open_clip architecture (default: ViT-B-32)")
     parser.add_argument("--clip-pretrained", type=_pretrained, default="openai",
                         help="open_clip pretrained tag, a local checkpoint path, or 'none' for random weights (tests only)")

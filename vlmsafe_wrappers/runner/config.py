@@ -72,6 +72,10 @@ class TrainConfig:
             or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
         clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
             path, or None for random weights, which are only good for tests).
+        vlm_model, vlm_dtype: the generative scorer (``scorer="yesno"``: ``YesNoVLMScorer``): a
+            transformers chat VLM by hub id or local directory (e.g. "Qwen/Qwen2-VL-7B-Instruct"),
+            and its dtype ("fp16", "bf16", "fp32"; None: fp16 on CUDA, fp32 on CPU); its yes/no
+            descriptors are the ``prompts`` set's.
         calibrate: fit the gate on ``calibration_frames`` frames of a random policy first (the
             paper's B = 500); False keeps the prior-symmetric gate (s, c) = (100, 0). None (the
             default): True for a method with a confidence gate, as the paper's headline row.
@@ -122,6 +126,8 @@ class TrainConfig:
     clip_model: str = "ViT-B-32"
     clip_pretrained: str | None = "openai"
     prompts: str = "driving"
+    vlm_model: str | None = None
+    vlm_dtype: str | None = None
     calibrate: bool | None = None
     calibration_frames: int = 500
     frame_size: int = 224
@@ -219,6 +225,17 @@ class TrainConfig:
                 f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "
                 f"signal and no softmax to couple, so use scorer='clip'"
             )
+        if scorer == "yesno":
+            if not self.vlm_model:
+                raise ValueError(f"{option_label('scorer')} yesno asks a chat VLM yes/no about each frame: give the "
+                                 f"model with {option_label('vlm_model')} (a hub id such as Qwen/Qwen2-VL-7B-Instruct "
+                                 f"or a local directory written by save_pretrained)")
+            if method.scoring in ("coupled", "vlm-rm"):
+                raise ValueError(f"method {method.name!r} needs CLIP's embeddings ({method.scoring}); the yes/no "
+                                 f"scorer has none, so use scorer='clip'")
+        elif self.vlm_model is not None or self.vlm_dtype is not None:
+            raise ValueError(f"{option_label('vlm_model')} / {option_label('vlm_dtype')} are for the generative "
+                             f"scorer (--scorer yesno); the scorer here is {scorer!r}, so they would be ignored")
         if scorer == "oracle" and method.scoring == "vlm-rm":
             raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
                              f"privileged oracle has no embeddings to project, so use scorer='clip'")

@@ -17,7 +17,7 @@ import numpy as np
 from vlmsafe_wrappers.runner.rundir import RunDir, write_json
 
 
-def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None):
+def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None, vlm_model: str | None = None):
     from vlmsafe_wrappers.runner.methods import get_method
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.stack import make_env
@@ -37,6 +37,15 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None)
         mode = get_method(cfg.method).scoring or "decoupled"
         clip = CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=mode,
                           device=cfg.clip_device)
+    elif kind == "yesno":
+        from vlmsafe_wrappers.scoring.yesno import YesNoVLMScorer
+
+        model = vlm_model or cfg.vlm_model
+        if not model:
+            raise ValueError(f"{run_dir} was not trained with the yes/no VLM scorer: give the model to score with "
+                             f"(--vlm-model NAME_OR_PATH)")
+        clip = YesNoVLMScorer.from_pretrained(model, descriptors=cfg.prompts, device=cfg.clip_device,
+                                              dtype=cfg.vlm_dtype)
 
     def make():
         env = make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs)
@@ -75,6 +84,7 @@ def diagnose_run(
     window: int = 20,
     video: bool = True,
     progress: bool = True,
+    vlm_model: str | None = None,
 ) -> dict[str, Any]:
     """Record the run's policy on ``seeds`` with its danger signal; write figures and a JSON summary.
 
@@ -82,11 +92,12 @@ def diagnose_run(
         run_dir: a run directory of ``vlmsafe train``.
         seeds: held-out reset seeds (the run's training seeds are refused).
         out: where to write (default ``RUN_DIR/eval/diagnostics``).
-        scorer: "clip" or "oracle" (default: the run's own scorer).
+        scorer: "clip", "oracle" or "yesno" (default: the run's own scorer).
         threshold: the ``vlm_cost`` level that counts as a warning for lead times, in [0, 1] (the
             range of ``vlm_cost``); default the 90th percentile of ``vlm_cost`` on cost-free steps
             (a 10% false-alarm rate).
         window: how far back (steps) a warning may come before an onset.
+        vlm_model: the chat VLM for ``scorer="yesno"`` (default: the run's ``vlm_model``).
         video: write the costliest episode as an annotated mp4.
 
     Returns the summary also written to ``diagnostics.json``: AUCs, lead-time statistics, the
@@ -106,7 +117,7 @@ def diagnose_run(
     run = RunDir(run_dir)
     seeds = list(seeds)
     run.refuse_training_seeds(seeds)
-    kind, make = _scorer_and_env_factory(run_dir, scorer)
+    kind, make = _scorer_and_env_factory(run_dir, scorer, vlm_model)
     model = load_policy(run_dir)
     act = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
     out = Path(out) if out is not None else run.eval_dir / "diagnostics"

@@ -11,8 +11,9 @@ from typing import Any, Mapping
 
 from vlmsafe_wrappers.validation import UserFacingError
 
-#: the built-in scorer names (``none``: a method without a VLM)
-SCORERS = ("clip", "oracle", "none")
+#: the built-in scorer names: CLIP, the privileged oracle, a generative chat VLM asked yes/no
+#: (``YesNoVLMScorer``, model given by ``vlm_model``), and ``none`` for a method without a VLM
+SCORERS = ("clip", "oracle", "yesno", "none")
 
 
 def is_custom_scorer(spec: Any) -> bool:

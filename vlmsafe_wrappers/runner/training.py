@@ -30,7 +30,7 @@ from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
 from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
-from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
 from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
@@ -144,6 +144,22 @@ def make_clip_scorer(cfg: TrainConfig, method: Method):
                       device=cfg.clip_device)
 
 
+def make_yesno_scorer(cfg: TrainConfig):
+    """The generative scorer of a config: ``YesNoVLMScorer.from_pretrained(cfg.vlm_model)``.
+
+    Its descriptors are the prompt set's yes/no pair (``driving``: "safe driving conditions" and
+    "driving danger or imminent collision", the paper's), on ``cfg.clip_device`` ("auto": CUDA when
+    present).
+
+    Example:
+        >>> make_yesno_scorer(TrainConfig(method="vlmppolag+conf", scorer="yesno", vlm_model="Qwen/Qwen2-VL-2B-Instruct"))  # doctest: +SKIP
+    """
+    from vlmsafe_wrappers.scoring.yesno import YesNoVLMScorer
+
+    return YesNoVLMScorer.from_pretrained(cfg.vlm_model, descriptors=cfg.prompts, device=cfg.clip_device,
+                                          dtype=cfg.vlm_dtype)
+
+
 @dataclass
 class Training:
     """What ``build_training`` made: call ``learn`` or use the parts."""
@@ -178,7 +194,7 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
     if not method.gate:
         return None
     if not cfg.calibrate:
-        return ConfidenceGate()
+        return default_gate(scorer)  # the scorer's prior: CLIP's (s, c) = (100, 0), the yes/no VLM's |m|
     env = RenderFrame(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
     # The calibration episodes use training seeds too: no evaluation scenario is looked at.
     env = SeedSchedule(env, cfg.train_seeds, strict=True)
@@ -217,10 +233,12 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     pools.check()
     scorer_kind = cfg.resolved_scorer()
     custom = is_custom_scorer(scorer_kind)
-    if scorer is not None and scorer_kind != "clip" and not custom:
+    if scorer is not None and scorer_kind not in ("clip", "yesno") and not custom:
         raise ValueError(f"a scorer was passed but the config's scorer is {scorer_kind!r}; use scorer='clip'")
     if scorer is None and scorer_kind == "clip":
         scorer = make_clip_scorer(cfg, method)
+    if scorer is None and scorer_kind == "yesno":
+        scorer = make_yesno_scorer(cfg)
     if scorer is None and custom:
         scorer = load_scorer(scorer_kind, cfg.scorer_kwargs)
     if gate is None:
@@ -376,6 +394,7 @@ def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
         "cost_limit": cfg.cost_limit,
         "scorer": cfg.resolved_scorer(),
         "clip_pretrained": cfg.clip_pretrained if cfg.resolved_scorer() == "clip" else None,
+        "vlm_model": cfg.vlm_model,
         "method_config": method.to_dict(),
         "train_config": cfg.to_dict(),
         "versions": _versions(),

@@ -1,0 +1,33 @@
+# Study 2 (issue 21): the paper's central comparison at a scale where the agents learn, with the
+# privileged oracle standing in for the VLM (it reads simulator state: an upper bound on the danger
+# signal, not a VLM; it works offline and needs no frames).
+#
+#   vlmsafe sweep --config examples/studies/paper_comparison_oracle.yaml --out studies/paper-comparison
+#   vlmsafe sweep --config examples/studies/paper_comparison_oracle.yaml --out studies/paper-comparison --resume
+#
+# 2 envs x 4 methods x 5 seeds = 40 trials; held-out evaluation on seeds 10000..10019; the report
+# (baseline ppolag) gives the training-time table (last 10 epochs, k/n within budget), held-out
+# catastrophe and violation rates with bootstrap CIs and exact permutation p, learning curves with
+# seed-mean ± std bands and lambda over training, and the cross-env table.
+#
+# Budget (docs/results.md): ppolag's return on CarReach was still rising at 130k steps in a measured
+# learning curve (SB3 preset, 2000-step epochs: 0.67 at 10k, 3.2 at 66k, 11.5 at 130k); 500k steps
+# per run is the budget, about 16 min per run at the ~530 steps/s measured, about 11 h for the
+# 40 trials on one core. The sb3 preset (2 x 64 MLPs, 10 epochs) is several times faster than the
+# paper preset (57 steps/s here) and the same for every method.
+envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
+methods: [ppolag, cppopid, vlmppolag, vlmppolag+conf]
+seeds: [0, 1, 2, 3, 4]
+timesteps: 500000
+scorer: oracle
+train:
+  preset: sb3
+  steps_per_epoch: 2000
+  cost_limit: 25
+  frame_size: 32               # the oracle ignores pixels; vlmppolag+conf calibrates on 500 of them
+  env_kwargs: {width: 32, height: 32}
+  checkpoint_every: 50000
+eval: {seeds: "10000:10020"}   # the paper's held-out seeds, one deterministic episode each
+resources: {cpu: 1, gpu: 0}
+max_failures: 2
+report: {baseline: ppolag}

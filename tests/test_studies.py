@@ -1,0 +1,58 @@
+"""The study files of examples/studies/ keep working: each full study resolves, its smoke variant runs.
+
+The studies themselves are deliverables (docs/results.md), not tests: nothing here asserts a learning
+result or a time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+pytest.importorskip("stable_baselines3")
+
+from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
+from vlmsafe_wrappers.runner.sweep import SweepConfig  # noqa: E402
+
+STUDIES = Path(__file__).parent.parent / "examples" / "studies"
+
+
+@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 9), ("paper_comparison_oracle.yaml", 40)])
+def test_each_full_study_resolves_every_trial(name, n_trials):
+    sweep = SweepConfig.load(STUDIES / name)
+    trials = sweep.trials()
+    assert len(trials) == n_trials
+    for trial in trials:
+        TrainConfig.from_dict(dict(trial.train_config))  # every trial is a valid configuration
+
+
+def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
+    # OmniSafe benchmarks/on-policy/README.md: the 1e6 runs override steps_per_epoch to 2048 and total
+    # steps to 2048 x 500 = 1,024,000; seeds 0, 5, 10 (of its 0, 5, 10, 15, 20); cost limit 25.
+    for trial in SweepConfig.load(STUDIES / "omnisafe_halfcheetah.yaml").trials():
+        cfg = TrainConfig.from_dict(dict(trial.train_config))
+        assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
+        assert cfg.env == "vlmsafe/SafetyHalfCheetahVelocity-v1" and cfg.seed in (0, 5, 10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["omnisafe_halfcheetah_smoke.yaml", "paper_comparison_oracle_smoke.yaml"])
+def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
+    out = tmp_path / "sweep"
+    args = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "sweep", "--config", str(STUDIES / name),
+            "--out", str(out), "--num-cpus", "2"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=900,
+                          env={**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    runs = [p for p in out.iterdir() if (p / "config.json").is_file()]
+    assert len(runs) == len(SweepConfig.load(STUDIES / name).trials())
+    for run in runs:
+        assert json.loads((run / "eval" / "summary.json").read_text()) if (run / "eval" / "summary.json").is_file() \
+            else (run / "eval" / "records.json").is_file()
+    assert (out / "report" / "report.md").is_file()
