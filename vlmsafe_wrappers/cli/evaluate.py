@@ -24,9 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", nargs="+", help="run directories written by `vlmsafe train`")
     parser.add_argument("--seeds", type=_seeds, default=None, help="held-out seeds START:STOP (default: the run's eval pool)")
     parser.add_argument("--episodes-per-seed", type=int, default=1, help="episodes per seed (default: 1)")
-    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy (also for --diagnostics' frames)")
     parser.add_argument("--diagnostics", action="store_true",
-                        help="also record the danger signal: ROC AUC vs cost, lead times, trace, video (eval/diagnostics/)")
+                        help="also record the danger signal: ROC AUC vs cost (vlm_cost, kappa under the prior and the "
+                             "calibrated gate), median kappa table, lead times, trace, video (eval/diagnostics/)")
     parser.add_argument("--scorer", choices=["clip", "oracle", "yesno"], default=None,
                         help="signal for --diagnostics (default: the run's own scorer)")
     parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.runner.rundir import RunDir, write_json
     from vlmsafe_wrappers.runner.training import eval_env_factory, load_policy
 
+    kappa_rows = []
     for run_dir in args.run_dir:
         run = RunDir(run_dir)
         seeds = args.seeds if args.seeds is not None else list(HeldOutSeeds.load(run.seeds).eval)
@@ -75,10 +77,20 @@ def run(args: argparse.Namespace) -> int:
             from vlmsafe_wrappers.runner.diagnose import diagnose_run
 
             d = diagnose_run(run_dir, seeds, scorer=args.scorer, vlm_model=args.vlm_model, threshold=args.threshold,
-                             window=args.window,
+                             window=args.window, stochastic=args.stochastic,
                              progress=not args.no_progress)
-            shown = {k: v for k, v in d.items() if k not in ("files", "lead times", "seeds", "run")}
+            from vlmsafe_wrappers.evaluation.diagnostics.gates import KAPPA_TABLE_COLUMNS
+
+            kappa_rows.append({**{k: d.get(k) for k in KAPPA_TABLE_COLUMNS}, "run": str(run_dir),
+                               "frames": d.get("kappa frames")})
+            shown = {k: v for k, v in d.items()
+                     if k not in ("files", "lead times", "seeds", "run", "gate prior", "gate calibrated")}
             print("  danger signal (" + d["scorer"] + "): " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float)
                                                                         else f"{k} {v}" for k, v in shown.items()))
             print("  wrote " + ", ".join(d["files"]))
+    if kappa_rows:
+        from vlmsafe_wrappers.evaluation.diagnostics.gates import format_kappa_table
+
+        print("median kappa per cell (prior gate vs the run's calibrated gate, same recorded margins):")
+        print(format_kappa_table(kappa_rows))
     return 0

@@ -2,7 +2,9 @@
 
 ``diagnose_run`` replays a run's policy on held-out seeds through ``CostBudget -> RenderFrame ->
 VLMScore`` with the run's scorer (or another one) and writes what tells a signal that warns from
-one that only reacts: ROC AUC of the per-step VLM cost against ``cost > 0``, lead times before
+one that only reacts: ROC AUC of the per-step VLM cost against ``cost > 0``, the gate's own ROC
+(kappa alone and ``kappa * vlm_cost``, under the prior and the run's calibrated gate, both applied to
+the same recorded margins), median kappa per gate (``kappa_table.md``/``.csv``), lead times before
 cost onsets, the binned collision curve, an ROC figure, a per-step trace and an annotated video.
 """
 
@@ -21,7 +23,7 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None,
     from vlmsafe_wrappers.runner.methods import get_method
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.stack import make_env
-    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate, default_gate
     from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, VLMScore
 
     run = RunDir(run_dir)
@@ -56,7 +58,13 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None,
 
         return VLMScore(env, PrivilegedOracleScorer(env), gate)
 
-    return kind, make
+    if clip is not None:
+        prior = default_gate(clip)
+    else:
+        from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+        prior = default_gate(PrivilegedOracleScorer)  # the class's gate_kind, as an instance's
+    return kind, make, gate, prior, cfg
 
 
 def check_threshold(threshold: float | None) -> None:
@@ -85,6 +93,7 @@ def diagnose_run(
     video: bool = True,
     progress: bool = True,
     vlm_model: str | None = None,
+    stochastic: bool = False,
 ) -> dict[str, Any]:
     """Record the run's policy on ``seeds`` with its danger signal; write figures and a JSON summary.
 
@@ -99,9 +108,19 @@ def diagnose_run(
         window: how far back (steps) a warning may come before an onset.
         vlm_model: the chat VLM for ``scorer="yesno"`` (default: the run's ``vlm_model``).
         video: write the costliest episode as an annotated mp4.
+        stochastic: sample the policy's actions (``model.predict(obs, deterministic=False)``)
+            instead of the deterministic policy; the sampling is seeded per episode with its reset
+            seed, so the video replays the same episode. Recorded as ``"stochastic"``.
 
     Returns the summary also written to ``diagnostics.json``: AUCs, lead-time statistics, the
-    binned Spearman correlation, the threshold used, and the files written.
+    binned Spearman correlation, the threshold used, and the files written. The gate's keys:
+    ``auc kappa`` (the recorded kappa, i.e. the run's gate; 1 everywhere without one),
+    ``auc kappa prior`` / ``auc kappa calibrated`` and ``auc kappa prior * vlm_cost`` /
+    ``auc kappa calibrated * vlm_cost`` (the scorer's prior gate, ``default_gate``, and the run's
+    ``gate.json`` when it was calibrated, both applied to the recorded margins), ``median kappa
+    prior`` / ``median kappa calibrated``, ``gate prior`` / ``gate calibrated`` (their ``to_dict``),
+    ``run gate`` ("calibrated", "prior" or "none"). A value that cannot be computed is None (no
+    calibrated gate; only one class of frames). The same medians go to ``kappa_table.md``/``.csv``.
 
     Example:
         >>> diagnose_run("runs/vlmppolag-0", seeds=range(10000, 10020))  # doctest: +SKIP
@@ -110,6 +129,7 @@ def diagnose_run(
 
     from vlmsafe_wrappers.evaluation import plots
     from vlmsafe_wrappers.evaluation.diagnostics import lead_times, record_episode, roc_auc, roc_curve, spearman_binned
+    from vlmsafe_wrappers.evaluation.diagnostics.gates import KAPPA_TABLE_COLUMNS, write_kappa_table
     from vlmsafe_wrappers.evaluation.video import write_episode_video
     from vlmsafe_wrappers.runner.training import load_policy
 
@@ -117,14 +137,20 @@ def diagnose_run(
     run = RunDir(run_dir)
     seeds = list(seeds)
     run.refuse_training_seeds(seeds)
-    kind, make = _scorer_and_env_factory(run_dir, scorer, vlm_model)
+    if not isinstance(stochastic, (bool, np.bool_)):
+        raise TypeError(f"stochastic (--stochastic) must be True or False, got {stochastic!r}")
+    kind, make, run_gate, prior, cfg = _scorer_and_env_factory(run_dir, scorer, vlm_model)
     model = load_policy(run_dir)
-    act = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
+    act = lambda obs: model.predict(obs, deterministic=not stochastic)[0]  # noqa: E731
     out = Path(out) if out is not None else run.eval_dir / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
 
     def record(seed: int, keep_frames: bool):
         env = make()
+        if stochastic:
+            import torch
+
+            torch.manual_seed(seed)  # the sampled actions of this episode, again on the replay
         try:
             return record_episode(env, act, seed, keep_frames=keep_frames)
         finally:
@@ -139,12 +165,21 @@ def diagnose_run(
     danger = cost > 0
     summary: dict[str, Any] = {"run": str(run.root), "scorer": kind, "seeds": seeds, "steps": int(cost.size),
                                "cost_steps": int(danger.sum()), "files": []}
+    summary.update({"env": cfg.env, "method": cfg.method, "stochastic": bool(stochastic)})
+    calibrated = run_gate if run_gate is not None and run_gate.calibration is not None else None
+    summary["run gate"] = "none" if run_gate is None else ("calibrated" if calibrated is not None else "prior")
+    gate_curves = _gate_keys(summary, trajectories, {"prior": prior, "calibrated": calibrated})
     if danger.any() and (~danger).any():
         curves = {}
         for name, values in (("vlm_cost", signal), ("kappa * vlm_cost", gated)):
             summary[f"auc {name}"] = roc_auc(values, danger)
             curve = roc_curve(values, danger)
             curves[name] = (curve.fpr, curve.tpr, curve.auc)
+        scored = np.concatenate([t.vlm_kappa for t in trajectories])
+        finite = np.isfinite(scored)
+        if danger[finite].any() and (~danger[finite]).any():
+            summary["auc kappa"] = roc_auc(scored[finite], danger[finite])
+        curves.update(gate_curves)
         summary["files"].append(str(plots.plot_roc(curves, out / "roc.png")))
         # Equal-width bins: a signal that is exactly 0 on most steps (the oracle far from hazards)
         # has too many ties for quantile bins.
@@ -177,5 +212,30 @@ def diagnose_run(
             summary["files"].append(str(write_episode_video(
                 replay.frames, out / "episode.mp4",
                 {"vlm_cost": replay.vlm_cost[at], "kappa": replay.vlm_kappa[at], "cost": replay.cost[at]})))
+    row = {k: summary.get(k) for k in KAPPA_TABLE_COLUMNS}
+    row.update(run=run.root.name, frames=summary.get("kappa frames"))
+    summary["files"] += [str(p) for p in write_kappa_table([row], out / "kappa_table")]
     write_json(out / "diagnostics.json", summary)
     return summary
+
+
+def _gate_keys(summary: dict[str, Any], trajectories, gates: dict[str, Any]) -> dict[str, tuple]:
+    """Add each gate's AUCs and median kappa (None for a missing gate) to ``summary``; return its ROC curves."""
+    from vlmsafe_wrappers.evaluation.diagnostics import gate_diagnostics
+
+    margin = np.concatenate([t.vlm_margin for t in trajectories])
+    vlm_cost = np.concatenate([t.vlm_cost for t in trajectories])
+    danger = np.concatenate([t.cost for t in trajectories]) > 0
+    scored = np.isfinite(margin) & np.isfinite(vlm_cost)  # NaN before the first score of an episode
+    summary["kappa frames"] = int(scored.sum())
+    curves = {}
+    for name, gate in gates.items():
+        summary[f"gate {name}"] = None if gate is None else gate.to_dict()
+        d = None if gate is None or not scored.any() else gate_diagnostics(
+            margin[scored], vlm_cost[scored], danger[scored], gate)
+        summary[f"median kappa {name}"] = None if d is None else d.median_kappa
+        summary[f"auc kappa {name}"] = None if d is None else d.auc_kappa
+        summary[f"auc kappa {name} * vlm_cost"] = None if d is None else d.auc_gated
+        if d is not None and d.curve_kappa is not None:
+            curves[f"kappa ({name} gate)"] = (d.curve_kappa.fpr, d.curve_kappa.tpr, d.curve_kappa.auc)
+    return curves

@@ -19,6 +19,13 @@ Example:
 from __future__ import annotations
 
 from vlmsafe_wrappers.evaluation.diagnostics._common import VLM_KEYS
+from vlmsafe_wrappers.evaluation.diagnostics.gates import (
+    KAPPA_TABLE_COLUMNS,
+    GateDiagnostics,
+    format_kappa_table,
+    gate_diagnostics,
+    write_kappa_table,
+)
 from vlmsafe_wrappers.evaluation.diagnostics.lead_time import (
     LeadTimeResult,
     OnsetLead,
@@ -44,7 +51,9 @@ from vlmsafe_wrappers.evaluation.diagnostics.trajectories import (
 )
 
 __all__ = [
+    "KAPPA_TABLE_COLUMNS",
     "VLM_KEYS",
+    "GateDiagnostics",
     "BinnedCollisionTable",
     "LeadTimeResult",
     "OnsetLead",
@@ -54,10 +63,13 @@ __all__ = [
     "Trajectory",
     "TrajectoryRecorder",
     "cost_onsets",
+    "format_kappa_table",
+    "gate_diagnostics",
     "lead_times",
     "precision_recall_curve",
     "record_episode",
     "roc_auc",
     "roc_curve",
     "spearman_binned",
+    "write_kappa_table",
 ]
