@@ -10,11 +10,12 @@
 # catastrophe and violation rates with bootstrap CIs and exact permutation p, learning curves with
 # seed-mean ± std bands and lambda over training, and the cross-env table.
 #
-# Budget (docs/results.md): ppolag's return on CarReach was still rising at 130k steps in a measured
-# learning curve (SB3 preset, 2000-step epochs: 0.67 at 10k, 3.2 at 66k, 11.5 at 130k); 500k steps
-# per run is the budget, about 16 min per run at the ~530 steps/s measured, about 11 h for the
-# 40 trials on one core. The sb3 preset (2 x 64 MLPs, 10 epochs) is several times faster than the
-# paper preset (57 steps/s here) and the same for every method.
+# Budget (docs/results.md): a measured learning curve of ppolag on CarReach with this configuration
+# (one seed, 500k steps): the return rises to ~27 at 280k steps and creeps to ~30 by 500k, the cost
+# holding near d = 25; so 500k steps per run, past the knee. About 16-21 min per run on this
+# shared 2-core machine (400-530 steps/s), 11-14 h for the 40 trials on one core. The sb3 preset
+# (2 x 64 MLPs, 10 epochs) is several times faster than the paper preset (57 steps/s here) and the
+# same for every method.
 envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
 methods: [ppolag, cppopid, vlmppolag, vlmppolag+conf]
 seeds: [0, 1, 2, 3, 4]
