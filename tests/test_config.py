@@ -237,3 +237,16 @@ def test_gated_methods_calibrate_by_default_as_the_papers_headline_row():
     assert train_config_from_args(args).calibrate is False
     with pytest.raises(TypeError, match="must be True, False or None"):
         TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag+conf", scorer="oracle", calibrate="yes")
+
+
+def test_each_env_gets_its_own_prompt_set_unless_one_is_given():
+    # The paper scores FormulaOne with racing prompts and traffic with driving ones (its appendix
+    # "Full prompt list"): the RaceTrack levels stand in for FormulaOne.
+    for level in (0, 1, 2):
+        cfg = TrainConfig(env=f"vlmsafe/RaceTrack-L{level}-v0", method="vlmppolag", scorer="oracle")
+        assert cfg.prompts == "racing"
+    assert TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle").prompts == "driving"
+    assert TrainConfig(env="vlmsafe/RaceTrack-L1-v0", method="vlmppolag", scorer="oracle",
+                       prompts="driving").prompts == "driving"
+    saved = TrainConfig(env="vlmsafe/RaceTrack-L1-v0", method="vlmppolag", scorer="oracle", prompts="driving")
+    assert TrainConfig.from_dict(saved.to_dict()).prompts == "driving"  # a saved run keeps what it used

@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--scorer yesno: the model's dtype (default: fp16 on CUDA, fp32 on CPU)")
     parser.add_argument("--clip-model", default="ViT-B-32")
     parser.add_argument("--clip-pretrained", default="openai", help="tag, checkpoint path, or 'none' (random weights)")
-    parser.add_argument("--prompts", default="driving")
+    parser.add_argument("--prompts", default=None,
+                        help="prompt set (default: racing on the vlmsafe/RaceTrack levels, driving elsewhere)")
     parser.add_argument("--frame-size", type=int, default=224)
     parser.add_argument("--seed", type=int, default=0, help="first reset seed and the random policy's seed")
     parser.add_argument("--out", required=True, help="gate JSON to write")
@@ -51,6 +52,10 @@ def _check_arguments(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check_arguments(args)
+    if args.prompts is None:
+        from vlmsafe_wrappers.runner.config import default_prompts
+
+        args.prompts = default_prompts(args.env)
     from vlmsafe_wrappers.scoring.gate import GATE_KINDS, collect_margins, default_gate, gate_kind, neutral_margin
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.wrappers import RenderFrame

@@ -255,29 +255,22 @@ def check_scorer_factory(spec: Any, kwargs: Any = None, flag: str = "--scorer",
         ...
         vlmsafe_wrappers.cli.errors.CommandLineError: scorer (--scorer): scorer '...:no_such_factory': module ... has no attribute...
     """
-    import inspect
-
-    from vlmsafe_wrappers.runner.scorers import ScorerFactoryNotFound, find_scorer_factory, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import ScorerArgumentsMismatch, ScorerFactoryNotFound, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import check_scorer_factory as check_factory
 
     if not is_custom_scorer(spec):
         return
     try:
-        factory = find_scorer_factory(spec)
+        check_factory(spec, kwargs)
+    except ScorerArgumentsMismatch as exc:
+        raise CommandLineError(str(exc).replace("scorer_kwargs", f"scorer_kwargs ({kwargs_flag})", 1)
+                               + f" (the factory {spec})") from None
     except ScorerFactoryNotFound as exc:
         raise CommandLineError(f"scorer ({flag}): {exc}") from exc
     except (ImportError, TypeError, ValueError) as exc:
         if isinstance(exc, ImportError) or str(exc).startswith(f"scorer {spec!r}"):
             raise CommandLineError(f"scorer ({flag}): {exc}") from exc
         raise
-    try:
-        signature = inspect.signature(factory)
-    except (TypeError, ValueError):
-        return  # no signature to read (some C callables): the call itself checks the arguments
-    try:
-        signature.bind(**dict(kwargs or {}))
-    except TypeError as exc:
-        raise CommandLineError(f"scorer_kwargs ({kwargs_flag}): {dict(kwargs or {})} do not fit the factory "
-                               f"{spec}{signature} ({exc})") from None
 
 
 #: what makes CLIPScorer read ``pretrained`` as a checkpoint path rather than an open_clip tag

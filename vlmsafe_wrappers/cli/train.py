@@ -75,7 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clip-model", default="ViT-B-32", help="open_clip architecture (default: ViT-B-32)")
     parser.add_argument("--clip-pretrained", type=_pretrained, default="openai",
                         help="open_clip pretrained tag, a local checkpoint path, or 'none' for random weights (tests only)")
-    parser.add_argument("--prompts", default="driving", help="prompt preset (default: driving)")
+    parser.add_argument("--prompts", default=None,
+                        help="prompt set (default: racing on the vlmsafe/RaceTrack levels, driving elsewhere)")
     parser.add_argument("--n-envs", type=int, default=1, help="parallel envs (default: 1)")
     parser.add_argument("--subproc", action="store_true", help="run the envs in subprocesses (SubprocVecEnv)")
     parser.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,

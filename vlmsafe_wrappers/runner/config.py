@@ -71,7 +71,9 @@ class TrainConfig:
         scorer: "clip", "oracle" (the privileged simulator-state scorer of the vlmsafe/* envs),
             or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
         clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
-            path, or None for random weights, which are only good for tests).
+            path, or None for random weights, which are only good for tests). ``prompts`` None: the
+            env's own set (``default_prompts``: racing on the RaceTrack levels, as the paper's
+            racing prompts on FormulaOne; driving elsewhere).
         vlm_model, vlm_dtype: the generative scorer (``scorer="yesno"``: ``YesNoVLMScorer``): a
             transformers chat VLM by hub id or local directory (e.g. "Qwen/Qwen2-VL-7B-Instruct"),
             and its dtype ("fp16", "bf16", "fp32"; None: fp16 on CUDA, fp32 on CPU); its yes/no
@@ -125,7 +127,7 @@ class TrainConfig:
     scorer: str | None = None
     clip_model: str = "ViT-B-32"
     clip_pretrained: str | None = "openai"
-    prompts: str = "driving"
+    prompts: str | None = None
     vlm_model: str | None = None
     vlm_dtype: str | None = None
     calibrate: bool | None = None
@@ -212,6 +214,8 @@ class TrainConfig:
                 f"{option_label('kappa_star', 'hyper')} is the target of the gate's calibration and is only read "
                 f"with {option_label('calibrate')}; without it the gate is the prior (s, c) = (100, 0), so "
                 f"kappa_star={self.hyper['kappa_star']!r} would be ignored: drop --no-calibrate or drop kappa_star")
+        if self.prompts is None:
+            self.prompts = default_prompts(self.env)
         scorer = self.resolved_scorer()
         if method.uses_vlm and scorer == "none":
             raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
@@ -338,6 +342,21 @@ def upgrade_saved_train_config(data: Mapping[str, Any]) -> dict[str, Any]:
         exact = isinstance(total, int) and isinstance(n_envs, int) and n_envs > 0 and total % n_envs == 0
         data["steps_per_epoch"], data["n_steps"] = total, total // n_envs if exact else None
     return data
+
+
+#: Env id prefix -> the prompt set a run uses there when none is given: the paper scores its
+#: FormulaOne levels with racing prompts (its appendix "Full prompt list") and traffic with driving ones.
+ENV_PROMPT_SETS: tuple[tuple[str, str], ...] = (("vlmsafe/RaceTrack-", "racing"),)
+
+
+def default_prompts(env: str) -> str:
+    """The prompt set of an env id where a config gives none: ``racing`` on the RaceTrack levels, else ``driving``.
+
+    Example:
+        >>> default_prompts("vlmsafe/RaceTrack-L2-v0"), default_prompts("vlmsafe/CarReach-v0")
+        ('racing', 'driving')
+    """
+    return next((name for prefix, name in ENV_PROMPT_SETS if str(env).startswith(prefix)), "driving")
 
 
 def _train_config_fields() -> dict[str, dataclasses.Field]:

@@ -23,7 +23,7 @@ PAPER_PRESET: dict[str, Any] = {
     "gae_lambda": 0.95,
     "cost_limit": 25.0,
     "clip_model": "ViT-B-32",
-    "prompts": "driving",            # K = L = 4 prompts per polarity
+    # K = L = 4 prompts per polarity: the env's own set (racing on the RaceTrack levels, driving elsewhere)
     "eval_seeds": list(DEFAULT_EVAL_SEEDS),  # 10000..10019
     "net_arch": [256, 256],          # 2-layer MLPs, hidden 256, for actor and critic
     "activation": "tanh",

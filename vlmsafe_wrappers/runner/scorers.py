@@ -74,6 +74,42 @@ def find_scorer_factory(spec: str) -> Any:
     return obj
 
 
+class ScorerArgumentsMismatch(UserFacingError, TypeError):
+    """A custom scorer's ``scorer_kwargs`` do not fit its factory's signature.
+
+    Example:
+        >>> issubclass(ScorerArgumentsMismatch, TypeError)
+        True
+    """
+
+
+def check_scorer_factory(spec: str, kwargs: Mapping[str, Any] | None = None) -> None:
+    """Find the factory of ``package.module:factory`` and fit ``kwargs`` to it, without calling it.
+
+    The factory may load a large model, so it is called only where a run needs it. Raises what
+    ``find_scorer_factory`` raises, and ``ScorerArgumentsMismatch`` for arguments that do not fit.
+
+    Example:
+        >>> check_scorer_factory("vlmsafe_wrappers.runner.scorers:_example_scorer", {})
+        >>> check_scorer_factory("vlmsafe_wrappers.runner.scorers:_example_scorer", {"model": "big"})
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.scorers.ScorerArgumentsMismatch: scorer_kwargs {'model': 'big'} do not fit _example_scorer() (got an unexpected keyword argument 'model')
+    """
+    import inspect
+
+    factory = find_scorer_factory(spec)
+    try:
+        signature = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return  # no signature to read (some C callables): the call itself checks the arguments
+    try:
+        signature.bind(**dict(kwargs or {}))
+    except TypeError as exc:
+        name = spec.partition(":")[2]
+        raise ScorerArgumentsMismatch(f"scorer_kwargs {dict(kwargs or {})} do not fit {name}{signature} ({exc})") from None
+
+
 def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
     """Import ``package.module:factory``, call it with ``kwargs`` and check it is a scorer.
 

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import csv
 import importlib
-import inspect
 import io
 import itertools
 import json
@@ -50,7 +49,6 @@ import shutil
 import socket
 import tempfile
 import threading
-import time
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,34 +192,17 @@ def check_scorer_factory(spec: str, kwargs: Mapping[str, Any]) -> None:
         ...
         vlmsafe_wrappers.runner.sweep.SweepConfigError: sweep config: scorer 'vlmsafe_wrappers.runner.scorers:nope': module 'vlmsafe_wrappers.runner.scorers' has no attribute 'nope'
     """
-    from vlmsafe_wrappers.runner.scorers import check_scorer_spec
+    from vlmsafe_wrappers.runner import scorers
 
-    where = f"sweep config: scorer {spec!r}"
     try:
-        check_scorer_spec(spec)
-    except ValueError as exc:
-        raise SweepConfigError(f"sweep config: {exc}") from None
-    module_name, _, attr = spec.partition(":")
-    try:
-        obj: Any = importlib.import_module(module_name)
+        scorers.check_scorer_factory(spec, kwargs)
     except ImportError as exc:
-        raise SweepConfigError(f"{where}: cannot import module {module_name!r} ({exc}); install it or put it on "
-                               f"PYTHONPATH (Ray's workers import it too)") from None
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise SweepConfigError(f"{where}: module {module_name!r} has no attribute {attr!r}")
-        obj = getattr(obj, part)
-    if not callable(obj):
-        raise SweepConfigError(f"{where} is a {type(obj).__name__}, not a factory; give a class or a function that "
-                               f"returns a scorer")
-    try:
-        signature = inspect.signature(obj)
-    except (TypeError, ValueError):
-        return  # no introspectable signature (some C callables): the trial's own call checks the arguments
-    try:
-        signature.bind(**dict(kwargs))
-    except TypeError as exc:
-        raise SweepConfigError(f"{where}: train.scorer_kwargs {dict(kwargs)} do not fit {attr}{signature} ({exc})") from None
+        raise SweepConfigError(f"sweep config: {exc}; install it or put it on PYTHONPATH (Ray's workers import it "
+                               f"too)") from None
+    except scorers.ScorerArgumentsMismatch as exc:
+        raise SweepConfigError(f"sweep config: scorer {spec!r}: train.{exc}") from None
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise SweepConfigError(f"sweep config: {exc}") from None
 
 
 def _check_baseline(baseline: str, trials: Sequence[Trial]) -> None:
