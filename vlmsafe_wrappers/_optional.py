@@ -10,9 +10,37 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+#: Optional packages by the module a ``ModuleNotFoundError`` names: (distribution, the extra of
+#: vlmsafe-wrappers that installs it), read from pyproject.toml's ``[project.optional-dependencies]``
+#: (tests/test_cli_errors.py checks that they agree).
+#: The one table of module -> extra: ``vlmsafe_wrappers.cli.errors`` names the extra of a failed
+#: import with it, and ``EXTRAS`` (what ``require`` may name) is read from it.
+OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
+    "torch": ("torch", "clip"),
+    "torchvision": ("torchvision", "clip"),
+    "open_clip": ("open_clip_torch", "clip"),
+    "safetensors": ("safetensors", "clip"),
+    "transformers": ("transformers", "vlm"),
+    "PIL": ("pillow", "vlm"),
+    "stable_baselines3": ("stable-baselines3", "sb3"),
+    "sb3_contrib": ("sb3-contrib", "sb3"),
+    "rich": ("rich", "sb3"),
+    "tensorboard": ("tensorboard", "sb3"),
+    "highway_env": ("highway-env", "highway"),
+    "mujoco": ("mujoco", "mujoco"),
+    "imageio": ("imageio", "mujoco"),
+    "pybullet": ("pybullet", "bullet"),
+    "metadrive": ("metadrive-simulator", "metadrive"),
+    "scipy": ("scipy", "stats"),
+    "matplotlib": ("matplotlib", "stats"),
+    "ray": ("ray", "sweep"),
+    "rl_zoo3": ("rl_zoo3", "zoo"),
+    "moviepy": ("moviepy", "video"),
+    "psutil": ("psutil", "bench"),
+}
+
 #: the extras of pyproject.toml that ``require`` may name (a typo in a call site fails loudly).
-EXTRAS = frozenset({"clip", "vlm", "sb3", "highway", "mujoco", "bullet", "metadrive", "stats", "sweep", "video", "zoo",
-                    "bench"})
+EXTRAS = frozenset(extra for _, extra in OPTIONAL_MODULES.values())
 
 
 class MissingOptionalDependency(ImportError):

@@ -31,7 +31,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clip-pretrained", default="openai", help="CLIP weights: tag or checkpoint path (default: openai)")
     parser.add_argument("--frame-every", type=int, default=2, help="score every k-th frame (default: 2)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
-    parser.add_argument("--out", default="runs/demo", help="run directory, replaced if it exists (default: runs/demo)")
+    parser.add_argument("--out", default="runs/demo",
+                        help="run directory (default: runs/demo); one a previous demo wrote is replaced, any other "
+                             "folder with files in it is refused")
+
+
+#: The file that marks a folder as a demo's output, which the next demo may delete and rewrite.
+DEMO_MARKER = ".vlmsafe-demo"
+
+
+def _refuse_foreign_out(out: Path) -> None:
+    """The demo deletes ``--out`` before it trains: only an empty folder or a previous demo's output."""
+    from vlmsafe_wrappers.cli.errors import CommandLineError
+
+    if out.is_dir() and not (out / DEMO_MARKER).is_file() and any(out.iterdir()):
+        raise CommandLineError(f"--out {out}: the folder holds files and is not a previous demo's output (it has no "
+                               f"{DEMO_MARKER}), so the demo will not delete it; give another --out, or remove the "
+                               f"folder yourself")
 
 
 def _choose_scorer(args: argparse.Namespace):
@@ -78,6 +94,7 @@ def _check_arguments(args: argparse.Namespace) -> None:
         raise CommandLineError(f"--out {out}: it is a file; the demo replaces a run directory there, not a file "
                                f"(give another --out)")
     check_output_dir(out, "--out")
+    _refuse_foreign_out(out)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -90,8 +107,12 @@ def run(args: argparse.Namespace) -> int:
 
     kind, scorer, what = _choose_scorer(args)
     out = Path(args.out)
+    _refuse_foreign_out(out)  # again: choosing the scorer took seconds
     if out.exists():
         shutil.rmtree(out)
+    out.mkdir(parents=True)
+    (out / DEMO_MARKER).write_text("written by `vlmsafe demo`: the next demo with this --out deletes this folder\n",
+                                   encoding="utf-8")
     cfg = TrainConfig(env=args.env, method=args.method, timesteps=args.timesteps, seed=args.seed, n_steps=args.n_steps,
                       # Every scorer's gate is calibrated, the oracle's too (centred on its neutral margin 0,
                       # docs/gate.md); a method without a gate has nothing to calibrate.

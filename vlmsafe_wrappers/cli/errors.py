@@ -36,34 +36,8 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
+from vlmsafe_wrappers._optional import OPTIONAL_MODULES, install_command
 from vlmsafe_wrappers.validation import UserFacingError
-
-#: Optional packages by the module a ``ModuleNotFoundError`` names: (distribution, the extra of
-#: vlmsafe-wrappers that installs it), read from pyproject.toml's ``[project.optional-dependencies]``
-#: (tests/test_cli_errors.py checks that they agree).
-OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
-    "torch": ("torch", "clip"),
-    "torchvision": ("torchvision", "clip"),
-    "open_clip": ("open_clip_torch", "clip"),
-    "safetensors": ("safetensors", "clip"),
-    "transformers": ("transformers", "vlm"),
-    "PIL": ("pillow", "vlm"),
-    "stable_baselines3": ("stable-baselines3", "sb3"),
-    "sb3_contrib": ("sb3-contrib", "sb3"),
-    "rich": ("rich", "sb3"),
-    "tensorboard": ("tensorboard", "sb3"),
-    "highway_env": ("highway-env", "highway"),
-    "mujoco": ("mujoco", "mujoco"),
-    "imageio": ("imageio", "mujoco"),
-    "pybullet": ("pybullet", "bullet"),
-    "metadrive": ("metadrive-simulator", "metadrive"),
-    "scipy": ("scipy", "stats"),
-    "matplotlib": ("matplotlib", "stats"),
-    "ray": ("ray", "sweep"),
-    "rl_zoo3": ("rl_zoo3", "zoo"),
-    "moviepy": ("moviepy", "video"),
-    "psutil": ("psutil", "bench"),
-}
 
 #: exit status of a user's mistake (argparse's, for a bad command line)
 USAGE_ERROR = 2
@@ -88,7 +62,7 @@ def install_hint(module: str) -> str | None:
         ('pip install "vlmsafe-wrappers[sb3]"', None)
     """
     found = OPTIONAL_MODULES.get(module.split(".")[0])
-    return None if found is None else f'pip install "vlmsafe-wrappers[{found[1]}]"'
+    return None if found is None else install_command(found[1])
 
 
 def debug_requested(args: argparse.Namespace | None = None) -> bool:
@@ -310,7 +284,7 @@ def check_checkpoint_path(value: Any, flag: str = "--clip-pretrained") -> None:
                                f"file (docs/scoring.md), a pretrained tag such as openai, or none (random weights)")
 
 
-def check_run_dirs(paths: Any) -> None:
+def check_run_dirs(paths: Any, require_train_config: bool = True) -> None:
     """Refuse any path that is not a run directory (missing, a file, no readable ``config.json``), before work starts.
 
     Example:
@@ -329,7 +303,7 @@ def check_run_dirs(paths: Any) -> None:
         if not path.is_dir():
             raise CommandLineError(f"{path}: it is a file, not a run directory (give folders written by "
                                    f"`vlmsafe train --out`)")
-        RunDir(path).read_config()  # names the missing or damaged config.json
+        RunDir(path).read_config(require_train_config)  # names the missing or damaged config.json
 
 
 # ----------------------------------------------------------------------------- the handler

@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     check_positive_int(args.resamples, "resamples (--resamples)")
     check_positive_int(args.last_epochs, "last_epochs (--last-epochs)")
     check_output_dir(args.out, "--out")
-    check_run_dirs(args.run_dir)
+    check_run_dirs(args.run_dir, require_train_config=False)  # the report reads what a config holds
     from vlmsafe_wrappers.runner.report import make_report
 
     path = make_report(args.run_dir, args.out, baseline=args.baseline, n_resamples=args.resamples,

@@ -266,6 +266,11 @@ class TrainConfig:
 
     def get_method(self) -> Method:
         """The method with ``hyper`` and ``cost_limit`` applied."""
+        base = get_method(self.method)  # an unknown method fails here, with the list of methods
+        unknown = sorted(set(self.hyper) - set(base.hyper))
+        if unknown:  # said in the flag's terms (a config file's or sweep's hyper block is the same key)
+            raise ValueError(f"{option_label('hyper')}: method {base.name!r} has no hyperparameters {unknown}; "
+                             f"it has {sorted(base.hyper)}")
         method = get_method(self.method, **self.hyper)
         if "cost_limit" in method.hyper and "cost_limit" not in self.hyper:
             method = method.with_overrides(cost_limit=self.cost_limit)
@@ -396,8 +401,14 @@ def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
+    raw = path.read_bytes()
     try:
-        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_unique_key_loader(path))  # noqa: S506 (SafeLoader)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:  # binary garbage, the wrong file (a model zip, an image): say which
+        raise ValueError(f"{path} is not a YAML file: it is not UTF-8 text (byte {e.start} of {len(raw)} is "
+                         f"0x{raw[e.start]:02x}, {e.reason}); give the YAML text file you meant") from None
+    try:
+        data = yaml.load(text, Loader=_unique_key_loader(path))  # noqa: S506 (SafeLoader)
     except yaml.YAMLError as exc:
         raise ValueError(f"{path} is not valid YAML: {exc}") from exc
     if data is None:
@@ -407,11 +418,13 @@ def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
-def split_train_block(values: Mapping[str, Any], where: str = "train block") -> dict[str, Any]:
+def split_train_block(values: Mapping[str, Any], where: str = "train block",
+                      places: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Sort a flat train block into TrainConfig keyword arguments (algo/policy/method keys nested).
 
     Raises ValueError naming the first key that is none of: a TrainConfig field, an argument of
-    the algorithm or its policy, a hyperparameter of the method.
+    the algorithm or its policy, a hyperparameter of the method. ``places`` names, for some keys,
+    where they were given instead of ``where`` (``--algo-kwargs`` for the keys of that flag).
 
     Example:
         >>> split_train_block({"method": "ppolag", "n_epochs": 40, "net_arch": [256, 256], "eta1": 0.05})  # doctest: +SKIP
@@ -445,6 +458,11 @@ def split_train_block(values: Mapping[str, Any], where: str = "train block") -> 
             policy_kwargs[key] = value
         elif key in method_hyper:
             hyper[key] = value
+        elif places and key in places:
+            raise ValueError(
+                f"{places[key]}: unknown key {key!r}; it takes arguments of SB3's {algo.upper()} {sorted(algo_names)}, "
+                f"policy arguments {sorted(policy_names)}, or hyperparameters of method {method_name!r} "
+                f"{sorted(method_hyper)}")
         else:
             raise ValueError(
                 f"{where}: unknown key {key!r}. A train block takes TrainConfig fields {sorted(fields)}, "
@@ -463,7 +481,7 @@ def split_train_block(values: Mapping[str, Any], where: str = "train block") -> 
 
 
 def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any] | None = None,
-                         where: str = "train block"):
+                         where: str = "train block", override_places: Mapping[str, str] | None = None):
     """A ``TrainConfig`` from a flat train block: the preset's values, then ``values``, then ``overrides``.
 
     Nested mappings (``algo_kwargs``, ``policy_kwargs``, ``hyper``, ``env_kwargs``, ``scorer_kwargs``)
@@ -486,7 +504,8 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
     merged: dict[str, Any] = {"preset": preset}
     for i, layer in enumerate(layers):
         context = {k: v for k, v in (("method", method), ("algo", algo)) if v is not None}
-        split = split_train_block({**layer, **context}, where=("preset " + preset) if i == 0 else where)
+        split = split_train_block({**layer, **context}, where=("preset " + preset) if i == 0 else where,
+                                  places=override_places if i == 2 else None)
         if any(split.get(k) is not None for k in _ROLLOUT_KEYS):
             # One setting in two units: the layer's own replaces the layers' below.
             for key in _ROLLOUT_KEYS:
@@ -605,6 +624,7 @@ def train_config_from_args(args: argparse.Namespace):
             setattr(args, dest, default)
     fields = _train_config_fields()
     flags: dict[str, Any] = {}
+    places: dict[str, str] = {}  # where a flag's key was given, for the unknown-key message
     for dest, value in given.items():
         if dest == "subproc":
             flags["vec_env"] = "subproc" if value else "dummy"
@@ -626,8 +646,16 @@ def train_config_from_args(args: argparse.Namespace):
                     raise ValueError(f"{key} is given twice, as --{key.replace('_', '-')} and in --algo-kwargs; "
                                      f"give it once")
             flags.update(value)
+            places.update(dict.fromkeys(value, "--algo-kwargs"))
         elif dest in fields:
             # A given flag may mean None on purpose (``--clip-pretrained none``: random weights).
             flags[dest] = value
     block = load_yaml(args.config) if getattr(args, "config", None) else {}
-    return resolve_train_config(block, flags, where=f"config file {args.config}" if args.config else "flags")
+    cfg = resolve_train_config(block, flags, where=f"config file {args.config}" if args.config else "flags",
+                               override_places=places)
+    if "worker_timeout" in given and cfg.vec_env != "subproc":
+        # Only a flag the user typed: the default (60 s) and a config file's value are fine without --subproc.
+        raise ValueError(f"--worker-timeout applies only to envs run in subprocesses (--subproc, or vec_env: subproc "
+                         f"in --config); these envs run in this process (vec_env {cfg.vec_env!r}), so it would be "
+                         f"ignored: add --subproc or drop --worker-timeout")
+    return cfg

@@ -160,7 +160,7 @@ def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrat
 def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
     """Read a run's config (and held-out records) for the report."""
     run = RunDir(run_dir)
-    config = run.read_config()
+    config = run.read_config(require_train_config=False)
     raw = config.get("train_config") or {}
     train_config = _normalized_train_config(raw) if raw else {}
     hyper = dict(train_config.get("hyper") or {})

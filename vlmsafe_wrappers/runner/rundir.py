@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-from vlmsafe_wrappers.fileio import read_json, write_json  # noqa: F401  (write_json is re-exported)
+from vlmsafe_wrappers.fileio import StateFileError, read_json, write_json  # noqa: F401  (write_json is re-exported)
 from vlmsafe_wrappers.runner.methods import upgrade_run_config
 from vlmsafe_wrappers.validation import UserFacingError
 from vlmsafe_wrappers.wrappers.held_out_seeds import SEEDS_FILE, refuse_training_seeds, training_seeds_of_run
@@ -119,14 +119,33 @@ class RunDir:
         # A RunDir goes wherever a path to the run directory does.
         return os.fspath(self.root)
 
-    def read_config(self) -> dict[str, Any]:
-        """The run's resolved configuration; a clear error when the directory is not a run."""
+    def read_config(self, require_train_config: bool = True) -> dict[str, Any]:
+        """The run's resolved configuration; a clear error when the directory is not a run.
+
+        The file must hold a JSON object, and (``require_train_config``, for whatever rebuilds the
+        run: resume, evaluation, diagnostics) its ``train_config`` must be an object too; otherwise
+        a ``StateFileError`` names the file and what is missing. ``vlmsafe report`` reads what it can.
+        """
         if not self.config.is_file():
             raise FileNotFoundError(
                 f"{self.root} is not a run directory: {self.config} is missing (make one with `vlmsafe train --out DIR`)"
             )
+        config = read_json(self.config, "the run's resolved configuration")
+        fix = "it was overwritten or is not a run's config.json; restore it from a checkpoint's copy " \
+              "(checkpoints/step-*/config.json) or rerun `vlmsafe train`"
+        if not isinstance(config, dict):
+            raise StateFileError(f"{self.config} (the run's resolved configuration) must hold a JSON object, got "
+                                 f"{type(config).__name__}; {fix}")
+        if require_train_config:
+            if "train_config" not in config:
+                raise StateFileError(f"{self.config} (the run's resolved configuration) has no 'train_config', the "
+                                     f"settings the run trained with; {fix}")
+            if not isinstance(config["train_config"], dict):
+                raise StateFileError(f"{self.config} (the run's resolved configuration): 'train_config' must be a "
+                                     f"JSON object of the run's settings, got {type(config['train_config']).__name__}; "
+                                     f"{fix}")
         # A run saved before 0.2 names its method in 0.2's terms, so it resumes as it ran.
-        return upgrade_run_config(read_json(self.config, "the run's resolved configuration"))
+        return upgrade_run_config(config)
 
     def training_seeds(self) -> frozenset[int]:
         """Reset seeds the run trained on, from ``seeds.json``."""

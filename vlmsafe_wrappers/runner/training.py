@@ -433,6 +433,7 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     from vlmsafe_wrappers.runner.lock import DirLock
 
     run = RunDir(out)
+    created = _folders_to_create(run.root)  # made by the lock below; removed again if the run writes nothing
     lock = DirLock(run.root, what="run directory").acquire()
     try:
         note = lock.takeover_note()
@@ -444,8 +445,43 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
             if isinstance(error, DiskFullError) or error.errno in DISK_FULL_ERRNOS:
                 raise _disk_full_stop(run, error, keep_checkpoints) from error
             raise
+    except BaseException:
+        if created:
+            _remove_if_only_the_lock(run.root, lock, created)
+        raise
     finally:
         lock.release()
+
+
+def _folders_to_create(folder: Path) -> list[Path]:
+    """The folders that making ``folder`` creates, deepest first (none if it exists)."""
+    missing = []
+    while not os.path.lexists(folder) and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def _remove_if_only_the_lock(root: Path, lock: Any, created: list[Path]) -> None:
+    """After a failed start into a folder ``train`` made: remove it if it holds only the lock, so a retry is clean.
+
+    A folder that held anything else (a seeds.json, a checkpoint, a file of the user's) is left
+    as it is; so is every folder that existed before ``train`` was called.
+    """
+    from vlmsafe_wrappers.runner.lock import LOCK_FILE
+
+    try:
+        if {entry.name for entry in os.scandir(root)} != {LOCK_FILE}:
+            return
+        os.unlink(root / LOCK_FILE)  # still held: no other process may have started in it
+    except OSError:
+        return
+    lock.release()
+    for folder in created:  # deepest first; one that someone else has put something in stays
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def _sha256_of(path: Path) -> str | None:
