@@ -36,34 +36,8 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
+from vlmsafe_wrappers._optional import OPTIONAL_MODULES, install_command
 from vlmsafe_wrappers.validation import UserFacingError
-
-#: Optional packages by the module a ``ModuleNotFoundError`` names: (distribution, the extra of
-#: vlmsafe-wrappers that installs it), read from pyproject.toml's ``[project.optional-dependencies]``
-#: (tests/test_cli_errors.py checks that they agree).
-OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
-    "torch": ("torch", "clip"),
-    "torchvision": ("torchvision", "clip"),
-    "open_clip": ("open_clip_torch", "clip"),
-    "safetensors": ("safetensors", "clip"),
-    "transformers": ("transformers", "vlm"),
-    "PIL": ("pillow", "vlm"),
-    "stable_baselines3": ("stable-baselines3", "sb3"),
-    "sb3_contrib": ("sb3-contrib", "sb3"),
-    "rich": ("rich", "sb3"),
-    "tensorboard": ("tensorboard", "sb3"),
-    "highway_env": ("highway-env", "highway"),
-    "mujoco": ("mujoco", "mujoco"),
-    "imageio": ("imageio", "mujoco"),
-    "pybullet": ("pybullet", "bullet"),
-    "metadrive": ("metadrive-simulator", "metadrive"),
-    "scipy": ("scipy", "stats"),
-    "matplotlib": ("matplotlib", "stats"),
-    "ray": ("ray", "sweep"),
-    "rl_zoo3": ("rl_zoo3", "zoo"),
-    "moviepy": ("moviepy", "video"),
-    "psutil": ("psutil", "bench"),
-}
 
 #: exit status of a user's mistake (argparse's, for a bad command line)
 USAGE_ERROR = 2
@@ -88,7 +62,7 @@ def install_hint(module: str) -> str | None:
         ('pip install "vlmsafe-wrappers[sb3]"', None)
     """
     found = OPTIONAL_MODULES.get(module.split(".")[0])
-    return None if found is None else f'pip install "vlmsafe-wrappers[{found[1]}]"'
+    return None if found is None else install_command(found[1])
 
 
 def debug_requested(args: argparse.Namespace | None = None) -> bool:
@@ -255,29 +229,22 @@ def check_scorer_factory(spec: Any, kwargs: Any = None, flag: str = "--scorer",
         ...
         vlmsafe_wrappers.cli.errors.CommandLineError: scorer (--scorer): scorer '...:no_such_factory': module ... has no attribute...
     """
-    import inspect
-
-    from vlmsafe_wrappers.runner.scorers import ScorerFactoryNotFound, find_scorer_factory, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import ScorerArgumentsMismatch, ScorerFactoryNotFound, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import check_scorer_factory as check_factory
 
     if not is_custom_scorer(spec):
         return
     try:
-        factory = find_scorer_factory(spec)
+        check_factory(spec, kwargs)
+    except ScorerArgumentsMismatch as exc:
+        raise CommandLineError(str(exc).replace("scorer_kwargs", f"scorer_kwargs ({kwargs_flag})", 1)
+                               + f" (the factory {spec})") from None
     except ScorerFactoryNotFound as exc:
         raise CommandLineError(f"scorer ({flag}): {exc}") from exc
     except (ImportError, TypeError, ValueError) as exc:
         if isinstance(exc, ImportError) or str(exc).startswith(f"scorer {spec!r}"):
             raise CommandLineError(f"scorer ({flag}): {exc}") from exc
         raise
-    try:
-        signature = inspect.signature(factory)
-    except (TypeError, ValueError):
-        return  # no signature to read (some C callables): the call itself checks the arguments
-    try:
-        signature.bind(**dict(kwargs or {}))
-    except TypeError as exc:
-        raise CommandLineError(f"scorer_kwargs ({kwargs_flag}): {dict(kwargs or {})} do not fit the factory "
-                               f"{spec}{signature} ({exc})") from None
 
 
 #: what makes CLIPScorer read ``pretrained`` as a checkpoint path rather than an open_clip tag
@@ -310,7 +277,7 @@ def check_checkpoint_path(value: Any, flag: str = "--clip-pretrained") -> None:
                                f"file (docs/scoring.md), a pretrained tag such as openai, or none (random weights)")
 
 
-def check_run_dirs(paths: Any) -> None:
+def check_run_dirs(paths: Any, require_train_config: bool = True) -> None:
     """Refuse any path that is not a run directory (missing, a file, no readable ``config.json``), before work starts.
 
     Example:
@@ -329,7 +296,7 @@ def check_run_dirs(paths: Any) -> None:
         if not path.is_dir():
             raise CommandLineError(f"{path}: it is a file, not a run directory (give folders written by "
                                    f"`vlmsafe train --out`)")
-        RunDir(path).read_config()  # names the missing or damaged config.json
+        RunDir(path).read_config(require_train_config)  # names the missing or damaged config.json
 
 
 # ----------------------------------------------------------------------------- the handler
