@@ -404,6 +404,7 @@ def test_ppolag_under_vec_vlm_score_with_clip_two_multipliers():
 
     cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="two-multiplier", scorer="clip", clip_pretrained=None,
                       timesteps=32, steps_per_epoch=32, n_envs=2, frame_size=64,
+                      calibration_frames=16,  # gated methods calibrate by default; a small buffer keeps it quick
                       env_kwargs={"width": 64, "height": 64, "max_episode_steps": 10})
     with pytest.warns(UserWarning, match="random"):
         t = build_training(cfg, progress=False)

@@ -47,7 +47,7 @@ def test_vlm_stack_is_composed_with_vector_scoring_and_shaping():
     from vlmsafe_wrappers.sb3 import VecVLMScore, VecVLMShaping
 
     cfg = TrainConfig(env="highway-fast-v0", method="vlmppolag+conf", timesteps=64, steps_per_epoch=32, n_envs=2,
-                      clip_pretrained=None, frame_size=64)
+                      clip_pretrained=None, frame_size=64, calibration_frames=16)  # calibrated by default: a small buffer
     with pytest.warns(UserWarning, match="random"):
         t = build_training(cfg, progress=False)
     assert isinstance(t.venv, VecVLMShaping) and isinstance(t.venv.venv, VecVLMScore)
