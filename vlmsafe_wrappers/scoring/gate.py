@@ -15,7 +15,6 @@ calibrates by the same rule on the log ratios. A scorer says which gate kind it 
 from __future__ import annotations
 
 import copy
-import json
 import math
 import numbers
 import os
@@ -52,6 +51,39 @@ _FORMAT_VERSION = 2  # 2 added center / method / spread / note to the calibratio
 #: log-ratio gate's file is refused there (version 3) rather than misread as a sigmoid gate.
 _KIND_FORMAT_VERSION = 3
 _READ_VERSIONS = (1, 2, 3)
+
+
+def _check_kappa_star(kappa_star: Any) -> float:
+    kappa_star = check_finite(kappa_star, "kappa_star")
+    if not 0.0 < kappa_star < 1.0:
+        raise ValueError(
+            f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
+        )
+    return kappa_star
+
+
+def _calibration_buffer(margins: Any, degenerate: str) -> np.ndarray:
+    """The margins of a calibration as a finite 1-D float64 array of at least ``MIN_CALIBRATION_MARGINS``."""
+    if degenerate not in ("widen", "error"):
+        raise ValueError(f"degenerate must be 'widen' or 'error', got {degenerate!r}")
+    try:
+        buffer = np.asarray(margins, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"margins must be a 1-D array of numbers, got {type(margins).__name__}") from None
+    if buffer.ndim != 1:
+        raise ValueError(f"margins must be a 1-D array (one margin per frame), got shape {buffer.shape}")
+    if len(buffer) < MIN_CALIBRATION_MARGINS:
+        raise ValueError(
+            f"calibration needs at least {MIN_CALIBRATION_MARGINS} margins, got {len(buffer)}; "
+            f"gather more frames (collect_margins(env, scorer, n_frames=500) is the paper's default)"
+        )
+    bad = ~np.isfinite(buffer)
+    if bad.any():
+        raise ValueError(
+            f"margins must be finite, but {int(bad.sum())} of {len(buffer)} are NaN or infinite "
+            f"(first at index {int(np.argmax(bad))}); check the scorer's output"
+        )
+    return buffer
 
 
 @dataclass(frozen=True)
@@ -279,32 +311,10 @@ class ConfidenceGate:
             >>> oracle.c, oracle.calibration.method, round(oracle.kappa(1.0), 3)
             (0.0, 'q10-q90', 1.0)
         """
-        kappa_star = check_finite(kappa_star, "kappa_star")
-        if not 0.0 < kappa_star < 1.0:
-            raise ValueError(
-                f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
-            )
+        kappa_star = _check_kappa_star(kappa_star)
         if center is not None:
             center = check_finite(center, "center")
-        if degenerate not in ("widen", "error"):
-            raise ValueError(f"degenerate must be 'widen' or 'error', got {degenerate!r}")
-        try:
-            buffer = np.asarray(margins, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise TypeError(f"margins must be a 1-D array of numbers, got {type(margins).__name__}") from None
-        if buffer.ndim != 1:
-            raise ValueError(f"margins must be a 1-D array (one margin per frame), got shape {buffer.shape}")
-        if len(buffer) < MIN_CALIBRATION_MARGINS:
-            raise ValueError(
-                f"calibration needs at least {MIN_CALIBRATION_MARGINS} margins, got {len(buffer)}; "
-                f"gather more frames (collect_margins(env, scorer, n_frames=500) is the paper's default)"
-            )
-        bad = ~np.isfinite(buffer)
-        if bad.any():
-            raise ValueError(
-                f"margins must be finite, but {int(bad.sum())} of {len(buffer)} are NaN or infinite "
-                f"(first at index {int(np.argmax(bad))}); check the scorer's output"
-            )
+        buffer = _calibration_buffer(margins, degenerate)
         return cls._fit(buffer, kappa_star, center, degenerate)
 
     @classmethod
@@ -596,35 +606,13 @@ class LogRatioGate(ConfidenceGate):
             >>> round(gate.kappa(m_one_iqr), 9)
             0.5
         """
-        kappa_star = check_finite(kappa_star, "kappa_star")
-        if not 0.0 < kappa_star < 1.0:
-            raise ValueError(
-                f"kappa_star must be strictly between 0 and 1 (the kappa one IQR from the median), got {kappa_star!r}"
-            )
+        kappa_star = _check_kappa_star(kappa_star)
         if center is not None:
             center = check_finite(center, "center")
             if not -1.0 < center < 1.0:
                 raise ValueError(f"center is a margin (r - c) / (r + c) strictly inside (-1, 1), got {center!r}")
             center = float(cls.log_ratio(center))
-        if degenerate not in ("widen", "error"):
-            raise ValueError(f"degenerate must be 'widen' or 'error', got {degenerate!r}")
-        try:
-            buffer = np.asarray(margins, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise TypeError(f"margins must be a 1-D array of numbers, got {type(margins).__name__}") from None
-        if buffer.ndim != 1:
-            raise ValueError(f"margins must be a 1-D array (one margin per frame), got shape {buffer.shape}")
-        if len(buffer) < MIN_CALIBRATION_MARGINS:
-            raise ValueError(
-                f"calibration needs at least {MIN_CALIBRATION_MARGINS} margins, got {len(buffer)}; "
-                f"gather more frames (collect_margins(env, scorer, n_frames=500) is the paper's default)"
-            )
-        bad = ~np.isfinite(buffer)
-        if bad.any():
-            raise ValueError(
-                f"margins must be finite, but {int(bad.sum())} of {len(buffer)} are NaN or infinite "
-                f"(first at index {int(np.argmax(bad))}); check the scorer's output"
-            )
+        buffer = _calibration_buffer(margins, degenerate)
         return cls._fit(np.asarray(cls.log_ratio(buffer)), kappa_star, center, degenerate)
 
 
