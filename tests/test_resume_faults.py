@@ -98,6 +98,13 @@ def half(tmp_path_factory) -> Path:
 # ----------------------------------------------------------------------------- the first seconds
 
 
+def _lock_names_a_holder(path) -> bool:
+    try:
+        return "pid" in json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+
+
 @pytest.mark.slow
 def test_kill_9_in_the_first_second_then_resume_gives_the_uninterrupted_run(tmp_path):
     reference = tmp_path / "reference"
@@ -108,8 +115,10 @@ def test_kill_9_in_the_first_second_then_resume_gives_the_uninterrupted_run(tmp_
     run = tmp_path / "run"
     proc = _cli(run, "--timesteps", str(TOTAL))
     # The run directory appears with its lock, well before config.json (the envs and the model are built first).
+    # Kill once the lock names its holder: between the file's creation and that write (microseconds) a
+    # kill leaves an empty lock, which a resume takes over too but cannot name (seen once in CI).
     deadline = time.monotonic() + 120
-    while not (run / ".lock").exists():
+    while not _lock_names_a_holder(run / ".lock"):
         assert proc.poll() is None and time.monotonic() < deadline, "vlmsafe train never locked its --out"
         time.sleep(0.002)
     os.kill(proc.pid, signal.SIGKILL)
@@ -320,4 +329,21 @@ def test_a_damaged_newest_checkpoint_is_skipped_by_name_for_the_older_one(half, 
     out = capsys.readouterr().out
     assert "note: skipping the damaged checkpoint step-000000000100 (" in out and "has 1000 bytes" in out
     assert "from its checkpoint at step 50" in out
+    _assert_same_run(run, reference)
+
+
+@pytest.mark.slow
+def test_an_empty_lock_left_by_a_kill_before_its_holder_was_written_is_taken_over(tmp_path):
+    # A kill between the lock file's creation and the write of its holder leaves it empty.
+    reference = tmp_path / "reference"
+    proc = _cli(reference, "--timesteps", str(TOTAL))
+    _, err = _finish(proc)
+    assert proc.returncode == 0, err[-3000:]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / ".lock").write_text("")
+    resumed = _cli(run, "--timesteps", str(TOTAL), "--resume")
+    out, err = _finish(resumed)
+    assert resumed.returncode == 0, err[-3000:]
+    assert "training starts it from step 0" in out
     _assert_same_run(run, reference)
