@@ -11,15 +11,17 @@
 # seed-mean ± std bands and lambda over training, and the cross-env table.
 #
 # Budget (docs/results.md): a measured learning curve of ppolag on CarReach with this configuration
-# (one seed, 500k steps): the return rises to ~27 at 280k steps and creeps to ~30 by 500k, the cost
-# holding near d = 25; so 500k steps per run, past the knee. About 16-21 min per run on this
-# shared 2-core machine (400-530 steps/s), 11-14 h for the 40 trials on one core. The sb3 preset
-# (2 x 64 MLPs, 10 epochs) is several times faster than the paper preset (57 steps/s here) and the
-# same for every method.
+# (one seed, 500k steps): the return rises to ~26 by 250k-300k steps (87% of its 500k value, ~30)
+# and creeps on slowly after, the cost holding near d = 25; so 300k steps per run, at the end of
+# the knee. Oracle runs render no frames (the oracle reads state), so every method trains at
+# ~450-600 steps/s alone on this 2-core machine: ~10 min per CarReach run, ~2 h for its 20 trials
+# on both cores. The sb3 preset (2 x 64 MLPs, 10 epochs) is several times faster than the paper
+# preset (57 steps/s here) and the same for every method. CarReach's trials come first; a stopped
+# sweep continues with --resume.
 envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
 methods: [ppolag, cppopid, vlmppolag, vlmppolag+conf]
 seeds: [0, 1, 2, 3, 4]
-timesteps: 500000
+timesteps: 300000
 scorer: oracle
 train:
   preset: sb3

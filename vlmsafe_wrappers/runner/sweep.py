@@ -429,7 +429,13 @@ class SweepConfig:
         return keys
 
     def trials(self) -> list[Trial]:
-        """Every combination: envs x methods x (the grid keys that apply to the method) x seeds."""
+        """Every combination: envs x methods x (the grid keys that apply to the method) x seeds.
+
+        Ordered env by env, and within an env seed by seed: every method and grid point gets seed 0
+        before any gets seed 1. Ray starts trials in this order, so a sweep stopped part way (a
+        session's end, a budget) leaves each method with the same number of seeds, not all seeds of
+        the first methods and none of the last.
+        """
         from vlmsafe_wrappers.runner.config import resolve_train_config
         from vlmsafe_wrappers.runner.methods import get_method
 
@@ -470,6 +476,7 @@ class SweepConfig:
                                 f"seeds (train.train_seeds, by default 0..999): {exc}") from None
                         checked_pools.add(tuple(cfg.train_seeds))
                     out.append(Trial(name, env, method, seed, combo, cfg.to_dict(), eval_seeds, episodes))
+        out.sort(key=lambda t: (self.envs.index(t.env), self.seeds.index(t.seed)))  # stable: methods keep their order
         names = [t.name for t in out]
         if len(set(names)) != len(names):
             raise SweepConfigError("sweep config: two trials got the same directory name; make the env ids or grid values distinct")

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
+import numpy as np
 
 from vlmsafe_wrappers.fileio import StateFileError, atomic_write_bytes, read_json
 from vlmsafe_wrappers.lagrange import (
@@ -34,11 +35,35 @@ from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, defaul
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
 from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
+from vlmsafe_wrappers.wrappers.render_frame import as_rendered_frame
 
 
 #: Seconds the subprocess workers get to build their envs (imports, simulators, assets) when
 #: ``worker_timeout`` is shorter.
 START_TIMEOUT_S = 300.0
+
+
+class PixelFreeFrames(RenderFrame):
+    """``RenderFrame``'s cadence with a 1 x 1 black placeholder in place of the render.
+
+    The privileged oracle reads simulator state and never the pixels, yet ``VLMScore`` scores
+    ``info["frame"]`` when one arrives (reset and every k-th step). Rendering those frames cost
+    about half of an oracle run's wall time on CarReach (~3.5 ms per step of the ray caster);
+    rendering reads the state and changes nothing in it, so the run is the same step for step
+    (tests/test_training.py checks the logs against a run that renders).
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = PixelFreeFrames(gym.make("CartPole-v1", render_mode="rgb_array"), size=32, every=2)
+        >>> env.reset(seed=0)[1]["frame"].shape, "frame" in env.step(0)[4], "frame" in env.step(0)[4]
+        ((1, 1, 3), False, True)
+    """
+
+    _PLACEHOLDER = as_rendered_frame(np.zeros((1, 1, 3), np.uint8))
+
+    def _render(self) -> np.ndarray:
+        self.last_frame = self._PLACEHOLDER
+        return self.last_frame
 
 
 @dataclass(frozen=True)
@@ -90,7 +115,8 @@ class EnvFactory:
         env = CostBudget(env, cost_limit=self.cost_limit)
         env = Monitor(env, info_keywords=("episode_cost",))
         if self.render:
-            env = RenderFrame(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
+            frames = PixelFreeFrames if self.oracle else RenderFrame
+            env = frames(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
         if self.oracle:
             from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
 
@@ -195,7 +221,8 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
         return None
     if not cfg.calibrate:
         return default_gate(scorer)  # the scorer's prior: CLIP's (s, c) = (100, 0), the yes/no VLM's |m|
-    env = RenderFrame(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
+    frames = PixelFreeFrames if scorer is None else RenderFrame  # None: the oracle, which ignores pixels
+    env = frames(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
     # The calibration episodes use training seeds too: no evaluation scenario is looked at.
     env = SeedSchedule(env, cfg.train_seeds, strict=True)
     try:
