@@ -167,3 +167,22 @@ def test_sweep_on_ray_killed_resumed_and_a_failed_trial_retried(tmp_path):
     report = (out / "report" / "report.md").read_text()
     assert "| ppolag | 2 | 4 |" in report and "| vlmppolag (helpers_scorers:fail_once) | 2 | 4 |" in report
     assert "Held-out rates against ppolag" in report and "# Evaluation report" in text
+
+
+def test_trials_run_seed_by_seed_so_a_stopped_sweep_stays_balanced():
+    sweep = SweepConfig.from_dict({
+        "envs": ["vlmsafe/CarReach-v0", "highway-fast-v0"], "methods": ["ppolag", "cppopid", "vlmppolag"],
+        "seeds": [3, 1, 2], "scorer": "oracle", "timesteps": 512, "train": {"n_steps": 128},
+        "grid": {"eta2": [0.0, 0.05]},
+    })
+    order = [(t.env, t.seed, t.method, t.grid.get("eta2")) for t in sweep.trials()]
+    assert len(order) == 2 * 3 * 4
+    # env by env, then the seeds in the file's order; every method and grid point once per seed
+    assert [(e, s) for e, s, _, _ in order[:4]] == [("vlmsafe/CarReach-v0", 3)] * 4
+    assert [m for _, _, m, _ in order[:4]] == ["ppolag", "cppopid", "vlmppolag", "vlmppolag"]
+    assert [s for _, s, _, _ in order[:12]] == [3] * 4 + [1] * 4 + [2] * 4
+    assert {e for e, _, _, _ in order[12:]} == {"highway-fast-v0"}
+    for k in range(0, len(order), 4):  # any prefix of whole seeds gives every method the same count
+        block = order[k:k + 4]
+        assert sorted((m, g) for _, _, m, g in block) == sorted(
+            [("ppolag", None), ("cppopid", None), ("vlmppolag", 0.0), ("vlmppolag", 0.05)])
