@@ -186,3 +186,55 @@ def test_trials_run_seed_by_seed_so_a_stopped_sweep_stays_balanced():
         block = order[k:k + 4]
         assert sorted((m, g) for _, _, m, g in block) == sorted(
             [("ppolag", None), ("cppopid", None), ("vlmppolag", 0.0), ("vlmppolag", 0.05)])
+
+
+def test_ray_stop_advice_is_dropped_and_every_other_message_passes():
+    import logging
+
+    from vlmsafe_wrappers.runner.sweep import _without_ray_stop_advice
+
+    seen: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            seen.append(record.getMessage())
+
+    tune_log, analysis_log = (logging.getLogger(n) for n in ("ray.tune.tune", "ray.tune.analysis.experiment_analysis"))
+    handler = Keep()
+    for logger in (tune_log, analysis_log):
+        logger.addHandler(handler)
+    try:
+        with _without_ray_stop_advice():
+            tune_log.warning("Experiment has been interrupted, but the most recent state was saved.\n"
+                             "Resume experiment with: Tuner.restore(path=...)")
+            analysis_log.warning("Failed to fetch metrics for 38 trial(s):\n- _trainable_00002: FileNotFoundError")
+            tune_log.warning("Trial x errored")
+        tune_log.warning("Experiment has been interrupted (outside a sweep's fit)")
+    finally:
+        for logger in (tune_log, analysis_log):
+            logger.removeHandler(handler)
+    assert seen == ["Trial x errored", "Experiment has been interrupted (outside a sweep's fit)"]
+
+
+@pytest.mark.slow
+def test_a_sweep_stopped_with_ctrl_c_gives_its_own_resume_command_not_rays(tmp_path):
+    pytest.importorskip("ray")
+    import yaml
+
+    config, out = tmp_path / "sweep.yaml", tmp_path / "out"
+    config.write_text(yaml.safe_dump({
+        "envs": ["vlmsafe/CarReach-v0"], "methods": ["ppolag"], "seeds": [0, 1, 2, 3], "timesteps": 200000,
+        "train": {"n_steps": 128, "checkpoint_every": 128, "env_kwargs": CARREACH, "n_epochs": 1, "net_arch": [8]},
+    }))
+    with open(tmp_path / "log", "w") as log:
+        proc = _start(["--config", str(config), "--out", str(out), "--num-cpus", "1", "--max-concurrent", "1"], log)
+        deadline = time.monotonic() + 300
+        first = out / "vlmsafe-CarReach-v0__ppolag__seed0"
+        while time.monotonic() < deadline and proc.poll() is None and not (
+                (first / "progress.csv").is_file() and _timesteps(first)):
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends to the terminal's foreground group
+        proc.wait(timeout=120)
+    text = (tmp_path / "log").read_text()
+    assert "4 trials did not finish" in text and "--resume" in text, text[-3000:]
+    assert "Tuner.restore" not in text and "Failed to fetch metrics" not in text, text[-3000:]

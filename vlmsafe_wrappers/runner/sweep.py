@@ -43,6 +43,7 @@ import importlib
 import io
 import itertools
 import json
+import logging
 import math
 import os
 import shutil
@@ -788,6 +789,34 @@ def check_cluster_fits(nodes: Sequence[Mapping[str, Any]], request: Mapping[str,
                           f"node that has them")
 
 
+class _RayStopAdvice(logging.Filter):
+    """Drops Ray Tune's two messages on a stopped sweep, which the sweep's own replaces.
+
+    Ray suggests ``Tuner.restore(...)`` (the command to continue is ``vlmsafe sweep --resume``) and
+    lists every trial that never started as a FileNotFoundError (no result.json yet), one line each
+    (38 lines for a 40-trial sweep stopped early). The sweep prints the unfinished trials and the
+    resume command itself. Every other Ray message passes.
+    """
+
+    DROPPED = ("Experiment has been interrupted", "Failed to fetch metrics for")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(self.DROPPED)
+
+
+@contextmanager
+def _without_ray_stop_advice() -> Iterator[None]:
+    loggers = [logging.getLogger(name) for name in ("ray.tune.tune", "ray.tune.analysis.experiment_analysis")]
+    advice = _RayStopAdvice()
+    for logger in loggers:
+        logger.addFilter(advice)
+    try:
+        yield
+    finally:
+        for logger in loggers:
+            logger.removeFilter(advice)
+
+
 @contextmanager
 def _ray_for_sweep(ray, address: str | None, num_cpus: int | None, request: Mapping[str, float],
                    connect_timeout_s: float) -> Iterator[None]:
@@ -914,7 +943,8 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
                                           failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                                           callbacks=[_tune_callback()]),
             )
-            results = tuner.fit()
+            with _without_ray_stop_advice():
+                results = tuner.fit()
             for result in results:
                 name = (result.config or {}).get("trial", {}).get("name")
                 if result.error is not None and name:
