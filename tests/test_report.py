@@ -297,3 +297,46 @@ def test_one_env_has_no_cross_env_table_and_the_tables_resample_2000_times(tmp_p
     text = make_report(runs, tmp_path / "report").read_text()
     assert "## Across environments" not in text
     assert "(2000 resamples)" in text  # the paper's tables (its hyperparameter table: 2000)
+
+
+def test_the_multiplier_table_says_when_lambda_moved_and_which_term_moved_it(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.logger import configure
+
+    n_steps, d = 100, 25.0
+    # Epoch k ends at step 100 k; its episode's cost: the first violation (> d) is in epoch 3.
+    epoch_costs = {"a": [10.0, 20.0, 30.0, 40.0, 5.0], "b": [26.0, 0.0, 0.0, 0.0, 0.0]}
+    lambdas = {"a": [0.0, 0.0, 0.2, 0.5, 0.4], "b": [0.3, 0.2, 0.1, 0.05, 0.0]}
+    eta2 = {"a": [-0.005, 0.002, -0.004, -0.003, 0.001], "b": [-0.004] * 5}
+    runs = []
+    for seed, key in enumerate("ab"):
+        episodes = [(k * n_steps - 5, 1.0, c) for k, c in enumerate(epoch_costs[key], start=1)]
+        run = make_full_run(tmp_path, f"vlm-{key}", method="vlmppolag", scorer="oracle", seed=seed, n_steps=n_steps,
+                            episodes=episodes)
+        logger = configure(str(run), ["csv"])
+        for k, (lam, e2, c) in enumerate(zip(lambdas[key], eta2[key], epoch_costs[key]), start=1):
+            logger.record("time/total_timesteps", k * n_steps)
+            logger.record("safety/lambda", lam)
+            logger.record("safety/eta1_term", 0.035 * (c - d))
+            logger.record("safety/eta2_term", e2)
+            logger.dump(step=k * n_steps)
+        logger.close()
+        runs.append(run)
+    runs.append(make_full_run(tmp_path, "pid-0", method="cppopid", n_steps=n_steps,
+                              episodes=[(95, 1.0, 50.0), (195, 1.0, 0.0)]))  # no progress.csv: no lambda logged
+    make_report(runs, tmp_path / "report", baseline="cppopid", n_resamples=200)
+    rows = {r["variant"]: r for r in read_csv_rows(tmp_path / "report" / "multiplier.csv")}
+    vlm = rows["vlmppolag (oracle)"]
+    # first violation: seed a at step 300 (lambda in force: 0.0, the update at 200), seed b at 100 (none before: 0)
+    assert float(vlm["first_violation_step"]) == pytest.approx((300 + 100) / 2)
+    assert float(vlm["lambda_then"]) == pytest.approx((0.0 + 0.0) / 2)
+    assert float(vlm["lambda_final"]) == pytest.approx((0.4 + 0.0) / 2)
+    eta1 = [np.mean([0.035 * (c - d) for c in epoch_costs[k]]) for k in "ab"]
+    assert float(vlm["eta1_mean"]) == pytest.approx(np.mean(eta1))
+    assert float(vlm["eta2_mean"]) == pytest.approx(np.mean([np.mean(eta2[k]) for k in "ab"]))
+    assert float(vlm["eta2_up"]) == pytest.approx((2 / 5 + 0 / 5) / 2)
+    assert rows["cppopid"]["lambda_final"] == "nan" or np.isnan(float(rows["cppopid"]["lambda_final"]))
+    text = (tmp_path / "report" / "report.md").read_text()
+    section = text.split("### The multiplier")[1].split("###")[0]
+    assert "| vlmppolag (oracle) | 2 | 200 | 0.000 | 0.200 |" in section and "| 20 |" in section
+    assert "| cppopid | 1 | 100 | - | - | - | - | - |" in section

@@ -378,6 +378,76 @@ def training_table(group: Group, last: int = LAST_EPOCHS) -> list[TrainingRow]:
     return rows
 
 
+@dataclass(frozen=True)
+class MultiplierRow:
+    """What moved a variant's multiplier over training, averaged over its seeds (``multiplier_table``).
+
+    ``first_violation_step``: the end of the first epoch whose J_C exceeded d; ``lambda_then``:
+    the multiplier in force during that epoch (the last update before it; 0 if none);
+    ``eta1_mean`` / ``eta2_mean``: the mean per-update cost term eta1 (J_C - d) and anticipatory
+    term eta2 (mean c_vlm - tau); ``eta2_up``: the share of updates whose eta2 term was > 0 (it
+    pushed lambda up). The eta columns are NaN for rules that log no such terms (PID).
+    """
+
+    variant: str
+    n_seeds: int
+    first_violation_step: float
+    lambda_then: float
+    lambda_final: float
+    eta1_mean: float
+    eta2_mean: float
+    eta2_up: float
+
+    def cells(self) -> list[str]:
+        def f(x: float, spec: str) -> str:
+            return "-" if math.isnan(x) else format(x, spec)
+
+        return [self.variant, str(self.n_seeds), f(self.first_violation_step, ",.0f"), f(self.lambda_then, ".3f"),
+                f(self.lambda_final, ".3f"), f(self.eta1_mean, "+.4f"), f(self.eta2_mean, "+.4f"),
+                f(100 * self.eta2_up, ".0f")]
+
+
+def multiplier_table(group: Group) -> list[MultiplierRow]:
+    """Per variant: when the first violation came, the multiplier then, and what each term of the rule did.
+
+    This is the table that says whether the anticipatory term raised lambda before the cost did:
+    an ``eta2_up`` of 0 means mean c_vlm never exceeded tau, so that term only ever lowered lambda.
+
+    Example:
+        >>> rows = multiplier_table(group_runs([load_run("runs/ppolag-0")])[0])  # doctest: +SKIP
+    """
+    rows = []
+    for variant, runs in group.variants().items():
+        firsts, thens, finals, eta1s, eta2s, ups = [], [], [], [], [], []
+        for run in runs:
+            m = epoch_metrics(run)
+            steps, lam = lambda_curve(run)
+            if len(lam):
+                finals.append(float(lam[-1]))
+            over = np.flatnonzero(m["J_C"] > group.cost_limit)
+            if len(over):
+                step = float(m["step"][over[0]])
+                firsts.append(step)
+                if len(lam):  # a run without a logged lambda has nothing to say here
+                    before = lam[steps < step]
+                    thens.append(float(before[-1]) if len(before) else 0.0)
+            progress = RunDir(run.path).progress
+            if progress.is_file():
+                from vlmsafe_wrappers.evaluation.plots import read_progress
+
+                cols = read_progress(progress)
+                for key, sink in (("safety/eta1_term", eta1s), ("safety/eta2_term", eta2s)):
+                    values = cols.get(key)
+                    if values is not None and np.any(~np.isnan(values)):
+                        sink.append(float(np.nanmean(values)))
+                        if key == "safety/eta2_term":
+                            ups.append(float(np.mean(values[~np.isnan(values)] > 0)))
+        mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
+        rows.append(MultiplierRow(variant, len(runs), mean(firsts), mean(thens), mean(finals), mean(eta1s),
+                                  mean(eta2s), mean(ups)))
+    return rows
+
+
 # --------------------------------------------------------------------------- held-out differences
 
 
@@ -638,6 +708,7 @@ def make_report(
     training_rows: list[dict[str, Any]] = []
     heldout_rows: list[dict[str, Any]] = []
     diff_rows: list[dict[str, Any]] = []
+    multiplier_rows: list[dict[str, Any]] = []
     for group in groups:
         folder = out if len(groups) == 1 else out / group.name
         folder.mkdir(parents=True, exist_ok=True)
@@ -660,6 +731,16 @@ def make_report(
                                   "n_seeds": r.n_seeds, "J_R_mean": r.j_r_mean, "J_R_std": r.j_r_std,
                                   "J_C_mean": r.j_c_mean, "J_C_std": r.j_c_std, "within_budget": r.within_budget,
                                   "epochs": r.epochs})
+
+        mrows = multiplier_table(group)
+        if any(not math.isnan(r.lambda_final) for r in mrows):
+            lines += ["", "### The multiplier: when the first violation came, and what moved lambda (mean over seeds)",
+                      "", "eta1 term: eta1 (J_C - d) per update; eta2 term: the anticipatory eta2 (mean c_vlm - tau); "
+                      "eta2 up: % of updates in which it raised lambda. '-': the rule logs no such term.", ""]
+            lines += _table(["method", "seeds", "first violation (step)", "lambda then", "final lambda",
+                             "eta1 term", "eta2 term", "eta2 up %"], [r.cells() for r in mrows])
+            for r in mrows:
+                multiplier_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **r.__dict__})
 
         lines += ["", "### Held-out evaluation (pooled episodes, 95% bootstrap CIs)", ""]
         table = []
@@ -733,7 +814,8 @@ def make_report(
         lines += [f"![{f.stem}]({f.relative_to(out).as_posix()})" for f in across]
 
     written = [p for p in (_write_csv(out / "training.csv", training_rows), _write_csv(out / "heldout.csv", heldout_rows),
-                           _write_csv(out / "differences.csv", diff_rows)) if p is not None]
+                           _write_csv(out / "differences.csv", diff_rows),
+                           _write_csv(out / "multiplier.csv", multiplier_rows)) if p is not None]
     lines += ["", "CSV: " + ", ".join(p.name for p in written)]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
