@@ -958,10 +958,11 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
               f"--resume to continue them: {', '.join(unfinished)}", flush=True)
     report_path = None
     if report and finished:
-        from vlmsafe_wrappers.runner.report import make_report
+        from vlmsafe_wrappers.runner.report import LAST_EPOCHS, PAPER_TABLE_RESAMPLES, make_report
 
-        opts = sweep.report
+        opts = sweep.report  # the defaults of `vlmsafe report`, so the two reports of one sweep agree
         report_path = make_report([out / n for n in finished], out / "report", baseline=opts.get("baseline"),
-                                  n_resamples=opts.get("resamples", 5000), last_epochs=opts.get("last_epochs", 10))
+                                  n_resamples=opts.get("resamples", PAPER_TABLE_RESAMPLES),
+                                  last_epochs=opts.get("last_epochs", LAST_EPOCHS))
     return {"finished": finished, "failed": failed, "unfinished": unfinished, "skipped": skipped,
             "report": report_path}
