@@ -117,15 +117,16 @@ def test_sweep_on_ray_killed_resumed_and_a_failed_trial_retried(tmp_path):
     args = ["--config", str(config), "--out", str(out), "--num-cpus", "1", "--max-concurrent", "1"]
     names = [f"vlmsafe-CarReach-v0__{m}__seed{s}" for m in ("ppolag", "vlmppolag") for s in (0, 1)]
 
-    # 1. Start the sweep; kill the whole process group once one trial has finished and another has
-    #    checkpointed (its progress.csv has a row), so the second one is interrupted mid-training.
+    # 1. Start the sweep; kill the whole process group once one trial has finished and a ppolag trial
+    #    has checkpointed (its progress.csv has a row), so that one is interrupted mid-training. A
+    #    ppolag trial calls no scorer, so the scorer's one failure cannot race the kill.
     with open(tmp_path / "first.log", "w") as log:
         proc = _start(args, log)
         deadline = time.monotonic() + 300
         killed_in = None
         while time.monotonic() < deadline and proc.poll() is None:
             done = [n for n in names if (out / n / FINISHED_FILE).is_file()]
-            running = [n for n in names if n not in done and (out / n / "checkpoints").is_dir()
+            running = [n for n in names if n not in done and "__ppolag__" in n and (out / n / "checkpoints").is_dir()
                        and (out / n / "progress.csv").is_file() and _timesteps(out / n)]
             if done and running:
                 killed_in = running[0]
