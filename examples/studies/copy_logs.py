@@ -10,7 +10,7 @@ trial:
 A trial counts as finished when its sweep-trial.json exists (written after training and the
 held-out evaluation). Files copied: what the report reads (config.json, progress.csv,
 episodes.csv, eval/records.json) and what says how the run went (seeds.json, lagrange.json,
-sweep-trial.json, eval/summary.json).
+gate.json, sweep-trial.json, eval/summary.json).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-FILES = ("config.json", "progress.csv", "episodes.csv", "seeds.json", "lagrange.json", "sweep-trial.json",
+FILES = ("config.json", "progress.csv", "episodes.csv", "seeds.json", "lagrange.json", "gate.json", "sweep-trial.json",
          "eval/records.json", "eval/summary.json")
 
 
