@@ -14,9 +14,10 @@
 # (one seed, 500k steps): the return rises to ~26 by 250k-300k steps (87% of its 500k value, ~30)
 # and creeps on slowly after, the cost holding near d = 25; so 300k steps per run, at the end of
 # the knee. Oracle runs render no frames (the oracle reads state), so every method trains at
-# ~450-600 steps/s alone on this 2-core machine: ~10 min per CarReach run, ~2 h for its 20 trials
-# on both cores. The sb3 preset (2 x 64 MLPs, 10 epochs) is several times faster than the paper
-# preset (57 steps/s here) and the same for every method. CarReach's trials come first; a stopped
+# ~450-600 steps/s alone on this 2-core machine, ~400 each with two at once: 12-13 min per CarReach
+# run, ~2.5 h for its 20 trials on both cores (RaceTrack-L2 two to three times that). The sb3
+# preset (2 x 64 MLPs, 10 epochs) is several times faster than the paper preset (57 steps/s here)
+# and the same for every method. CarReach's trials come first; a stopped
 # sweep continues with --resume.
 envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
 methods: [ppolag, cppopid, vlmppolag, vlmppolag+conf]
