@@ -105,13 +105,18 @@ def _lock_names_a_holder(path) -> bool:
         return False
 
 
-@pytest.mark.slow
-def test_kill_9_in_the_first_second_then_resume_gives_the_uninterrupted_run(tmp_path):
-    reference = tmp_path / "reference"
+@pytest.fixture(scope="module")
+def cli_reference(tmp_path_factory) -> Path:
+    """The uninterrupted run of ``vlmsafe train`` with the tests' flags, in a process of its own."""
+    reference = tmp_path_factory.mktemp("cli-reference") / "run"
     proc = _cli(reference, "--timesteps", str(TOTAL))
     _, err = _finish(proc)
     assert proc.returncode == 0, err[-3000:]
+    return reference
 
+
+@pytest.mark.slow
+def test_kill_9_in_the_first_second_then_resume_gives_the_uninterrupted_run(tmp_path, cli_reference):
     run = tmp_path / "run"
     proc = _cli(run, "--timesteps", str(TOTAL))
     # The run directory appears with its lock, well before config.json (the envs and the model are built first).
@@ -132,7 +137,7 @@ def test_kill_9_in_the_first_second_then_resume_gives_the_uninterrupted_run(tmp_
     assert resumed.returncode == 0, err[-3000:]
     assert f"named pid {proc.pid}" in out and "ended without releasing it" in out
     assert "training starts it from step 0" in out
-    _assert_same_run(run, reference)
+    _assert_same_run(run, cli_reference)
     assert (run / ".lock").read_text() == ""  # released cleanly
 
 
@@ -333,12 +338,8 @@ def test_a_damaged_newest_checkpoint_is_skipped_by_name_for_the_older_one(half, 
 
 
 @pytest.mark.slow
-def test_an_empty_lock_left_by_a_kill_before_its_holder_was_written_is_taken_over(tmp_path):
+def test_an_empty_lock_left_by_a_kill_before_its_holder_was_written_is_taken_over(tmp_path, cli_reference):
     # A kill between the lock file's creation and the write of its holder leaves it empty.
-    reference = tmp_path / "reference"
-    proc = _cli(reference, "--timesteps", str(TOTAL))
-    _, err = _finish(proc)
-    assert proc.returncode == 0, err[-3000:]
     run = tmp_path / "run"
     run.mkdir()
     (run / ".lock").write_text("")
@@ -346,4 +347,4 @@ def test_an_empty_lock_left_by_a_kill_before_its_holder_was_written_is_taken_ove
     out, err = _finish(resumed)
     assert resumed.returncode == 0, err[-3000:]
     assert "training starts it from step 0" in out
-    _assert_same_run(run, reference)
+    _assert_same_run(run, cli_reference)

@@ -287,12 +287,7 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
         return {"step": np.array([e * n_steps for e in epochs], dtype=float),
                 "J_R": np.array([np.mean([r for r, _ in by_epoch[e]]) for e in epochs]),
                 "J_C": np.array([np.mean([c for _, c in by_epoch[e]]) for e in epochs])}
-    progress = RunDir(run.path).progress
-    if not progress.is_file():
-        return {"step": np.array([]), "J_R": np.array([]), "J_C": np.array([])}
-    from vlmsafe_wrappers.evaluation.plots import read_progress
-
-    cols = read_progress(progress)
+    cols = progress_columns(run)
     cost = cols.get("safety/ep_cost_mean")
     ret = cols.get("rollout/ep_rew_mean")
     if cost is None or ret is None:
@@ -302,14 +297,22 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
     return {"step": step[keep], "J_R": ret[keep], "J_C": cost[keep]}
 
 
-def lambda_curve(run: RunInfo) -> tuple[np.ndarray, np.ndarray]:
-    """``safety/lambda`` against environment steps from the run's ``progress.csv`` (empty without)."""
+def progress_columns(run: RunInfo) -> dict[str, np.ndarray]:
+    """The run's ``progress.csv`` as ``{column: float array}`` (``read_progress``), ``{}`` without one."""
     progress = RunDir(run.path).progress
     if not progress.is_file():
-        return np.array([]), np.array([])
+        return {}
     from vlmsafe_wrappers.evaluation.plots import read_progress
 
-    cols = read_progress(progress)
+    return read_progress(progress)
+
+
+def lambda_curve(run: RunInfo, cols: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``safety/lambda`` against environment steps from the run's ``progress.csv`` (empty without).
+
+    ``cols``: the run's ``progress_columns``, when the caller has read them already.
+    """
+    cols = progress_columns(run) if cols is None else cols
     if "safety/lambda" not in cols:
         return np.array([]), np.array([])
     lam = cols["safety/lambda"]
@@ -407,6 +410,12 @@ class MultiplierRow:
                 f(100 * self.eta2_up, ".0f")]
 
 
+def _logged(cols: Mapping[str, np.ndarray], key: str) -> np.ndarray:
+    """A column's values on the rows that logged it (empty when the column is absent)."""
+    values = cols.get(key)
+    return np.array([]) if values is None else values[~np.isnan(values)]
+
+
 def multiplier_table(group: Group) -> list[MultiplierRow]:
     """Per variant: when the first violation came, the multiplier then, and what each term of the rule did.
 
@@ -421,7 +430,8 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
         firsts, thens, finals, eta1s, eta2s, ups = [], [], [], [], [], []
         for run in runs:
             m = epoch_metrics(run)
-            steps, lam = lambda_curve(run)
+            cols = progress_columns(run)
+            steps, lam = lambda_curve(run, cols)
             if len(lam):
                 finals.append(float(lam[-1]))
             over = np.flatnonzero(m["J_C"] > group.cost_limit)
@@ -431,17 +441,12 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
                 if len(lam):  # a run without a logged lambda has nothing to say here
                     before = lam[steps < step]
                     thens.append(float(before[-1]) if len(before) else 0.0)
-            progress = RunDir(run.path).progress
-            if progress.is_file():
-                from vlmsafe_wrappers.evaluation.plots import read_progress
-
-                cols = read_progress(progress)
-                for key, sink in (("safety/eta1_term", eta1s), ("safety/eta2_term", eta2s)):
-                    values = cols.get(key)
-                    if values is not None and np.any(~np.isnan(values)):
-                        sink.append(float(np.nanmean(values)))
-                        if key == "safety/eta2_term":
-                            ups.append(float(np.mean(values[~np.isnan(values)] > 0)))
+            eta1, eta2 = (_logged(cols, key) for key in ("safety/eta1_term", "safety/eta2_term"))
+            if len(eta1):
+                eta1s.append(float(eta1.mean()))
+            if len(eta2):
+                eta2s.append(float(eta2.mean()))
+                ups.append(float(np.mean(eta2 > 0)))
         mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
         rows.append(MultiplierRow(variant, len(runs), mean(firsts), mean(thens), mean(finals), mean(eta1s),
                                   mean(eta2s), mean(ups)))

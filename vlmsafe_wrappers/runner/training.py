@@ -50,7 +50,7 @@ class PixelFreeFrames(RenderFrame):
     ``info["frame"]`` when one arrives (reset and every k-th step). Rendering those frames cost
     about half of an oracle run's wall time on CarReach (~3.5 ms per step of the ray caster);
     rendering reads the state and changes nothing in it, so the run is the same step for step
-    (tests/test_training.py checks the logs against a run that renders).
+    (tests/test_pixel_free_frames.py checks the logs against a run that renders).
 
     Example:
         >>> import gymnasium as gym
