@@ -298,7 +298,11 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
 
 
 def progress_columns(run: RunInfo) -> dict[str, np.ndarray]:
-    """The run's ``progress.csv`` as ``{column: float array}`` (``read_progress``), ``{}`` without one."""
+    """The run's ``progress.csv`` as ``{column: float array}`` (``read_progress``), ``{}`` without one.
+
+    Example:
+        >>> progress_columns(load_run("runs/ppolag-0"))["safety/lambda"][-1]  # doctest: +SKIP
+    """
     progress = RunDir(run.path).progress
     if not progress.is_file():
         return {}
