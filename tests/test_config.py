@@ -202,8 +202,10 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     # (both); lagrange_cfgs cost_limit 25.0, lagrangian_multiplier_init 0.001, lambda_lr 0.035,
     # lambda_optimizer Adam. CPO: update_iters 10, batch_size 128, target_kl 0.01, cg_iters 15,
     # cg_damping 0.1, critic lr 0.001; its line search: 20 steps, step decay 0.8, J_C - d unscaled.
+    # All three: algo_cfgs obs_normalize True, and omnisafe/envs/wrapper.py ObsNormalize clips at 5.
     env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
     lag = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag"})
+    assert (lag.obs_normalize, lag.obs_clip) == (True, 5.0)
     a = lag.algo_kwargs
     assert (lag.steps_per_epoch, a["n_epochs"], a["batch_size"], a["target_kl"], a["ent_coef"], a["max_grad_norm"],
             a["gamma"], a["gae_lambda"], a["clip_range"], a["learning_rate"]) == (
@@ -215,6 +217,7 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     pid = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cppopid"})
     assert pid.algo_kwargs == lag.algo_kwargs and pid.get_method().hyper["sum_norm"] is True
     cpo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cpo"})
+    assert pid.obs_normalize and cpo.obs_normalize and (pid.obs_clip, cpo.obs_clip) == (5.0, 5.0)
     c = cpo.algo_kwargs
     assert cpo.algo == "cpo" and (c["n_critic_updates"], c["batch_size"], c["target_kl"], c["cg_max_steps"],
                                   c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],

@@ -36,6 +36,12 @@ def _config(**overrides) -> TrainConfig:
     return TrainConfig(**values)
 
 
+#: The runs the SIGTERM test stops and resumes: by name, their TrainConfig fields over ``_config``'s.
+#: ppolag-rnd: VecRNDCost's network is state too; obs-normalize: VecObsNormalize's running statistics.
+VARIANTS = {"ppolag": {"method": "ppolag"}, "ppolag-rnd": {"method": "ppolag-rnd"},
+            "ppolag-obs-normalize": {"method": "ppolag", "obs_normalize": True}}
+
+
 def _rows(path):
     with open(path, newline="") as f:
         return [{k: v for k, v in row.items() if v != "" and k not in CLOCK} for row in csv.DictReader(f)]
@@ -52,21 +58,21 @@ def uninterrupted(tmp_path_factory):
     """The uninterrupted run of ``_config(method=...)``, trained once per method for the module."""
     runs = {}
 
-    def get(method):
-        if method not in runs:
-            runs[method] = train(_config(method=method), tmp_path_factory.mktemp(method) / "whole",
-                                 progress_bar=False).root
-        return runs[method]
+    def get(variant):
+        if variant not in runs:
+            runs[variant] = train(_config(**VARIANTS[variant]), tmp_path_factory.mktemp(variant) / "whole",
+                                  progress_bar=False).root
+        return runs[variant]
 
     return get
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["ppolag", "ppolag-rnd"])  # ppolag-rnd: VecRNDCost's network is state too
-def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch, method,
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(tmp_path, monkeypatch, variant,
                                                                                uninterrupted):
-    cfg = _config(method=method)
-    whole = uninterrupted(method)
+    cfg = _config(**VARIANTS[variant])
+    whole = uninterrupted(variant)
 
     # Env 0 sends SIGTERM at its 60th step, inside the 3rd rollout (env steps 51..75): training stops at once and
     # writes the state of that rollout's start, step 100; the partial rollout is dropped.
@@ -100,6 +106,14 @@ def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(t
     assert lam[0] == lam[1] == pytest.approx(expected_lambda) and lam[0] > 0
     a, b = _policy_params(whole), _policy_params(parts)
     assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    if cfg.obs_normalize:
+        from vlmsafe_wrappers.runner.training import load_policy
+
+        # The statistics: the same to the last bit, counted over every observation of the 200 steps (2 envs x
+        # (100 steps + the first reset)), none twice at the resume; SB3's RunningMeanStd starts at count 1e-4.
+        stats = [load_policy(run).stats for run in (whole, parts)]
+        assert stats[0]["count"] == stats[1]["count"] == pytest.approx(1e-4 + 2 * 101)
+        assert np.array_equal(stats[0]["mean"], stats[1]["mean"]) and np.array_equal(stats[0]["var"], stats[1]["var"])
 
 
 def _tensorboard_scalars(run, tag):

@@ -94,6 +94,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="steps per rollout (epoch) over all envs, OmniSafe's steps_per_epoch (the paper preset: "
                              "2000); each env collects steps_per_epoch / n_envs. Give this or --n-steps")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="cost budget d (default: 25)")
+    parser.add_argument("--obs-normalize", action=argparse.BooleanOptionalAction, default=False,
+                        help="normalize observations by running statistics, saved in each checkpoint and frozen for "
+                             "evaluation, as OmniSafe does (the omnisafe preset turns it on; default: off)")
+    parser.add_argument("--obs-clip", type=float, default=5.0,
+                        help="--obs-normalize: clip normalized observations to [-x, x] (default: 5, OmniSafe's)")
     parser.add_argument("--algo", choices=list(ALGOS), default=None,
                         help="SB3 algorithm (default: the method's own, e.g. cpo for the cpo* methods, else ppo); "
                              "override it for a method that has none of its own, e.g. --method ppolag --algo a2c")

@@ -108,6 +108,10 @@ class TrainConfig:
             ``(A_R - lambda A_C) / (1 + lambda)``, the paper's) or "penalized" (one critic on the
             reward penalized in place by the callback); None picks "separate" for the Lagrangian
             methods on PPO and "penalized" otherwise.
+        obs_normalize: the policy sees observations normalized by running statistics
+            (``VecObsNormalize``: SB3's ``VecNormalize`` on observations only, saved in every
+            checkpoint and frozen for evaluation), as OmniSafe's on-policy agents (the ``omnisafe``
+            preset turns it on); ``obs_clip`` bounds the normalized values (OmniSafe: 5).
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -154,6 +158,8 @@ class TrainConfig:
     critic_lr: float | None = None
     scorer_kwargs: dict[str, Any] = field(default_factory=dict)
     critic: str | None = None
+    obs_normalize: bool = False
+    obs_clip: float = 5.0
 
     def __post_init__(self) -> None:
         self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
@@ -169,6 +175,14 @@ class TrainConfig:
         if self.worker_timeout is not None:
             self.worker_timeout = check_positive_finite(self.worker_timeout, option_label("worker_timeout"))
         self.cost_limit = check_positive_finite(self.cost_limit, option_label("cost_limit"))
+        if not isinstance(self.obs_normalize, (bool, np.bool_)):
+            raise TypeError(f"{option_label('obs_normalize')} must be true or false, got {self.obs_normalize!r}")
+        self.obs_normalize = bool(self.obs_normalize)
+        self.obs_clip = check_positive_finite(self.obs_clip, option_label("obs_clip"))
+        if self.obs_clip != 5.0 and not self.obs_normalize:
+            raise ValueError(f"{option_label('obs_clip')} = {self.obs_clip} clips normalized observations, but "
+                             f"{option_label('obs_normalize')} is off, so it would be ignored: turn obs_normalize on "
+                             f"or drop obs_clip")
         for name in ("hyper", "env_kwargs", "algo_kwargs", "policy_kwargs", "scorer_kwargs"):
             if not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"{option_label(name)} must be a mapping of names to values (a JSON object on the "

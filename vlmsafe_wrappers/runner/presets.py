@@ -47,8 +47,12 @@ PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: ``omnisafe/configs/on-policy/{PPOLag,CPPOPID,CPO}.yaml``, section ``defaults``; every value in
 #: docs/omnisafe_reference.md): its 1e7-step runs' 20000 steps per epoch (its 1e6-step benchmark
 #: overrides it to 2048, as examples/studies/omnisafe_halfcheetah.yaml does), gamma and cost gamma
-#: 0.99, GAE lambda 0.95 for rewards and costs, 2 x 64 tanh MLPs, cost limit 25.
+#: 0.99, GAE lambda 0.95 for rewards and costs, 2 x 64 tanh MLPs, cost limit 25, and observations
+#: normalized by running statistics, clipped at 5 (``obs_normalize: True``; ``omnisafe/envs/wrapper.py``
+#: ``ObsNormalize``).
 OMNISAFE_PRESET: dict[str, Any] = {
+    "obs_normalize": True,
+    "obs_clip": 5.0,
     "steps_per_epoch": 20000,
     "gamma": 0.99,
     "gae_lambda": 0.95,

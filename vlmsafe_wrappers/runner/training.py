@@ -26,7 +26,8 @@ from vlmsafe_wrappers.lagrange import (
     TwoMultiplierLagrange,
     VLGLagrange,
 )
-from vlmsafe_wrappers.runner.algorithms import PPOLAG_ALGOS, method_algorithm_kwargs, model_class, sb3_model_arguments
+from vlmsafe_wrappers.runner.algorithms import (PPOLAG_ALGOS, method_algorithm_kwargs, model_class, option_label,
+                                               sb3_model_arguments)
 from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
@@ -302,6 +303,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
 
         venv = VecRNDCost(venv, update_every=cfg.steps_per_epoch, learning_rate=method.hyper["rnd_lr"], seed=cfg.seed,
                           device=cfg.device)
+    if cfg.obs_normalize:
+        venv = _normalized_observations(venv, cfg)
 
     off_policy = cfg.algo in ("sac", "td3")
     callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost=method.vlm_cost_stat,
@@ -326,6 +329,19 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
 
         callback = OverlappedScoring(callback)  # runs the callback on each step once its scores landed
     return Training(cfg, method, model, callback, venv, gate, scorer)
+
+
+def _normalized_observations(venv: Any, cfg: TrainConfig) -> Any:
+    """The outermost wrapper: the policy sees normalized observations, every other wrapper the env's own."""
+    from gymnasium import spaces
+
+    from vlmsafe_wrappers.sb3.vec_obs_normalize import VecObsNormalize
+
+    if not isinstance(venv.observation_space, spaces.Box):
+        venv.close()
+        raise ValueError(f"{option_label('obs_normalize')} normalizes vector (Box) observations; {cfg.env} observes "
+                         f"{venv.observation_space}: turn obs_normalize off for it")
+    return VecObsNormalize(venv, clip_obs=cfg.obs_clip)
 
 
 def _warn_if_overlap_cannot_gain(scorer: Any) -> None:
@@ -792,6 +808,9 @@ def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
     checkpoints (written by a version before them) loads its ``model.zip``; a run whose every
     checkpoint is damaged and that has no ``model.zip`` raises ``StateFileError`` saying why.
 
+    A run trained with ``obs_normalize`` gives an ``ObsNormalizedPolicy``: the model, normalizing
+    each observation with the statistics of the same checkpoint before acting.
+
     Example:
         >>> model = load_policy("runs/ppolag-0")  # doctest: +SKIP
     """
@@ -813,8 +832,13 @@ def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
                           f"stopped between writing that checkpoint and copying it (a full disk?); using "
                           f"{checkpoint.path / 'model.zip'} (`vlmsafe train --resume` rewrites the copy)",
                           RuntimeWarning, stacklevel=2)
-        return cls.load(io.BytesIO(data), device=device)
+        model = cls.load(io.BytesIO(data), device=device)
+        return _with_saved_normalization(model, checkpoint) if train_config.get("obs_normalize") else model
     problems = store.problems()
+    if train_config.get("obs_normalize"):
+        raise StateFileError(f"{run.root} trained on normalized observations, whose statistics only its checkpoints "
+                             f"hold, and no checkpoint in {run.checkpoints} verifies"
+                             + (": " + "; ".join(str(e) for _, e in problems) if problems else ""))
     if run.model.is_file():
         if problems:
             warnings.warn(f"no checkpoint of {run.root} holds a model that verifies ("
@@ -826,6 +850,16 @@ def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
                              f"verifies: " + "; ".join(str(e) for _, e in problems))
     raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
                             f"the run has not saved a model yet")
+
+
+def _with_saved_normalization(model: Any, checkpoint: Any):
+    from vlmsafe_wrappers.sb3.vec_obs_normalize import ObsNormalizedPolicy, VecObsNormalize, read_stats
+
+    names = [name for name in checkpoint.files if name.endswith(f"-{VecObsNormalize.__name__}.bin")]
+    if len(names) != 1:
+        raise StateFileError(f"{checkpoint.path} should hold one {VecObsNormalize.__name__} statistics file (the run "
+                             f"normalized its observations), it holds {names or 'none'}")
+    return ObsNormalizedPolicy(model, read_stats(checkpoint.read_bytes(names[0]), str(checkpoint.path / names[0])))
 
 
 def eval_env_factory(run_dir: str | os.PathLike, scored: bool = False) -> Callable[[], gym.Env]:
