@@ -39,6 +39,7 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
         cfg = TrainConfig.from_dict(dict(trial.train_config))
         assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
         assert cfg.env == "vlmsafe/SafetyHalfCheetahVelocity-v1" and cfg.seed in (0, 5, 10)
+        assert cfg.obs_normalize and cfg.obs_clip == 5.0  # algo_cfgs.obs_normalize: True; ObsNormalize clips at 5
 
 
 @pytest.mark.slow
@@ -56,3 +57,23 @@ def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
         assert json.loads((run / "eval" / "summary.json").read_text()) if (run / "eval" / "summary.json").is_file() \
             else (run / "eval" / "records.json").is_file()
     assert (out / "report" / "report.md").is_file()
+    if name.startswith("omnisafe"):
+        _the_logs_continue_a_study_and_draw_its_figure(out, tmp_path, name)
+
+
+def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, name: str) -> None:
+    """A study's logs kept in git (copy_logs.py) are a finished sweep in a fresh checkout; the figure reads them."""
+    logs = tmp_path / "logs"
+    run = lambda *a: subprocess.run([sys.executable, *map(str, a)], capture_output=True, text=True, timeout=600,  # noqa: E731
+                                    env={**os.environ, "MUJOCO_GL": "egl"})
+    copied = run(STUDIES / "copy_logs.py", out, logs)
+    assert copied.returncode == 0, copied.stderr
+    trials = SweepConfig.load(STUDIES / name).trials()
+    assert sorted(p.name for p in logs.iterdir()) == sorted(t.name for t in trials)
+    assert not any(logs.rglob("model.zip")) and not any(logs.rglob("checkpoints"))
+    again = run("-m", "vlmsafe_wrappers.cli.main", "sweep", "--config", STUDIES / name, "--out", logs, "--num-cpus", "1")
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert f"{len(trials)} trials ({len(trials)} already finished, 0 to run)" in again.stdout
+    figure = run(STUDIES / "plot_omnisafe_comparison.py", *sorted(logs.glob("vlmsafe-*")), "--out", tmp_path / "f.png")
+    assert figure.returncode == 0, figure.stderr
+    assert (tmp_path / "f.png").stat().st_size > 10_000
