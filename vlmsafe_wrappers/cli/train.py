@@ -122,6 +122,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--subproc: stop the run, naming the worker, when one takes longer than this to answer a "
                              "step or reset (hung, SIGSTOPped); 'none' waits as long as it lives (default: 60)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--torch-threads", type=int, default=None, metavar="N",
+                        help="threads torch may use (default: torch's own, one per core); 1 for small MLPs beside other "
+                             "busy processes, whose threads would otherwise contend for the same cores")
     from vlmsafe_wrappers.runner.config import add_config_arguments
 
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
@@ -178,11 +181,19 @@ def run(args: argparse.Namespace) -> int:
     with _saved_config_as_base(args):
         cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
     _check_before_training(cfg, args)
+    if args.torch_threads is not None:
+        from vlmsafe_wrappers.validation import check_positive_int
+
+        check_positive_int(args.torch_threads, "torch_threads (--torch-threads)")
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
         scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
+    if args.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
     from vlmsafe_wrappers.runner.checkpoint import TrainingInterrupted
 
     try:
