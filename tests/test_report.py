@@ -237,6 +237,17 @@ def test_methods_of_one_preset_share_a_group_and_changed_algorithm_arguments_spl
                                     "train_config": cfg.to_dict()})
     groups = group_runs([load_run(r) for r in [*runs, changed]])
     assert len(groups) == 2 and groups[1].training["n_epochs"] == 4 and "n_epochs" not in groups[0].training
+    # Observations normalized or not: two training configurations (a run saved before the field was not normalized).
+    normalized = make_full_run(tmp_path, "ppolag-3", seed=3)
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", n_steps=100, seed=3, obs_normalize=True)
+    write(normalized / "config.json", {"method": "ppolag", "env": cfg.env, "cost_limit": 25.0, "scorer": "none",
+                                       "train_config": cfg.to_dict()})
+    old = json.loads((runs[1] / "config.json").read_text())
+    old["train_config"] = {k: v for k, v in old["train_config"].items() if k not in ("obs_normalize", "obs_clip")}
+    write(runs[1] / "config.json", old)
+    groups = group_runs([load_run(r) for r in [*runs, normalized]])
+    assert [len(g.runs) for g in groups] == [3, 1] and groups[1].training["obs_normalize"] is True
+    assert groups[0].training["obs_normalize"] is False
 
 
 def test_frame_settings_label_vlm_rows_and_never_split_a_group(tmp_path):

@@ -50,7 +50,8 @@ EPISODES_FILE = "episodes.csv"
 #: hyperparameters make the rows; the seed the runs. Algorithm arguments count where a run set
 #: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
 #: preset share a group although their algorithms take different arguments.
-CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds")
+CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds",
+               "obs_normalize", "obs_clip")
 
 #: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
 #: training configuration: VLM runs of a group that differ in them are separate rows (``k=4``),
