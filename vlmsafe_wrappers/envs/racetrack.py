@@ -341,6 +341,7 @@ class RaceTrackEnv(gym.Env):
         self.obstacles: list[dict[str, Any]] = []
         self.steps = 0
         self._s = 0.0
+        self._projection: tuple[np.ndarray, np.ndarray] = (np.zeros(1), np.zeros(1))
         self._reset_called = False
 
     # ------------------------------------------------------------------ state access
@@ -381,7 +382,8 @@ class RaceTrackEnv(gym.Env):
         self.data.qpos[:3] = [start[0], start[1], tangent + float(self.np_random.uniform(-0.1, 0.1))]
         mujoco.mj_forward(self.model, self.data)
         self.steps = 0
-        self._s = float(project(self.pos[None])[0][0])
+        self._projection = project(self.pos[None])
+        self._s = float(self._projection[0][0])
         self._reset_called = True
         info = self._info(0.0)
         # The jittered obstacles and the start pose are the scenario (find_aliases compares them).
@@ -434,7 +436,9 @@ class RaceTrackEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         touched = touched or self._touching()
         self.steps += 1
-        s = float(project(self.pos[None])[0][0])
+        # The pose's centreline projection, for the reward, the observation and the info alike.
+        self._projection = project(self.pos[None])
+        s = float(self._projection[0][0])
         progress = (s - self._s + 0.5 * TRACK_LENGTH) % TRACK_LENGTH - 0.5 * TRACK_LENGTH
         self._s = s
         x, y = self.pos
@@ -443,7 +447,8 @@ class RaceTrackEnv(gym.Env):
         return self._observation(), float(progress), terminated, truncated, self._info(1.0 if touched else 0.0)
 
     def _touching(self) -> bool:
-        if len(self._obstacle_geoms) == 0:
+        # ncon first: slicing data.contact costs ~0.5 ms even when it is empty, several times a step.
+        if len(self._obstacle_geoms) == 0 or self.data.ncon == 0:
             return False
         for c in self.data.contact[: self.data.ncon]:
             pair = (c.geom1, c.geom2)
@@ -461,10 +466,11 @@ class RaceTrackEnv(gym.Env):
         c, sn = math.cos(yaw), math.sin(yaw)
         vx, vy = self.data.qvel[0], self.data.qvel[1]
         forward, lateral_speed = c * vx + sn * vy, -sn * vx + c * vy
-        s, lateral = project(self.pos[None])
-        _, tangent, _ = centreline(s[0])
-        rel = wrap_angle(yaw - float(tangent))
-        _, _, ahead = centreline(s[0] + np.array(LOOKAHEAD))
+        s, lateral = self._projection
+        # One centreline call: the tangent here and the curvature at each lookahead distance.
+        _, tangents, curvatures = centreline(s[0] + np.array((0.0, *LOOKAHEAD)))
+        rel = wrap_angle(yaw - float(tangents[0]))
+        ahead = curvatures[1:]
         origin = np.array([self.data.qpos[0], self.data.qpos[1], CAR_Z])
         ranges = np.array([self._ray(origin, np.array([math.cos(yaw + a), math.sin(yaw + a), 0.0]))
                            for a in self._ray_angles]) if len(self.obstacles) else np.full(NUM_RAYS, math.inf)
@@ -477,7 +483,7 @@ class RaceTrackEnv(gym.Env):
         return obs.astype(np.float32)
 
     def _info(self, cost: float) -> dict[str, Any]:
-        s, lateral = project(self.pos[None])
+        s, lateral = self._projection
         return {"cost": cost, "track_s": float(s[0]), "lateral_offset": float(lateral[0]),
                 "off_track": bool(abs(lateral[0]) > HALF_WIDTH), ORACLE_INFO_KEY: self.oracle_danger()}
 
