@@ -335,6 +335,16 @@ def test_the_multiplier_table_says_when_lambda_moved_and_which_term_moved_it(tmp
         runs.append(run)
     runs.append(make_full_run(tmp_path, "pid-0", method="cppopid", n_steps=n_steps,
                               episodes=[(95, 1.0, 50.0), (195, 1.0, 0.0)]))  # no progress.csv: no lambda logged
+    # CPO has no multiplier; the callback still logs lambda 0 and zero terms for it, which are not a multiplier's.
+    cpo = make_full_run(tmp_path, "cpo-0", method="cpo", n_steps=n_steps, episodes=[(95, 1.0, 50.0), (195, 1.0, 0.0)])
+    logger = configure(str(cpo), ["csv"])
+    for k in (1, 2):
+        for key, value in (("time/total_timesteps", k * n_steps), ("safety/lambda", 0.0), ("safety/eta1_term", 0.0),
+                           ("safety/eta2_term", 0.0)):
+            logger.record(key, value)
+        logger.dump(step=k * n_steps)
+    logger.close()
+    runs.append(cpo)
     make_report(runs, tmp_path / "report", baseline="cppopid", n_resamples=200)
     rows = {r["variant"]: r for r in read_csv_rows(tmp_path / "report" / "multiplier.csv")}
     vlm = rows["vlmppolag (oracle)"]
@@ -351,3 +361,4 @@ def test_the_multiplier_table_says_when_lambda_moved_and_which_term_moved_it(tmp
     section = text.split("### The multiplier")[1].split("###")[0]
     assert "| vlmppolag (oracle) | 2 | 200 | 0.000 | 0.200 |" in section and "| 20 |" in section
     assert "| cppopid | 1 | 100 | - | - | - | - | - |" in section
+    assert "| cpo | 1 | 100 | - | - | - | - | - |" in section

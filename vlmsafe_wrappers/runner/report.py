@@ -394,7 +394,8 @@ class MultiplierRow:
     the multiplier in force during that epoch (the last update before it; 0 if none);
     ``eta1_mean`` / ``eta2_mean``: the mean per-update cost term eta1 (J_C - d) and anticipatory
     term eta2 (mean c_vlm - tau); ``eta2_up``: the share of updates whose eta2 term was > 0 (it
-    pushed lambda up). The eta columns are NaN for rules that log no such terms (PID).
+    pushed lambda up). The eta columns are NaN for rules that log no such terms (PID), and every
+    multiplier column for methods without a multiplier (CPO).
     """
 
     variant: str
@@ -421,6 +422,13 @@ def _logged(cols: Mapping[str, np.ndarray], key: str) -> np.ndarray:
     return np.array([]) if values is None else values[~np.isnan(values)]
 
 
+def _has_multiplier(run: RunInfo) -> bool:
+    from vlmsafe_wrappers.runner.methods import METHODS
+
+    method = METHODS.get(run.method)
+    return method is None or method.rule is not None  # an unknown (newer) method: show what it logged
+
+
 def multiplier_table(group: Group) -> list[MultiplierRow]:
     """Per variant: when the first violation came, the multiplier then, and what each term of the rule did.
 
@@ -436,7 +444,8 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
         for run in runs:
             m = epoch_metrics(run)
             cols = progress_columns(run)
-            steps, lam = lambda_curve(run, cols)
+            # CPO (and unconstrained PPO) update no multiplier: the lambda the callback logs for them is a constant 0.
+            steps, lam = lambda_curve(run, cols) if _has_multiplier(run) else (np.array([]), np.array([]))
             if len(lam):
                 finals.append(float(lam[-1]))
             over = np.flatnonzero(m["J_C"] > group.cost_limit)
@@ -446,7 +455,8 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
                 if len(lam):  # a run without a logged lambda has nothing to say here
                     before = lam[steps < step]
                     thens.append(float(before[-1]) if len(before) else 0.0)
-            eta1, eta2 = (_logged(cols, key) for key in ("safety/eta1_term", "safety/eta2_term"))
+            eta1, eta2 = (_logged(cols, key) if _has_multiplier(run) else np.array([])
+                          for key in ("safety/eta1_term", "safety/eta2_term"))
             if len(eta1):
                 eta1s.append(float(eta1.mean()))
             if len(eta2):
