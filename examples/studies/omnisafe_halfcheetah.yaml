@@ -5,12 +5,15 @@
 #   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah
 #   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah --resume
 #
-# OmniSafe's own hyperparameters (preset: omnisafe; docs/omnisafe_reference.md), and its 1e6-step
-# benchmark's overrides (benchmarks/on-policy/README.md: steps_per_epoch 2048, total 2048 x 500 =
-# 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the first three here). Cost limit 25.
-# Throughput measured here (benchmarks/bench_reference_tasks.py, one process on a shared 2-core
-# machine): ~267 steps/s with the 2048-step epochs, so ~1.1 h per run and ~10 h for the 9 runs on
-# one core; a sweep checkpoints every trial and resumes where it stopped (--resume).
+# OmniSafe's own hyperparameters (preset: omnisafe, observation normalization included;
+# docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
+# steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the
+# first three here). Cost limit 25.
+# Throughput in this sweep (two trials at once on the 2-core machine): cpo 443 steps/s (39 min per
+# run), ppolag ~300 (57 min), cppopid about the same as ppolag: one seed of the three is ~2.6
+# core-hours, the 9 runs ~4 h on both cores. A sweep checkpoints every trial and resumes where it
+# stopped (--resume); a study continued on another machine starts from its copied logs
+# (docs/sweep.md, "A study that spans machines").
 # The training-time table (last 10 epochs, mean ± std over seeds, k/n within budget) and the
 # learning curves come from the report written to --out/report/; docs/results.md sets them beside
 # OmniSafe's numbers.
