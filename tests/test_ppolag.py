@@ -172,6 +172,42 @@ def test_a_positive_lambda_changes_the_actor_update():
     assert not th.equal(trained(0.0), trained(2.0))
 
 
+def _one_update(kl_stop, target_kl, n_epochs=6):
+    from stable_baselines3.common.logger import configure
+
+    model = PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=32, batch_size=8, n_epochs=n_epochs,
+                   target_kl=target_kl, kl_stop=kl_stop, learning_rate=3e-3, **tiny())
+    model.set_logger(configure(None, []))
+    collect_one_rollout(model)
+    model.set_lagrange_multipliers([0.5])
+    obs = th.as_tensor(model.rollout_buffer.observations.reshape(32, -1))
+    with th.no_grad():
+        before = model.policy.get_distribution(obs).distribution
+    np.random.seed(0)
+    model.train()
+    params = th.cat([p.detach().flatten() for p in model.policy.parameters()])
+    with th.no_grad():
+        after = model.policy.get_distribution(obs).distribution
+    # The exact KL(pi_old || pi) of diagonal Gaussians, by hand: sum over action dims, mean over states.
+    m0, s0, m1, s1 = before.mean, before.stddev, after.mean, after.stddev
+    kl = (th.log(s1 / s0) + (s0 ** 2 + (m0 - m1) ** 2) / (2 * s1 ** 2) - 0.5).sum(-1).mean().item()
+    return model, params, kl, model.logger.name_to_value
+
+
+def test_omnisafes_kl_stop_runs_whole_passes_until_the_exact_kl_exceeds_target_kl():
+    # With a target no update reaches, it is SB3's loop without a KL stop: the same passes, the same parameters.
+    _, free, _, logged = _one_update("omnisafe", target_kl=1e9)
+    _, plain, _, _ = _one_update("sb3", target_kl=None)
+    assert th.equal(free, plain) and logged["train/kl_passes"] == 6
+    # A small target: it stops after the first pass whose KL exceeds it, and that KL is the policy's real one.
+    model, _, kl, logged = _one_update("omnisafe", target_kl=1e-4)
+    assert logged["train/kl_passes"] < 6 and logged["train/kl_after_update"] == pytest.approx(kl, rel=1e-5)
+    assert kl > 1e-4
+    assert model._n_updates == logged["train/kl_passes"]  # one SB3 epoch per pass
+    with pytest.raises(ValueError, match="kl_stop must be one of"):
+        PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), kl_stop="per-pass", **tiny())
+
+
 # ----------------------------------------------------------------------------- with the callback
 
 

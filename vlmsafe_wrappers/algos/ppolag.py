@@ -137,6 +137,10 @@ class _CostStepHook:
         self.callback.on_rollout_end()
 
 
+#: How ``train()`` stops early on ``target_kl``: SB3's per-minibatch check, or OmniSafe's per pass.
+KL_STOPS = ("sb3", "omnisafe")
+
+
 class PPOLag(PPO):
     """PPO-Lagrangian with a cost critic V_C and the advantage ``(A_R - lambda A_C) / (1 + lambda)``.
 
@@ -149,6 +153,10 @@ class PPOLag(PPO):
             ``info["vlm_cost"]`` (gated: times ``info["vlm_kappa"]``) for two multipliers.
         cost_critic_lr: the cost critic's learning rate (a float or a schedule of the progress
             remaining); None: the reward critic's (the policy's rate times its ``critic_lr_scale``).
+        kl_stop: with ``target_kl``, "sb3" (SB3's PPO: within a pass, stop at the first minibatch
+            whose approximate KL exceeds 1.5 ``target_kl``) or "omnisafe" (OmniSafe's: whole
+            passes, after each the exact mean KL of the rollout's states against the policy
+            before the update; stop once it exceeds ``target_kl``).
 
     ``lagrange_multipliers`` (one per cost channel) is what ``train()`` mixes with; set it with
     :meth:`set_lagrange_multipliers` (``VLMLagrangeCallback`` does, each rollout). Observation
@@ -167,7 +175,8 @@ class PPOLag(PPO):
     """
 
     def __init__(self, policy: Any, env: Any, *args: Any, cost_key: str = "cost", vlm_cost: str | None = None,
-                 cost_critic_lr: float | Callable[[float], float] | None = None, **kwargs: Any) -> None:
+                 cost_critic_lr: float | Callable[[float], float] | None = None, kl_stop: str = "sb3",
+                 **kwargs: Any) -> None:
         if not isinstance(cost_key, str) or not cost_key:
             raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
         if vlm_cost not in _VLM_COST_MODES:
@@ -175,7 +184,8 @@ class PPOLag(PPO):
         for key in ("rollout_buffer_class", "rollout_buffer_kwargs"):
             if kwargs.get(key) is not None:
                 raise ValueError(f"PPOLag uses its own CostRolloutBuffer; do not pass {key}")
-        self.check_arguments({"cost_critic_lr": cost_critic_lr})
+        self.check_arguments({"cost_critic_lr": cost_critic_lr, "kl_stop": kl_stop})
+        self.kl_stop = kl_stop
         self.cost_key = cost_key
         self.vlm_cost = vlm_cost
         self.n_costs = 1 if vlm_cost is None else 2
@@ -206,7 +216,12 @@ class PPOLag(PPO):
                 isinstance(lr, (int, float)) and not isinstance(lr, bool) and math.isfinite(lr) and lr > 0):
             raise ValueError(f"{label('cost_critic_lr')} must be a number > 0, a schedule, or None (the reward "
                              f"critic's rate), got {lr!r}")
-        return ["cost_critic_lr"]
+        kl_stop = values.get("kl_stop", "sb3")
+        if kl_stop not in KL_STOPS:
+            raise ValueError(f"{label('kl_stop')} must be one of {KL_STOPS} (sb3: stop within a pass when a "
+                             f"minibatch's approximate KL exceeds 1.5 target_kl; omnisafe: after each full pass, when "
+                             f"the mean KL over the rollout's states exceeds target_kl), got {kl_stop!r}")
+        return ["cost_critic_lr", "kl_stop"]
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -308,11 +323,41 @@ class PPOLag(PPO):
         # normalize the combination again.
         self.normalize_advantage = False
         try:
-            super().train()
+            if self.kl_stop == "omnisafe" and self.target_kl is not None:
+                self._train_passes_until_kl(buffer)
+            else:
+                super().train()
         finally:
             self.normalize_advantage = normalize
             buffer.mix = None
         self._train_cost_critic(buffer)
+
+    def _train_passes_until_kl(self, buffer: CostRolloutBuffer) -> None:
+        """OmniSafe's early stop: whole passes of PPO's update, each followed by the exact KL check.
+
+        After every full pass over the rollout (SB3's ``train()`` with one epoch and no KL stop of
+        its own), ``KL(pi_old || pi)`` summed over action dimensions and averaged over the rollout's
+        states; the update stops once it exceeds ``target_kl`` (OmniSafe's ``_update``).
+        """
+        obs = th.as_tensor(buffer.observations.reshape(-1, *buffer.obs_shape), device=self.device)
+        with th.no_grad():
+            old = self.policy.get_distribution(obs).distribution
+        n_epochs, target_kl = self.n_epochs, self.target_kl
+        self.n_epochs, self.target_kl = 1, None
+        passes, kl = 0, 0.0
+        try:
+            for passes in range(1, n_epochs + 1):
+                super().train()
+                with th.no_grad():
+                    new = self.policy.get_distribution(obs).distribution
+                    kl = th.distributions.kl_divergence(old, new)
+                    kl = float((kl.sum(-1) if kl.dim() > 1 else kl).mean())
+                if kl > target_kl:
+                    break
+        finally:
+            self.n_epochs, self.target_kl = n_epochs, target_kl
+        self.logger.record("train/kl_passes", passes)
+        self.logger.record("train/kl_after_update", kl)
 
     def _train_cost_critic(self, buffer: CostRolloutBuffer) -> None:
         lr = self._cost_lr(self._current_progress_remaining)
