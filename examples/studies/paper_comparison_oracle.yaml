@@ -15,7 +15,8 @@
 # and creeps on slowly after, the cost holding near d = 25; so 300k steps per run, at the end of
 # the knee. Oracle runs render no frames (the oracle reads state), so every method trains at
 # ~450-600 steps/s alone on this 2-core machine, ~400 each with two at once: 12-13 min per CarReach
-# run, ~2.5 h for its 20 trials on both cores (RaceTrack-L2 two to three times that). The sb3
+# run, ~2.5 h for its 20 trials on both cores (RaceTrack-L2's env stepped ~7x slower than CarReach's
+# until it was sped up 2-8x, benchmarks/bench_racetrack_step.py; its training rate is not measured yet). The sb3
 # preset (2 x 64 MLPs, 10 epochs) is several times faster than the paper preset (57 steps/s here)
 # and the same for every method. CarReach's trials come first; a stopped
 # sweep continues with --resume.
