@@ -239,3 +239,23 @@ def test_a_sweep_stopped_with_ctrl_c_gives_its_own_resume_command_not_rays(tmp_p
     text = (tmp_path / "log").read_text()
     assert "4 trials did not finish" in text and "--resume" in text, text[-3000:]
     assert "Tuner.restore" not in text and "Failed to fetch metrics" not in text, text[-3000:]
+
+
+def test_a_finished_trial_trained_with_another_configuration_is_not_skipped(tmp_path):
+    import json as _json
+
+    from vlmsafe_wrappers.runner.sweep import SweepConfig, SweepConfigError, check_finished_trial
+
+    trial = SweepConfig.load(Path(__file__).parent.parent / "examples" / "studies" / "omnisafe_halfcheetah_smoke.yaml"
+                             ).trials()[0]
+    run = tmp_path / trial.name
+    run.mkdir()
+    saved = dict(trial.train_config)
+    (run / "config.json").write_text(_json.dumps({"train_config": saved}))
+    check_finished_trial(run, trial.train_config)  # the same settings: it counts as the sweep's
+    (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "checkpoint_every": 7}}))
+    check_finished_trial(run, trial.train_config)  # how often it checkpointed changes nothing it trained
+    (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "obs_normalize": False}}))
+    with pytest.raises(SweepConfigError, match=r"trained with another configuration \(obs_normalize: the trial has "
+                                               r"False, the sweep True\); move it out"):
+        check_finished_trial(run, trial.train_config)

@@ -38,6 +38,8 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
+
 import csv
 import importlib
 import io
@@ -498,6 +500,32 @@ def is_finished(run_dir: str | os.PathLike) -> bool:
     return (Path(run_dir) / FINISHED_FILE).is_file()
 
 
+#: TrainConfig fields a finished trial may differ in from the sweep's trial and still count as it.
+_RUNTIME_FIELDS = frozenset({"checkpoint_every", "device", "clip_device", "worker_timeout"})
+
+
+def check_finished_trial(run_dir: str | os.PathLike, train_config: Mapping[str, Any]) -> None:
+    """Refuse to skip a finished trial that was trained with another configuration than the sweep's.
+
+    A trial counts as done by its ``sweep-trial.json`` alone; a folder of copied logs (or a sweep
+    file edited since, or a preset that changed) could otherwise pass off runs of other settings
+    as this sweep's, and its report would mix them.
+    """
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.rundir import RunDir
+
+    run = RunDir(run_dir)
+    saved = TrainConfig.from_dict(dict(run.read_config()["train_config"]))
+    wanted = TrainConfig.from_dict(dict(train_config))
+    diff = [f"{f.name}: the trial has {getattr(saved, f.name)!r}, the sweep {getattr(wanted, f.name)!r}"
+            for f in dataclasses.fields(TrainConfig)
+            if f.name not in _RUNTIME_FIELDS and getattr(saved, f.name) != getattr(wanted, f.name)]
+    if diff:
+        raise SweepConfigError(f"{run.root} is a finished trial of this sweep by name, but it was trained with another "
+                               f"configuration ({'; '.join(diff)}); move it out of {run.root.parent} to train it "
+                               f"again with the sweep's")
+
+
 def _complete_rows(path: Path) -> list[dict[str, str]]:
     if not path.is_file():
         return []
@@ -922,6 +950,9 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
     _check_resume(out, sweep, resume, save=False)  # a wrong --resume (or a missing one) is refused before Ray starts
     trials = sweep.trials()
     skipped = [t.name for t in trials if is_finished(out / t.name)]
+    for trial in trials:
+        if trial.name in skipped:
+            check_finished_trial(out / trial.name, trial.train_config)
     todo = [t for t in trials if t.name not in skipped]
     failed: list[str] = []
     # Ray's workers inherit the environment; MuJoCo needs EGL there too.
