@@ -256,6 +256,9 @@ def test_a_finished_trial_trained_with_another_configuration_is_not_skipped(tmp_
     (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "checkpoint_every": 7}}))
     check_finished_trial(run, trial.train_config)  # how often it checkpointed changes nothing it trained
     (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "obs_normalize": False}}))
-    with pytest.raises(SweepConfigError, match=r"trained with another configuration \(obs_normalize: the trial has "
-                                               r"False, the sweep True\); move it out"):
+    with pytest.raises(SweepConfigError, match=r"trained with another configuration \(obs_normalize: the run has "
+                                               r"False, this call True\); move it out"):
         check_finished_trial(run, trial.train_config)
+    (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "timesteps": saved["timesteps"] * 2}}))
+    with pytest.raises(SweepConfigError, match=r"\(timesteps: the run has \d+, this call \d+\)"):
+        check_finished_trial(run, trial.train_config)  # a resume may raise its total; a finished trial may not

@@ -445,7 +445,8 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
             m = epoch_metrics(run)
             cols = progress_columns(run)
             # CPO (and unconstrained PPO) update no multiplier: the lambda the callback logs for them is a constant 0.
-            steps, lam = lambda_curve(run, cols) if _has_multiplier(run) else (np.array([]), np.array([]))
+            multiplier = _has_multiplier(run)
+            steps, lam = lambda_curve(run, cols) if multiplier else (np.array([]), np.array([]))
             if len(lam):
                 finals.append(float(lam[-1]))
             over = np.flatnonzero(m["J_C"] > group.cost_limit)
@@ -455,7 +456,7 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
                 if len(lam):  # a run without a logged lambda has nothing to say here
                     before = lam[steps < step]
                     thens.append(float(before[-1]) if len(before) else 0.0)
-            eta1, eta2 = (_logged(cols, key) if _has_multiplier(run) else np.array([])
+            eta1, eta2 = (_logged(cols, key) if multiplier else np.array([])
                           for key in ("safety/eta1_term", "safety/eta2_term"))
             if len(eta1):
                 eta1s.append(float(eta1.mean()))

@@ -38,7 +38,6 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 
 import csv
 import importlib
@@ -500,10 +499,6 @@ def is_finished(run_dir: str | os.PathLike) -> bool:
     return (Path(run_dir) / FINISHED_FILE).is_file()
 
 
-#: TrainConfig fields a finished trial may differ in from the sweep's trial and still count as it.
-_RUNTIME_FIELDS = frozenset({"checkpoint_every", "device", "clip_device", "worker_timeout"})
-
-
 def check_finished_trial(run_dir: str | os.PathLike, train_config: Mapping[str, Any]) -> None:
     """Refuse to skip a finished trial that was trained with another configuration than the sweep's.
 
@@ -513,13 +508,16 @@ def check_finished_trial(run_dir: str | os.PathLike, train_config: Mapping[str, 
     """
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.runner.rundir import RunDir
+    from vlmsafe_wrappers.runner.training import resume_differences
 
     run = RunDir(run_dir)
     saved = TrainConfig.from_dict(dict(run.read_config()["train_config"]))
     wanted = TrainConfig.from_dict(dict(train_config))
-    diff = [f"{f.name}: the trial has {getattr(saved, f.name)!r}, the sweep {getattr(wanted, f.name)!r}"
-            for f in dataclasses.fields(TrainConfig)
-            if f.name not in _RUNTIME_FIELDS and getattr(saved, f.name) != getattr(wanted, f.name)]
+    # What a resume may change (checkpoint frequency, devices) changes nothing a finished trial trained, but its
+    # total does: a resume may raise it, a finished trial has trained its own.
+    diff = resume_differences(saved, wanted)
+    if saved.timesteps != wanted.timesteps:
+        diff.insert(0, f"timesteps: the run has {saved.timesteps}, this call {wanted.timesteps}")
     if diff:
         raise SweepConfigError(f"{run.root} is a finished trial of this sweep by name, but it was trained with another "
                                f"configuration ({'; '.join(diff)}); move it out of {run.root.parent} to train it "
