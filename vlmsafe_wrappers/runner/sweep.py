@@ -505,6 +505,10 @@ def check_finished_trial(run_dir: str | os.PathLike, train_config: Mapping[str, 
     A trial counts as done by its ``sweep-trial.json`` alone; a folder of copied logs (or a sweep
     file edited since, or a preset that changed) could otherwise pass off runs of other settings
     as this sweep's, and its report would mix them.
+
+    Example:
+        >>> trial = SweepConfig.load("examples/studies/paper_comparison_oracle.yaml").trials()[0]  # doctest: +SKIP
+        >>> check_finished_trial("docs/results/paper-comparison/" + trial.name, trial.train_config)  # doctest: +SKIP
     """
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.runner.rundir import RunDir

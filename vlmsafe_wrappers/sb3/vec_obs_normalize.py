@@ -30,7 +30,13 @@ OMNISAFE_OBS_CLIP = 5.0
 
 
 def normalize_observation(obs: np.ndarray, stats: dict[str, Any]) -> np.ndarray:
-    """``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``: VecNormalize's formula, on saved ``stats``."""
+    """``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``: VecNormalize's formula, on saved ``stats``.
+
+    Example:
+        >>> normalize_observation(np.array([3.0, 100.0]), {"mean": [1.0, 0.0], "var": [4.0, 1.0], "epsilon": 0.0,
+        ...                                                "clip_obs": 5.0}).tolist()
+        [1.0, 5.0]
+    """
     mean, var = np.asarray(stats["mean"]), np.asarray(stats["var"])
     return np.clip((obs - mean) / np.sqrt(var + stats["epsilon"]), -stats["clip_obs"], stats["clip_obs"])
 
@@ -48,6 +54,15 @@ class VecObsNormalize(VecNormalize):
     The first reset after ``load_bytes`` does not update them: a checkpoint is taken at a rollout
     start, whose observations (an auto-reset's among them) are already counted, and a resumed run
     restarts its episodes there from the same seeds.
+
+    Example:
+        >>> from stable_baselines3.common.env_util import make_vec_env
+        >>> venv = VecObsNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0))
+        >>> _ = venv.reset()
+        >>> other = VecObsNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0))
+        >>> other.load_bytes(venv.state_bytes())
+        >>> bool((other.obs_rms.mean == venv.obs_rms.mean).all())
+        True
     """
 
     def __init__(self, venv: VecEnv, clip_obs: float = OMNISAFE_OBS_CLIP, epsilon: float = 1e-8) -> None:
