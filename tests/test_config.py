@@ -12,6 +12,7 @@ from vlmsafe_wrappers.cli.main import build_parser, main  # noqa: E402
 from vlmsafe_wrappers.runner.config import (  # noqa: E402
     dump_yaml, load_scorer, load_yaml, resolve_train_config, train_block, train_config_from_args,
 )
+from vlmsafe_wrappers.runner.algorithms import model_class  # noqa: E402
 from vlmsafe_wrappers.scoring.prompts import get_prompts  # noqa: E402
 from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
 from vlmsafe_wrappers.runner.training import build_training, train
@@ -211,6 +212,9 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
             a["gamma"], a["gae_lambda"], a["clip_range"], a["learning_rate"]) == (
         20000, 40, 64, 0.02, 0.0, 40.0, 0.99, 0.95, 0.2, 3e-4)
     assert lag.critic_lr is None  # the critic learns at the actor's 3e-4, as OmniSafe's
+    # kl_early_stop True, checked in omnisafe/algorithms/on_policy/base/policy_gradient.py `_update`
+    # after each whole pass over the epoch's data (PPOLag's kl_stop "omnisafe"; SB3's is per minibatch).
+    assert a["kl_stop"] == "omnisafe" and model_class(lag.algo, lag.critic).__name__ == "PPOLag"
     assert lag.policy_kwargs == {"activation": "tanh", "net_arch": [64, 64]} and lag.critic == "separate"
     h = lag.get_method().hyper
     assert (h["cost_limit"], h["lambda_init"], h["eta1"], h["lambda_optimizer"]) == (25.0, 0.001, 0.035, "adam")
@@ -223,6 +227,18 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
                                   c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],
                                   c["line_search_max_iter"], c["line_search_shrinking_factor"],
                                   c["cost_normalization"]) == (10, 128, 0.01, 15, 0.1, 1e-3, 1e-3, 20, 0.8, "none")
+    assert "kl_stop" not in c  # CPO's KL is its trust region (OmniSafe's CPO.yaml: kl_early_stop False)
+
+
+def test_omnisafe_preset_trains_ppo_as_ppolag_and_refuses_a_penalized_critic():
+    env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
+    ppo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppo"})
+    assert ppo.critic == "separate" and ppo.algo_kwargs["kl_stop"] == "omnisafe"
+    assert resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag",
+                                 "kl_stop": "sb3"}).algo_kwargs["kl_stop"] == "sb3"
+    # The preset's kl_stop is PPOLag's; SB3's PPO would report it as a key the user never set.
+    with pytest.raises(ValueError, match="critic 'penalized' .* cannot run the omnisafe preset: .* sets kl_stop"):
+        resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppo", "critic": "penalized"})
 
 
 

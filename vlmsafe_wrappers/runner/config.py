@@ -551,7 +551,19 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
                 merged[key] = {**merged.get(key, {}), **value}
             else:
                 merged[key] = value
+    _check_preset_critic(preset, layers, merged)
     return TrainConfig(**merged)
+
+
+def _check_preset_critic(preset: str, layers: list[Mapping[str, Any]], merged: Mapping[str, Any]) -> None:
+    # A preset's PPOLag-only values (OmniSafe's whole-pass KL stop) would otherwise surface as "not an
+    # argument of SB3's PPO", naming a key the user never set.
+    ppolag_only = [key for key in ("kl_stop",) if key in layers[0]
+                   and not any(key in layer or key in (layer.get("algo_kwargs") or {}) for layer in layers[1:])]
+    if ppolag_only and merged.get("critic") == "penalized":
+        raise ValueError(f"critic 'penalized' (SB3's PPO, one critic) cannot run the {preset} preset: it trains PPO "
+                         f"as PPOLag with a separate cost critic and sets {', '.join(ppolag_only)}, which only PPOLag "
+                         f"has; use critic 'separate', or preset 'sb3' or 'paper' for a penalized critic")
 
 
 _ROLLOUT_KEYS = ("n_steps", "steps_per_epoch")

@@ -62,12 +62,13 @@ OMNISAFE_PRESET: dict[str, Any] = {
 }
 
 #: Its algorithm rows. PPOLag / CPPOPID: update_iters 40, batch 64, actor and critic lr 3e-4,
-#: clip 0.2, target_kl 0.02, max_grad_norm 40, entropy 0. CPO: critic lr 1e-3, update_iters 10,
-#: batch 128, target_kl 0.01, cg_iters 15, cg_damping 0.1, a 20-step line search shrinking by 0.8,
+#: clip 0.2, target_kl 0.02 checked after each whole pass (``kl_stop: omnisafe``; SB3 checks after
+#: every minibatch, which cut HalfCheetah's late updates to ~1 pass of 40), max_grad_norm 40,
+#: entropy 0. CPO: critic lr 1e-3, update_iters 10, batch 128, target_kl 0.01, cg_iters 15, cg_damping 0.1, a 20-step line search shrinking by 0.8,
 #: and J_C - d as it is (no per-step normalization).
 OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
     "ppo": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.02,
-            "max_grad_norm": 40.0, "ent_coef": 0.0},
+            "max_grad_norm": 40.0, "ent_coef": 0.0, "kl_stop": "omnisafe"},
     "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 128, "n_critic_updates": 10,
             "target_kl": 0.01, "cg_max_steps": 15, "cg_damping": 0.1, "line_search_max_iter": 20,
             "line_search_shrinking_factor": 0.8, "cost_normalization": "none"},
