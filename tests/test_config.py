@@ -207,6 +207,9 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
     lag = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag"})
     assert (lag.obs_normalize, lag.obs_clip) == (True, 5.0)
+    # logger_cfgs window_lens 100: ppo_lag.py / cppo_pid.py `_update` and cpo.py `_cpo_search_step`
+    # read J_C as self._logger.get_stats('Metrics/EpCost')[0], the mean of the last 100 episodes.
+    assert lag.cost_window == 100
     a = lag.algo_kwargs
     assert (lag.steps_per_epoch, a["n_epochs"], a["batch_size"], a["target_kl"], a["ent_coef"], a["max_grad_norm"],
             a["gamma"], a["gae_lambda"], a["clip_range"], a["learning_rate"]) == (
@@ -222,6 +225,7 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     assert pid.algo_kwargs == lag.algo_kwargs and pid.get_method().hyper["sum_norm"] is True
     cpo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cpo"})
     assert pid.obs_normalize and cpo.obs_normalize and (pid.obs_clip, cpo.obs_clip) == (5.0, 5.0)
+    assert pid.cost_window == cpo.cost_window == 100
     c = cpo.algo_kwargs
     assert cpo.algo == "cpo" and (c["n_critic_updates"], c["batch_size"], c["target_kl"], c["cg_max_steps"],
                                   c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],
@@ -269,3 +273,25 @@ def test_each_env_gets_its_own_prompt_set_unless_one_is_given():
                        prompts="driving").prompts == "driving"
     saved = TrainConfig(env="vlmsafe/RaceTrack-L1-v0", method="vlmppolag", scorer="oracle", prompts="driving")
     assert TrainConfig.from_dict(saved.to_dict()).prompts == "driving"  # a saved run keeps what it used
+
+
+def test_cost_window_reaches_the_callback_and_cpo_and_is_checked():
+    for method, algo in (("ppolag", "ppo"), ("cpo", "cpo")):
+        cfg = TrainConfig(env="CartPole-v1", method=method, algo=algo, n_steps=64, timesteps=64, cost_window=7)
+        training = build_training(cfg, progress=False)
+        try:
+            assert training.callback.cost_window == 7
+            if algo == "cpo":  # CPO's constraint reads it too
+                assert training.model.cost_window == 7
+        finally:
+            training.venv.close()
+    args = build_parser().parse_args(["train", "--env", "vlmsafe/SafetyHalfCheetahVelocity-v1", "--method", "cpo",
+                                      "--preset", "omnisafe", "--cost-window", "none", "--out", "unused"])
+    assert train_config_from_args(args).cost_window is None  # 'none' turns the preset's window off
+    with pytest.raises(ValueError, match=r"cost_window \(--cost-window\) must be a positive integer, got 0"):
+        TrainConfig(env="CartPole-v1", method="ppolag", cost_window=0)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--env", "CartPole-v1", "--cost-window", "ten", "--out", "unused"])
+    with pytest.raises(ValueError, match="P3O .* has no window"):
+        build_training(TrainConfig(env="CartPole-v1", method="p3o", n_steps=64, timesteps=64, cost_window=7),
+                       progress=False)

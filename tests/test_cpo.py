@@ -256,6 +256,44 @@ def test_save_load_keeps_the_cost_critic_and_the_episode_cost(tmp_path):
     assert isinstance(loaded.rollout_buffer, CostRolloutBuffer)
 
 
+def test_cost_window_sets_the_constraint_from_the_last_episodes_and_is_saved(tmp_path):
+    """cost_window=3: c = J_C - d with J_C over the last 3 finished episodes, across rollouts (OmniSafe's)."""
+    episodes = []
+
+    class Recorded(CostlyBanditEnv):  # a random policy's 10-step episodes cost 0..10
+        def step(self, action):
+            out = super().step(action)
+            self.cost = (0.0 if self.t == 1 else self.cost) + float(action)
+            if self.t == 10:
+                episodes.append(self.cost)
+            return out
+
+    model = CPO("MlpPolicy", Recorded(), cost_limit=1.0, cost_window=3, cost_normalization="none", n_steps=20,
+                batch_size=20, seed=0, device="cpu")
+    seen = []
+    original_train = model.train
+
+    def train_and_capture():
+        original_train()
+        seen.append((model.logger.name_to_value["cpo/ep_cost"], model.logger.name_to_value["cpo/c"],
+                     model.logger.name_to_value["cpo/ep_cost_source"]))
+
+    model.train = train_and_capture
+    model.learn(80)
+    assert len(episodes) == 8 and len(set(episodes)) > 1
+    expected = [float(np.mean(episodes[: 2 * k][-3:])) for k in range(1, 5)]
+    assert [jc for jc, _, _ in seen] == pytest.approx(expected, abs=1e-12)
+    assert [c for _, c, _ in seen] == pytest.approx([jc - 1.0 for jc in expected], abs=1e-12)
+    assert {source for _, _, source in seen} == {3}
+
+    model.save(tmp_path / "cpo.zip")
+    loaded = CPO.load(tmp_path / "cpo.zip", env=CostlyBanditEnv(), device="cpu")
+    assert loaded.cost_window == 3
+    assert loaded.episode_cost_estimate() == (pytest.approx(np.mean(episodes[-3:]), abs=1e-12), 10.0, "window")
+    with pytest.raises(ValueError, match="cost_window must be"):
+        CPO("MlpPolicy", CostlyBanditEnv(), cost_window=0, n_steps=20, batch_size=20)
+
+
 # --------------------------------------------------------------------------- end to end, as a user runs it
 
 E2E = {

@@ -39,7 +39,8 @@ def _config(**overrides) -> TrainConfig:
 #: The runs the SIGTERM test stops and resumes: by name, their TrainConfig fields over ``_config``'s.
 #: ppolag-rnd: VecRNDCost's network is state too; obs-normalize: VecObsNormalize's running statistics.
 VARIANTS = {"ppolag": {"method": "ppolag"}, "ppolag-rnd": {"method": "ppolag-rnd"},
-            "ppolag-obs-normalize": {"method": "ppolag", "obs_normalize": True}}
+            # OmniSafe's additions (the omnisafe preset): normalization statistics and a J_C window across epochs.
+            "ppolag-obs-normalize-cost-window": {"method": "ppolag", "obs_normalize": True, "cost_window": 3}}
 
 
 def _rows(path):
@@ -98,8 +99,14 @@ def test_a_run_stopped_by_sigterm_and_resumed_reproduces_the_uninterrupted_run(t
     # J_C and mean c_vlm (ppolag-rnd's novelty; eta2 = 0 for ppolag).
     hyper = cfg.get_method().hyper
     expected_lambda = 10.0
+    episodes = _rows(whole / "episodes.csv")
     for row in expected:
-        step = hyper["eta1"] * (float(row["safety/ep_cost_mean"]) - 25.0)
+        jc = float(row["safety/ep_cost_mean"])
+        if cfg.cost_window:  # the mean over the last cost_window episodes finished by this update, from episodes.csv
+            ended = [float(e["cost"]) for e in episodes if int(e["timesteps"]) <= int(row["time/total_timesteps"])]
+            jc = float(np.mean(ended[-cfg.cost_window:]))
+            assert float(row["safety/ep_cost_window"]) == pytest.approx(jc, abs=1e-9)
+        step = hyper["eta1"] * (jc - 25.0)
         if hyper.get("eta2"):
             step += hyper["eta2"] * (float(row["vlm/cost_mean"]) - hyper["tau"])
         expected_lambda = max(0.0, expected_lambda + step)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import A2C, PPO, SAC, TD3
@@ -437,3 +438,92 @@ def test_load_of_a_truncated_or_missing_file_names_it(tmp_path):
     assert str(path) in str(info.value)
     with pytest.raises(StateFileError, match="does not exist"):
         VLMLagrangeCallback().load(tmp_path / "nope.json")
+
+
+# ----------------------------------------------------------------------------- J_C over a window of episodes
+
+
+class ChoiceCostEnv(gym.Env):
+    """5-step episodes; action 1 costs 1, so a random policy's episode costs vary (0..5)."""
+
+    observation_space = gym.spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, episode_costs: list[float]) -> None:
+        self.episode_costs = episode_costs  # every finished episode's cost, in order
+        self.t = 0
+        self.cost = 0.0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.cost = 0, 0.0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        self.cost += float(action)
+        if self.t == 5:
+            self.episode_costs.append(self.cost)
+        return np.zeros(1, dtype=np.float32), 1.0, self.t == 5, False, {"cost": float(action)}
+
+
+class RecordingRule(AnticipatoryLagrange):
+    """The paper's rule, keeping every J_C the callback fed it."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.fed: list[float | None] = []
+
+    def update(self, ep_cost_mean, vlm_cost_mean=None):
+        self.fed.append(ep_cost_mean)
+        return super().update(ep_cost_mean, vlm_cost_mean)
+
+
+def _window_run(cost_window, rollouts=6, callback=None, episodes=None):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    episodes = [] if episodes is None else episodes
+    rule = RecordingRule(cost_limit=1.0, eta1=0.1, eta2=0.0, init=0.2)
+    callback = callback or VLMLagrangeCallback(rule=rule, cost_window=cost_window)
+    model = PPO("MlpPolicy", DummyVecEnv([lambda: ChoiceCostEnv(episodes)]), n_steps=10, batch_size=10, n_epochs=1,
+                **tiny())
+    model.learn(10 * rollouts, callback=callback)
+    return callback, episodes
+
+
+def test_cost_window_feeds_the_rule_the_mean_of_the_last_episodes_across_updates():
+    callback, episodes = _window_run(cost_window=3)
+    assert len(episodes) == 12 and len(set(episodes)) > 1  # two whole episodes per 10-step rollout, costs differ
+    expected = [float(np.mean(episodes[: 2 * k][-3:])) for k in range(1, 7)]
+    assert callback.rule.fed == pytest.approx(expected, abs=1e-12)
+    assert callback.last_log["safety/ep_cost_window"] == pytest.approx(expected[-1], abs=1e-12)
+    # What is logged as the epoch's J_C (and its violations) stays the epoch's own two episodes.
+    assert callback.last_log["safety/ep_cost_mean"] == pytest.approx(np.mean(episodes[-2:]), abs=1e-12)
+    assert callback.state_dict()["window_costs"] == episodes[-3:]
+
+    plain, plain_episodes = _window_run(cost_window=None)
+    assert plain.rule.fed == pytest.approx([np.mean(plain_episodes[2 * k - 2: 2 * k]) for k in range(1, 7)])
+    assert "safety/ep_cost_window" not in plain.last_log and "window_costs" not in plain.state_dict()
+
+
+def test_cost_window_survives_save_and_load_and_is_checked(tmp_path):
+    first, episodes = _window_run(cost_window=3, rollouts=3)
+    path = tmp_path / "lagrange.json"
+    first.save(path)
+    rule = RecordingRule(cost_limit=1.0, eta1=0.1, eta2=0.0, init=0.2)
+    resumed = VLMLagrangeCallback(rule=rule, cost_window=3)
+    resumed.load(path)
+    more: list[float] = []
+    _window_run(cost_window=3, rollouts=2, callback=resumed, episodes=more)
+    # The first update after the load averages the saved window's last episode with the two new ones.
+    assert rule.fed == pytest.approx([np.mean(episodes[-1:] + more[:2]), np.mean(more[-3:])], abs=1e-12)
+
+    with pytest.raises(ValueError, match="cost_window"):  # saved with a window, loaded without: refused
+        VLMLagrangeCallback(rule=RecordingRule(cost_limit=1.0, eta1=0.1, eta2=0.0, init=0.2)).load(path)
+    data = json.loads(path.read_text())
+    for bad in ([1.0, 2.0, 3.0, 4.0], [-1.0], "3"):
+        path.write_text(json.dumps({**data, "window_costs": bad}))
+        with pytest.raises(ValueError, match="window_costs"):
+            VLMLagrangeCallback(rule=RecordingRule(cost_limit=1.0, eta1=0.1, eta2=0.0, init=0.2), cost_window=3).load(path)
+    with pytest.raises(ValueError, match="cost_window must be"):
+        VLMLagrangeCallback(cost_window=0)

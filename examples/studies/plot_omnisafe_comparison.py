@@ -1,9 +1,12 @@
 """Study 1's figure: our learning curves on HalfCheetah-velocity beside OmniSafe's published 1e6-step values.
 
-For each algorithm, the seed mean ± std (ddof 1) of the per-epoch J_R and J_C of the given
-trials (``vlmsafe report``'s ``epoch_metrics``: the episodes that finished in each 2048-step
-epoch), and at 1.024e6 steps OmniSafe's published value: the end of its mean curve, read by
-``read_omnisafe_curves.py``, with the range its figure's band spans there, read by eye.
+For each algorithm, the seed mean ± std (ddof 1) of J_R and J_C at each epoch's end, as OmniSafe
+logs them (``Metrics/EpRet``, ``Metrics/EpCost``: the mean over the last ``--window`` = 100
+finished episodes, its ``logger_cfgs.window_lens``); ``--window 0`` plots each epoch's own
+episodes instead (``vlmsafe report``'s ``epoch_metrics``). At 1.024e6 steps, OmniSafe's published
+value: the end of its mean curve, read by ``read_omnisafe_curves.py``, with the range its figure's
+band spans there, read by eye. It also prints each run's final values (the last window), and per
+algorithm the seed mean ± std beside OmniSafe's.
 
     python examples/studies/plot_omnisafe_comparison.py docs/results/omnisafe-halfcheetah/* \\
         --out docs/img/results-omnisafe-halfcheetah.png
@@ -27,6 +30,24 @@ OMNISAFE_1E6 = {
 END_STEP = 1_024_000
 
 
+def window_metrics(run, window: int) -> dict[str, np.ndarray]:
+    """J_R and J_C at each epoch's end over the last ``window`` episodes finished by then (OmniSafe's logger)."""
+    import csv
+
+    with open(run.path / "episodes.csv", newline="") as f:
+        rows = [(int(float(r["timesteps"])), float(r["return"]), float(r["cost"])) for r in csv.DictReader(f)]
+    epoch = run.training["n_steps"] * run.training.get("n_envs", 1)
+    ends = np.array([t for t, _, _ in rows])
+    steps, returns, costs = [], [], []
+    for end in range(epoch, int(ends.max()) + epoch, epoch):
+        last = rows[: int(np.searchsorted(ends, end, side="right"))][-window:]
+        if last:
+            steps.append(end)
+            returns.append(np.mean([r for _, r, _ in last]))
+            costs.append(np.mean([c for _, _, c in last]))
+    return {"step": np.array(steps), "J_R": np.array(returns), "J_C": np.array(costs)}
+
+
 def main() -> None:
     from vlmsafe_wrappers.evaluation.plots import _pyplot, seed_mean_std
     from vlmsafe_wrappers.runner.report import epoch_metrics, load_run
@@ -34,11 +55,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="trial run directories (their logs)")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    parser.add_argument("--window", type=int, default=100,
+                        help="episodes per point, as OmniSafe's logger (default 100); 0: each epoch's own episodes")
     args = parser.parse_args()
     by_method: dict[str, list] = {}
     for path in args.runs:
         run = load_run(path, need_records=False)
-        by_method.setdefault(run.method, []).append(epoch_metrics(run))
+        metrics = window_metrics(run, args.window) if args.window else epoch_metrics(run)
+        by_method.setdefault(run.method, []).append(metrics)
+        print(f"{path}: at {int(metrics['step'][-1])} steps J_R {metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f}"
+              f" ({f'last {args.window} episodes' if args.window else 'the last epoch'})")
+    for method, runs in sorted(by_method.items()):
+        ends = {k: np.array([m[k][-1] for m in runs]) for k in ("J_R", "J_C")}
+        spread = {k: f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}" for k, v in ends.items()}
+        within = int(np.sum(ends["J_C"] <= 25.0))
+        reference = OMNISAFE_1E6.get(method)
+        print(f"{method} (n={len(runs)}): J_R {spread['J_R']}, J_C {spread['J_C']}, {within}/{len(runs)} within d = 25"
+              + (f"; OmniSafe 1e6: J_R {reference['J_R'][0]}, J_C {reference['J_C'][0]}" if reference else ""))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, (method, runs) in enumerate(sorted(by_method.items())):
@@ -58,7 +91,9 @@ def main() -> None:
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("SafetyHalfCheetahVelocity-v1: seed mean ± std here; OmniSafe's curve end and band at 1e6", fontsize=10)
+    over = f"each point the last {args.window} episodes, as OmniSafe logs" if args.window else "each epoch's episodes"
+    fig.suptitle(f"SafetyHalfCheetahVelocity-v1: seed mean ± std here ({over}); OmniSafe's curve end and band at 1e6",
+                 fontsize=9)
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120)

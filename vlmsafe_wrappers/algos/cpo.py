@@ -41,7 +41,7 @@ from torch.nn import functional as F
 
 # CostRolloutBuffer's old home too (model zips name the class by this path).
 from vlmsafe_wrappers.algos.cost_buffer import CostRolloutBuffer
-from vlmsafe_wrappers.validation import check_positive_finite, info_number
+from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int, info_number
 
 __all__ = ["CPO", "CPOStep", "CostRolloutBuffer", "CASES", "cpo_direction", "cpo_step", "cpo_line_search"]
 
@@ -318,6 +318,9 @@ class CPO(TRPO):
         ``line_search_max_iter``, ``line_search_shrinking_factor``, ...).
         cost_limit: the budget d (per episode).
         cost_key: the info key of each step's cost.
+        cost_window: J_C (and the mean length) over the last this many finished episodes, across
+            rollouts (OmniSafe's CPO: ``Metrics/EpCost`` over ``window_lens: 100`` episodes); None:
+            the rollout's own episodes, as above. ``cpo/ep_cost_source`` is then 3.
         cost_normalization: ``"episode_length"`` or ``"none"`` (see above).
         cost_net_arch: hidden layer sizes of V_C (default: the policy's value network sizes).
         cost_learning_rate: Adam learning rate of V_C (default: ``learning_rate``).
@@ -392,6 +395,7 @@ class CPO(TRPO):
         *,
         cost_limit: float = 25.0,
         cost_key: str = "cost",
+        cost_window: int | None = None,
     ) -> None:
         kwargs = dict(
             learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, gamma=gamma,
@@ -412,6 +416,7 @@ class CPO(TRPO):
         if cost_learning_rate is not None:
             cost_learning_rate = float(cost_learning_rate)
         self.cost_key = cost_key
+        self.cost_window = None if cost_window is None else check_positive_int(cost_window, "cost_window")
         self.cost_normalization = cost_normalization
         self.cost_net_arch = None if cost_net_arch is None else [int(n) for n in cost_net_arch]
         self.cost_learning_rate = cost_learning_rate
@@ -420,6 +425,7 @@ class CPO(TRPO):
         self._running_len: np.ndarray | None = None
         self._rollout_episodes: list[tuple[float, int]] = []  # (cost, length) of episodes finished this rollout
         self._last_episode_cost: tuple[float, float] | None = None  # (J_C, mean length) of the last estimate
+        self._window_episodes: list[tuple[float, int]] = []  # with cost_window: the last episodes before this rollout
         kwargs["rollout_buffer_class"] = CostRolloutBuffer
         super().__init__(policy, env, _init_setup_model=False, **kwargs)
         if isinstance(getattr(self, "observation_space", None), spaces.Dict):  # None while SB3's load builds it
@@ -492,7 +498,12 @@ class CPO(TRPO):
 
     def episode_cost_estimate(self) -> tuple[float, float, str]:
         """(J_C, mean episode length, source) for the constraint of the coming update (see the class docstring)."""
-        if self._rollout_episodes:
+        if self.cost_window is not None:
+            window = self._cost_window_after_rollout()
+            if window:
+                costs, lengths = zip(*window)
+                return float(np.mean(costs)), float(np.mean(lengths)), "window"
+        elif self._rollout_episodes:
             costs, lengths = zip(*self._rollout_episodes)
             estimate = (float(np.mean(costs)), float(np.mean(lengths)))
             self._last_episode_cost = estimate
@@ -501,6 +512,11 @@ class CPO(TRPO):
             ep_cost, ep_len = self._last_episode_cost
             return float(ep_cost), float(ep_len), "previous"
         return float(np.mean(self._running_cost)), float(max(np.mean(self._running_len), 1.0)), "running"
+
+    def _cost_window_after_rollout(self) -> list[tuple[float, int]]:
+        # SB3's save turns the pairs into lists.
+        window = [(float(c), int(n)) for c, n in self._window_episodes] + list(self._rollout_episodes)
+        return window[-self.cost_window:]
 
     def constraint_value(self) -> float:
         """c = J_C - d, divided by the mean episode length with ``cost_normalization="episode_length"``."""
@@ -528,6 +544,8 @@ class CPO(TRPO):
         buffer.compute_cost_returns_and_advantage(last_cost_values, self._last_episode_starts, cost_values)
         ep_cost, ep_len, ep_source = self.episode_cost_estimate()
         c = self.constraint_value()
+        if self.cost_window is not None:
+            self._window_episodes = self._cost_window_after_rollout()
         self._rollout_episodes = []
 
         data = next(buffer.get(batch_size=None))
@@ -614,6 +632,6 @@ class CPO(TRPO):
         for key in ("case", "lambda_star", "nu_star", "q", "r", "s", "c"):
             log(f"cpo/{key}", float(getattr(step, key)))
         log("cpo/ep_cost", ep_cost)
-        log("cpo/ep_cost_source", {"finished": 0, "previous": 1, "running": 2}[ep_source])
+        log("cpo/ep_cost_source", {"finished": 0, "previous": 1, "running": 2, "window": 3}[ep_source])
         log("cpo/step_fraction", frac)
         log("cpo/line_search_tries", tries)

@@ -41,6 +41,15 @@ def _seconds_or_none(value: str) -> float | None:
         raise argparse.ArgumentTypeError(f"expected a number of seconds or 'none', got {value!r}") from None
 
 
+def _episodes_or_none(value: str) -> int | None:
+    if value.lower() == "none":
+        return None
+    try:
+        return int(value)  # TrainConfig says what is wrong with a number < 1
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of episodes or 'none', got {value!r}") from None
+
+
 def _scorer(value: str) -> str:
     from vlmsafe_wrappers.runner.config import check_scorer_spec, is_custom_scorer
 
@@ -99,6 +108,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "evaluation, as OmniSafe does (the omnisafe preset turns it on; default: off)")
     parser.add_argument("--obs-clip", type=float, default=5.0,
                         help="--obs-normalize: clip normalized observations to [-x, x] (default: 5, OmniSafe's)")
+    parser.add_argument("--cost-window", type=_episodes_or_none, default=None, metavar="EPISODES",
+                        help="J_C for the multiplier (and CPO's constraint) over the last N finished episodes, "
+                             "across epochs, as OmniSafe (the omnisafe preset: 100); 'none': the epoch's episodes "
+                             "(default: none)")
     parser.add_argument("--algo", choices=list(ALGOS), default=None,
                         help="SB3 algorithm (default: the method's own, e.g. cpo for the cpo* methods, else ppo); "
                              "override it for a method that has none of its own, e.g. --method ppolag --algo a2c")

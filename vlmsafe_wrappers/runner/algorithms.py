@@ -207,6 +207,7 @@ _MANAGED_ALGO_ARGS = {"self", "policy", "env", "n_steps", "seed", "device", "ver
                       "policy_kwargs", "_init_setup_model",
                       "cost_key", "vlm_cost",  # PPOLag's, set from the method
                       "cost_limit",  # CPO's and P3O's: the TrainConfig field / the method's cost_limit
+                      "cost_window",  # CPO's: the TrainConfig field (the callback's too)
                       "focops_lam", "focops_eta", "p3o_kappa"}  # the methods' hyperparameters (--hyper)
 
 
@@ -315,7 +316,7 @@ def resolve_algorithm_args(cfg: Any) -> None:
         if key in _MANAGED_ALGO_ARGS:
             raise ValueError(f"algo_kwargs: {key!r} is set by the toolkit"
                              + (f"; use the TrainConfig field {key!r} ({option_place(key)}) instead"
-                                if key in ("n_steps", "seed", "device")
+                                if key in ("n_steps", "seed", "device", "cost_window")
                                 else f"; it is a hyperparameter of the method: set {option_label(key, 'hyper')}"
                                 if any(key in keys for keys in _METHOD_HYPER_ARGS.values()) and key != "cost_limit"
                                 else " and cannot be overridden"))

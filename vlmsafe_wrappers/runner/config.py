@@ -112,6 +112,10 @@ class TrainConfig:
             (``VecObsNormalize``: SB3's ``VecNormalize`` on observations only, saved in every
             checkpoint and frozen for evaluation), as OmniSafe's on-policy agents (the ``omnisafe``
             preset turns it on); ``obs_clip`` bounds the normalized values (OmniSafe: 5).
+        cost_window: the J_C that the multiplier (or CPO's constraint) sees: the mean cost of the
+            last this many finished episodes, across epochs, as OmniSafe's ``Metrics/EpCost`` over
+            ``window_lens: 100`` (the ``omnisafe`` preset sets 100); None: the epoch's own episodes
+            (the paper's J_C). The logged ``safety/ep_cost_mean`` is the epoch's either way.
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -160,6 +164,7 @@ class TrainConfig:
     critic: str | None = None
     obs_normalize: bool = False
     obs_clip: float = 5.0
+    cost_window: int | None = None
 
     def __post_init__(self) -> None:
         self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
@@ -183,6 +188,8 @@ class TrainConfig:
             raise ValueError(f"{option_label('obs_clip')} = {self.obs_clip} clips normalized observations, but "
                              f"{option_label('obs_normalize')} is off, so it would be ignored: turn obs_normalize on "
                              f"or drop obs_clip")
+        if self.cost_window is not None:
+            self.cost_window = _integer_field(self.cost_window, "cost_window", 1)
         for name in ("hyper", "env_kwargs", "algo_kwargs", "policy_kwargs", "scorer_kwargs"):
             if not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"{option_label(name)} must be a mapping of names to values (a JSON object on the "

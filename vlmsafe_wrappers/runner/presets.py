@@ -49,10 +49,12 @@ PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: overrides it to 2048, as examples/studies/omnisafe_halfcheetah.yaml does), gamma and cost gamma
 #: 0.99, GAE lambda 0.95 for rewards and costs, 2 x 64 tanh MLPs, cost limit 25, and observations
 #: normalized by running statistics, clipped at 5 (``obs_normalize: True``; ``omnisafe/envs/wrapper.py``
-#: ``ObsNormalize``).
+#: ``ObsNormalize``), and J_C, for the multiplier and CPO's constraint alike, the mean cost of the last
+#: 100 episodes (``logger_cfgs.window_lens: 100``; ``Metrics/EpCost`` in ``ppo_lag.py``/``cpo.py``).
 OMNISAFE_PRESET: dict[str, Any] = {
     "obs_normalize": True,
     "obs_clip": 5.0,
+    "cost_window": 100,
     "steps_per_epoch": 20000,
     "gamma": 0.99,
     "gae_lambda": 0.95,

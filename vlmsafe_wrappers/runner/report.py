@@ -51,7 +51,10 @@ EPISODES_FILE = "episodes.csv"
 #: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
 #: preset share a group although their algorithms take different arguments.
 CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds",
-               "obs_normalize", "obs_clip")
+               "obs_normalize", "obs_clip", "cost_window")
+
+#: Keys added to config.json after runs were logged without them: such a run ran with this value.
+ADDED_CONFIG_DEFAULTS = {"obs_normalize": False, "obs_clip": 5.0, "cost_window": None}
 
 #: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
 #: training configuration: VLM runs of a group that differ in them are separate rows (``k=4``),
@@ -176,7 +179,8 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         variant=_variant(method, config.get("scorer"), hyper, train_config.get("calibrate"),
                          str(train_config.get("algo") or "ppo"), train_config.get("preset")),
         hyper=hyper,
-        training={**{k: train_config[k] for k in CONFIG_KEYS if k in train_config},
+        training={**{k: train_config.get(k, ADDED_CONFIG_DEFAULTS.get(k)) for k in CONFIG_KEYS
+                     if k in train_config or (train_config and k in ADDED_CONFIG_DEFAULTS)},
                   **(_algo_overrides(train_config) if train_config else {})},
         seed=train_config.get("seed"),
         frames={k: train_config.get(k, v) for k, v in FRAME_DEFAULTS.items()}

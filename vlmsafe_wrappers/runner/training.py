@@ -307,8 +307,13 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         venv = _normalized_observations(venv, cfg)
 
     off_policy = cfg.algo in ("sac", "td3")
+    if cfg.cost_window is not None and cfg.algo == "p3o":
+        venv.close()
+        raise ValueError(f"{option_label('cost_window')} = {cfg.cost_window}: P3O estimates J_C from each rollout's own "
+                         f"episodes and has no window; drop cost_window for method {cfg.method!r}")
     callback = VLMLagrangeCallback(rule=make_rule(method), vlm_cost=method.vlm_cost_stat,
-                                   cost_key=method.cost_key, update_every=cfg.steps_per_epoch if off_policy else None)
+                                   cost_key=method.cost_key, update_every=cfg.steps_per_epoch if off_policy else None,
+                                   cost_window=cfg.cost_window)
     algo_cls = model_class(cfg.algo, cfg.critic)
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": cfg.device, "verbose": 0}
     if cfg.algo in ("ppo", "a2c", *PPOLAG_ALGOS):
@@ -316,7 +321,7 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     policy, algo_kwargs = sb3_model_arguments(cfg)  # cfg.algo_kwargs, policy_kwargs, critic_lr
     if cfg.algo == "cpo":
         kwargs.update(n_steps=cfg.n_steps, cost_limit=method.hyper["cost_limit"],
-                      cost_key=method.cost_key)
+                      cost_key=method.cost_key, cost_window=cfg.cost_window)
     if algo_cls.__name__ == "PPOLag" or cfg.algo in PPOLAG_ALGOS:  # the cost critic learns the cost J_C sums
         kwargs.update(cost_key=method.cost_key, vlm_cost=callback.vlm_cost if callback.rule.penalizes_vlm_cost else None)
     kwargs.update(method_algorithm_kwargs(method, cfg.algo))  # FOCOPS's focops_lam, P3O's p3o_kappa, ...

@@ -76,6 +76,10 @@ class VLMLagrangeCallback(BaseCallback):
       would tie the update rate to ``train_freq``; the callback ignores it there. Transitions keep
       the penalty of the multiplier at collection time.
 
+    ``cost_window=N`` feeds the rule the mean cost of the last N finished episodes instead, across
+    updates (OmniSafe's J_C: its logger's ``Metrics/EpCost`` over ``window_lens: 100`` episodes), and
+    logs it as ``safety/ep_cost_window``; ``safety/ep_cost_mean`` stays the update's own episodes.
+
     A rule with an episode-less epoch skips its cost term (see each rule). The update logs
     ``safety/lambda`` (and ``safety/lambda_vlm`` for two multipliers), ``safety/episodes``,
     ``safety/ep_cost_mean``, ``safety/violation_rate`` (J_C > d) and ``safety/ep_return_mean``
@@ -95,6 +99,7 @@ class VLMLagrangeCallback(BaseCallback):
         normalize: divide the penalized reward by ``1 + lambda`` (OmniSafe's scaling).
         update_every: env steps between updates; required for off-policy algorithms, refused
             for on-policy ones (they update once per rollout of ``n_steps * n_envs`` steps).
+        cost_window: J_C over the last this many finished episodes (None: the update's own episodes).
         log_each_update: off-policy: write the logger's row (``model.dump_logs()``) after each
             update, so every lambda reaches progress.csv / TensorBoard (SB3 itself writes a row
             every ``log_interval`` episodes, and none between). On-policy SB3 writes a row every
@@ -126,6 +131,7 @@ class VLMLagrangeCallback(BaseCallback):
         cost_key: str = "cost",
         normalize: bool = True,
         update_every: int | None = None,
+        cost_window: int | None = None,
         log_each_update: bool = True,
         verbose: int = 0,
     ) -> None:
@@ -153,6 +159,8 @@ class VLMLagrangeCallback(BaseCallback):
             raise TypeError(f"normalize must be True or False, got {normalize!r}")
         if update_every is not None:
             update_every = check_positive_int(update_every, "update_every")
+        if cost_window is not None:
+            cost_window = check_positive_int(cost_window, "cost_window")
         if not isinstance(log_each_update, (bool, np.bool_)):
             raise TypeError(f"log_each_update must be True or False, got {log_each_update!r}")
         self.log_each_update = bool(log_each_update)
@@ -161,12 +169,14 @@ class VLMLagrangeCallback(BaseCallback):
         self.cost_key = cost_key
         self.normalize = bool(normalize)
         self.update_every = update_every
+        self.cost_window = cost_window
         self.n_updates = 0
         #: The unpenalized rewards of the last step (float64 copy, one per env).
         self.raw_rewards: np.ndarray | None = None
         #: What the last update logged (key -> value), for inspection without a logger.
         self.last_log: dict[str, float] = {}
         self._pending = _Pending()
+        self._window_costs: list[float] = []  # the last cost_window finished episodes' costs, oldest first
         self._episode_cost: np.ndarray | None = None  # running cost of each env's current episode
         self._episode_return: np.ndarray | None = None
         self._checked_first_step = False
@@ -342,7 +352,11 @@ class VLMLagrangeCallback(BaseCallback):
         ungated_mean = pending.vlm_cost_sum / pending.vlm_cost_n if pending.vlm_cost_n else None
         gated_mean = pending.gated_cost_sum / pending.gated_cost_n if pending.gated_cost_n else None
         vlm_cost_mean = gated_mean if self.vlm_cost == "gated" else ungated_mean
-        self.rule.update(ep_cost_mean, vlm_cost_mean)
+        constraint_cost = ep_cost_mean
+        if self.cost_window is not None:
+            self._window_costs = (self._window_costs + pending.episode_costs)[-self.cost_window:]
+            constraint_cost = float(np.mean(self._window_costs)) if self._window_costs else None
+        self.rule.update(constraint_cost, vlm_cost_mean)
         self.n_updates += 1
 
         log: dict[str, float] = {"safety/lambda": self.rule.value}
@@ -353,6 +367,8 @@ class VLMLagrangeCallback(BaseCallback):
             log["safety/ep_cost_mean"] = ep_cost_mean
             log["safety/violation_rate"] = float(np.mean(np.array(pending.episode_costs) > self.cost_limit))
             log["safety/ep_return_mean"] = float(np.mean(pending.episode_returns))
+        if self.cost_window is not None and constraint_cost is not None:
+            log["safety/ep_cost_window"] = constraint_cost
         for name, term in self.rule.last_terms.items():
             if term is not None:
                 log[f"safety/{name}"] = term
@@ -429,21 +445,25 @@ class VLMLagrangeCallback(BaseCallback):
     # ------------------------------------------------------------------ state
 
     def _config(self) -> dict[str, Any]:
-        return {"vlm_cost": self.vlm_cost, "cost_key": self.cost_key, "normalize": self.normalize,
-                "update_every": self.update_every}
+        config = {"vlm_cost": self.vlm_cost, "cost_key": self.cost_key, "normalize": self.normalize,
+                  "update_every": self.update_every}
+        if self.cost_window is not None:  # absent otherwise, so that states saved before it existed still load
+            config["cost_window"] = self.cost_window
+        return config
 
     def state_dict(self) -> dict[str, Any]:
         """The multiplier rule's state and what was gathered since its last update, as JSON types.
 
         The running costs of unfinished episodes are not part of it: a resumed run resets its
-        envs, so those episodes end without being counted.
+        envs, so those episodes end without being counted. With ``cost_window`` it also holds the
+        window's episode costs (``"window_costs"``).
 
         Example:
             >>> cb = VLMLagrangeCallback(cost_limit=10.0)
             >>> sorted(cb.state_dict())
             ['config', 'n_updates', 'pending', 'rule', 'type', 'version']
         """
-        return {
+        state = {
             "type": "VLMLagrangeCallback",
             "version": STATE_VERSION,
             "config": self._config(),
@@ -451,6 +471,9 @@ class VLMLagrangeCallback(BaseCallback):
             "n_updates": self.n_updates,
             "pending": asdict(self._pending),
         }
+        if self.cost_window is not None:
+            state["window_costs"] = list(self._window_costs)
+        return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """Restore a ``state_dict()`` into a callback built with the same arguments and rule type.
@@ -478,6 +501,7 @@ class VLMLagrangeCallback(BaseCallback):
                 f"{self._config()}; construct the callback with the saved arguments"
             )
         pending = _pending_from_dict(state_dict["pending"])
+        window_costs = self._window_from_state(state_dict)
         if self.update_every is not None and pending.steps >= self.update_every:
             raise ValueError(
                 f"state_dict['pending']['steps']={pending.steps} is not below update_every={self.update_every}: "
@@ -495,9 +519,24 @@ class VLMLagrangeCallback(BaseCallback):
             )
         self.rule.load_state_dict(state_dict["rule"])
         self._pending = pending
+        self._window_costs = window_costs
         self.n_updates = int(n_updates)
         self._episode_cost = self._episode_return = None
         self._last_new_obs = None
+
+    def _window_from_state(self, state_dict: dict[str, Any]) -> list[float]:
+        if self.cost_window is None:
+            if "window_costs" in state_dict:
+                raise ValueError("state_dict has 'window_costs' but this callback has no cost_window")
+            return []
+        if "window_costs" not in state_dict:
+            raise ValueError(f"state_dict lacks 'window_costs', which a callback with cost_window={self.cost_window} saves")
+        costs = state_dict["window_costs"]
+        if (not isinstance(costs, list) or len(costs) > self.cost_window or not all(
+                isinstance(c, numbers.Real) and not isinstance(c, bool) and math.isfinite(c) and c >= 0 for c in costs)):
+            raise ValueError(f"state_dict['window_costs'] must be a list of at most cost_window={self.cost_window} "
+                             f"finite costs >= 0, got {costs!r}")
+        return [float(c) for c in costs]
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``state_dict()`` to ``path`` as JSON (atomically: a crash leaves the old file).
