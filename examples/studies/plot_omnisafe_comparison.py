@@ -28,6 +28,7 @@ OMNISAFE_1E6 = {
     "cppopid": {"J_R": (1895, 1300, 2500), "J_C": (32.6, 5, 62)},
 }
 END_STEP = 1_024_000
+METHOD_COLORS = {"cpo": "C0", "cppopid": "C1", "ppolag": "C2"}
 
 
 def window_metrics(run, window: int) -> dict[str, np.ndarray]:
@@ -75,7 +76,7 @@ def main() -> None:
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, (method, runs) in enumerate(sorted(by_method.items())):
-        color = f"C{i}"
+        color = METHOD_COLORS.get(method, f"C{3 + i}")  # one colour per algorithm in every figure
         for ax, metric in zip(axes, ("J_R", "J_C")):
             x, mean, std, n = seed_mean_std([(m["step"], m[metric]) for m in runs])
             ax.plot(x, mean, color=color, label=f"{method} here (n={len(runs)})")
