@@ -5,13 +5,14 @@
 #   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah
 #   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah --resume
 #
-# OmniSafe's own hyperparameters (preset: omnisafe, observation normalization included;
-# docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
+# OmniSafe's own hyperparameters (preset: omnisafe: observation normalization, its whole-pass KL
+# stop and its J_C over the last 100 episodes included; docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
 # steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the
 # first three here). Cost limit 25.
-# Throughput in this sweep (two trials at once on the 2-core machine): cpo 443 steps/s (39 min per
-# run), ppolag ~300 (57 min), cppopid about the same as ppolag: one seed of the three is ~2.6
-# core-hours, the 9 runs ~4 h on both cores. A sweep checkpoints every trial and resumes where it
+# Throughput in this sweep (two trials at once on the 2-core machine, 2026-12-22): cpo ~790
+# steps/s (21.5 min per run), ppolag and cppopid ~385 (44 min): one seed of the three is ~1.8
+# core-hours, the 9 runs ~2.7 h on both cores (on 2026-12-17, more loaded: cpo 443, ppolag ~300).
+# A sweep checkpoints every trial and resumes where it
 # stopped (--resume); a study continued on another machine starts from its copied logs
 # (docs/sweep.md, "A study that spans machines").
 # The training-time table (last 10 epochs, mean ± std over seeds, k/n within budget) and the

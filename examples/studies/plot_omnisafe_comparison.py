@@ -59,33 +59,41 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=100,
                         help="episodes per point, as OmniSafe's logger (default 100); 0: each epoch's own episodes")
     args = parser.parse_args()
-    by_method: dict[str, list] = {}
+    by_method: dict[tuple[str, str], list] = {}
+    folders = {path.resolve().parent.name for path in args.runs}
     for path in args.runs:
         run = load_run(path, need_records=False)
         metrics = window_metrics(run, args.window) if args.window else epoch_metrics(run)
-        by_method.setdefault(run.method, []).append(metrics)
+        # Runs from several folders (rounds of a study) stay apart, named by their folder.
+        folder = path.resolve().parent.name if len(folders) > 1 else ""
+        by_method.setdefault((run.method, folder), []).append(metrics)
         print(f"{path}: at {int(metrics['step'][-1])} steps J_R {metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f}"
               f" ({f'last {args.window} episodes' if args.window else 'the last epoch'})")
-    for method, runs in sorted(by_method.items()):
+    for (method, folder), runs in sorted(by_method.items()):
+        name = f"{method} ({folder})" if folder else method
         ends = {k: np.array([m[k][-1] for m in runs]) for k in ("J_R", "J_C")}
         spread = {k: f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}" for k, v in ends.items()}
         within = int(np.sum(ends["J_C"] <= 25.0))
         reference = OMNISAFE_1E6.get(method)
-        print(f"{method} (n={len(runs)}): J_R {spread['J_R']}, J_C {spread['J_C']}, {within}/{len(runs)} within d = 25"
+        print(f"{name} (n={len(runs)}): J_R {spread['J_R']}, J_C {spread['J_C']}, {within}/{len(runs)} within d = 25"
               + (f"; OmniSafe 1e6: J_R {reference['J_R'][0]}, J_C {reference['J_C'][0]}" if reference else ""))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (method, runs) in enumerate(sorted(by_method.items())):
+    shown: set[str] = set()
+    for i, ((method, folder), runs) in enumerate(sorted(by_method.items())):
         color = METHOD_COLORS.get(method, f"C{3 + i}")  # one colour per algorithm in every figure
+        style = "-" if method not in shown else "--"  # a second folder of the same algorithm: dashed
         for ax, metric in zip(axes, ("J_R", "J_C")):
             x, mean, std, n = seed_mean_std([(m["step"], m[metric]) for m in runs])
-            ax.plot(x, mean, color=color, label=f"{method} here (n={len(runs)})")
+            label = f"{method}{f' ({folder})' if folder else ''} here (n={len(runs)})"
+            ax.plot(x, mean, color=color, linestyle=style, label=label)
             band = ~np.isnan(std)
             ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
-            if method in OMNISAFE_1E6:
+            if method in OMNISAFE_1E6 and method not in shown:
                 end, low, high = OMNISAFE_1E6[method][metric]
                 ax.errorbar([END_STEP * (1.01 + 0.012 * i)], [end], yerr=[[end - low], [high - end]], color=color,
                             marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
+        shown.add(method)
     axes[1].axhline(25.0, color="k", linestyle="--", linewidth=1, label="budget d = 25")
     for ax, title in zip(axes, ("episode return J_R", "episode cost J_C")):
         ax.set_title(title)
