@@ -40,6 +40,9 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
         assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
         assert cfg.env == "vlmsafe/SafetyHalfCheetahVelocity-v1" and cfg.seed in (0, 5, 10)
         assert cfg.obs_normalize and cfg.obs_clip == 5.0  # algo_cfgs.obs_normalize: True; ObsNormalize clips at 5
+        assert cfg.cost_window == 100  # logger_cfgs.window_lens: 100, the J_C of the multiplier and CPO's constraint
+        if cfg.algo == "ppo":  # policy_gradient.py _update: the KL checked after each whole pass
+            assert cfg.algo_kwargs["kl_stop"] == "omnisafe"
 
 
 @pytest.mark.slow
@@ -59,6 +62,12 @@ def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
     assert (out / "report" / "report.md").is_file()
     if name.startswith("omnisafe"):
         _the_logs_continue_a_study_and_draw_its_figure(out, tmp_path, name)
+    else:  # the budget run's table and figure (plot_budget_curve.py), here from the smoke's ppolag run
+        run = next(p for p in runs if "__ppolag__" in p.name)
+        budget = subprocess.run([sys.executable, str(STUDIES / "plot_budget_curve.py"), str(run), "--every", "100",
+                                 "--out", str(tmp_path / "budget.png")], capture_output=True, text=True, timeout=300)
+        assert budget.returncode == 0, budget.stderr
+        assert "| 0-100 |" in budget.stdout and (tmp_path / "budget.png").stat().st_size > 10_000
 
 
 def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, name: str) -> None:

@@ -19,6 +19,10 @@ from pathlib import Path
 import numpy as np
 
 
+def _steps(n: int, every: int) -> str:
+    return f"{n // 1000}k" if every % 1000 == 0 else str(n)  # thousands where every window is whole thousands
+
+
 def main() -> None:
     from vlmsafe_wrappers.evaluation.plots import _pyplot
     from vlmsafe_wrappers.runner.report import epoch_metrics, load_run
@@ -45,7 +49,7 @@ def main() -> None:
         if rows:
             ret, cost, length = (np.mean([e[i] for e in rows]) for i in (1, 2, 3))
             violations = np.mean([e[2] > d for e in rows])
-            print(f"| {start // 1000}k-{(start + args.every) // 1000}k | {ret:.1f} | {cost:.1f} | {violations:.2f} "
+            print(f"| {_steps(start, args.every)}-{_steps(start + args.every, args.every)} | {ret:.1f} | {cost:.1f} | {violations:.2f} "
                   f"| {length:.0f} | {lam[-1] if lam else float('nan'):.2f} | {len(rows)} |")
     metrics = epoch_metrics(run)
     plt = _pyplot()
