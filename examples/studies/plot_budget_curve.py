@@ -24,7 +24,7 @@ def _steps(n: int, every: int) -> str:
 
 
 def main() -> None:
-    from vlmsafe_wrappers.evaluation.plots import _pyplot
+    from vlmsafe_wrappers.evaluation.plots import _pyplot, _save
     from vlmsafe_wrappers.runner.report import epoch_metrics, load_run
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -64,10 +64,7 @@ def main() -> None:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     fig.suptitle(f"{run.method} on {run.env}, seed {run.seed}: the budget run", fontsize=10)
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    print(f"wrote {_save(fig, args.out)}")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def window_metrics(run, window: int) -> dict[str, np.ndarray]:
 
 
 def main() -> None:
-    from vlmsafe_wrappers.evaluation.plots import _pyplot, seed_mean_std
+    from vlmsafe_wrappers.evaluation.plots import _pyplot, _save, seed_mean_std
     from vlmsafe_wrappers.runner.report import epoch_metrics, load_run
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -103,10 +103,7 @@ def main() -> None:
     over = f"each point the last {args.window} episodes, as OmniSafe logs" if args.window else "each epoch's episodes"
     fig.suptitle(f"SafetyHalfCheetahVelocity-v1: seed mean ± std here ({over}); OmniSafe's curve end and band at 1e6",
                  fontsize=9)
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120)
-    print(f"wrote {args.out}")
+    print(f"wrote {_save(fig, args.out)}")
 
 
 if __name__ == "__main__":
