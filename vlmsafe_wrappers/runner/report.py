@@ -53,8 +53,15 @@ EPISODES_FILE = "episodes.csv"
 CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds",
                "obs_normalize", "obs_clip", "cost_window")
 
-#: Keys added to config.json after runs were logged without them: such a run ran with this value.
-ADDED_CONFIG_DEFAULTS = {"obs_normalize": False, "obs_clip": 5.0, "cost_window": None}
+#: Keys added to config.json after runs were logged without them: such a run ran with the field's default.
+ADDED_CONFIG_KEYS = ("obs_normalize", "obs_clip", "cost_window")
+
+
+def _added_config_defaults() -> dict[str, Any]:
+    from vlmsafe_wrappers.runner.config import _train_config_fields  # TrainConfig's own defaults, not a copy
+
+    fields = _train_config_fields()
+    return {key: fields[key].default for key in ADDED_CONFIG_KEYS}
 
 #: Frame settings belong to the VLM signal (the paper's ``clip_inference_frequency``), not to the
 #: training configuration: VLM runs of a group that differ in them are separate rows (``k=4``),
@@ -170,6 +177,7 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
     hyper = dict(train_config.get("hyper") or {})
     hyper.pop("cost_limit", None)  # it is the group's d
     method = config.get("method") or train_config.get("method") or "?"
+    added = _added_config_defaults()
     info = RunInfo(
         path=Path(run_dir),
         label=Path(run_dir).name,
@@ -179,8 +187,8 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         variant=_variant(method, config.get("scorer"), hyper, train_config.get("calibrate"),
                          str(train_config.get("algo") or "ppo"), train_config.get("preset")),
         hyper=hyper,
-        training={**{k: train_config.get(k, ADDED_CONFIG_DEFAULTS.get(k)) for k in CONFIG_KEYS
-                     if k in train_config or (train_config and k in ADDED_CONFIG_DEFAULTS)},
+        training={**{k: train_config.get(k, added.get(k)) for k in CONFIG_KEYS
+                     if k in train_config or (train_config and k in added)},
                   **(_algo_overrides(train_config) if train_config else {})},
         seed=train_config.get("seed"),
         frames={k: train_config.get(k, v) for k, v in FRAME_DEFAULTS.items()}
