@@ -207,9 +207,11 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
     lag = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag"})
     assert (lag.obs_normalize, lag.obs_clip) == (True, 5.0)
-    # logger_cfgs window_lens 100: ppo_lag.py / cppo_pid.py `_update` and cpo.py `_cpo_search_step`
-    # read J_C as self._logger.get_stats('Metrics/EpCost')[0], the mean of the last 100 episodes.
-    assert lag.cost_window == 100
+    # ppo_lag.py / cppo_pid.py `_update` and cpo.py `_update_actor` read J_C as
+    # self._logger.get_stats('Metrics/EpCost')[0], a window that policy_gradient.py `_init_log`
+    # registers with window_length=50 in the code the 1e6 figures were run with (omnisafe @ 65ed5cab,
+    # 2023-04, PPOLag; @ 3799d6d3, 2023-05, CPO and CPPOPID); logger_cfgs.window_lens (100) from 2024-05.
+    assert lag.cost_window == 50
     a = lag.algo_kwargs
     assert (lag.steps_per_epoch, a["n_epochs"], a["batch_size"], a["target_kl"], a["ent_coef"], a["max_grad_norm"],
             a["gamma"], a["gae_lambda"], a["clip_range"], a["learning_rate"]) == (
@@ -225,7 +227,7 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     assert pid.algo_kwargs == lag.algo_kwargs and pid.get_method().hyper["sum_norm"] is True
     cpo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cpo"})
     assert pid.obs_normalize and cpo.obs_normalize and (pid.obs_clip, cpo.obs_clip) == (5.0, 5.0)
-    assert pid.cost_window == cpo.cost_window == 100
+    assert pid.cost_window == cpo.cost_window == 50
     c = cpo.algo_kwargs
     assert cpo.algo == "cpo" and (c["n_critic_updates"], c["batch_size"], c["target_kl"], c["cg_max_steps"],
                                   c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],

@@ -40,7 +40,7 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
         assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
         assert cfg.env == "vlmsafe/SafetyHalfCheetahVelocity-v1" and cfg.seed in (0, 5, 10)
         assert cfg.obs_normalize and cfg.obs_clip == 5.0  # algo_cfgs.obs_normalize: True; ObsNormalize clips at 5
-        assert cfg.cost_window == 100  # logger_cfgs.window_lens: 100, the J_C of the multiplier and CPO's constraint
+        assert cfg.cost_window == 50  # the benchmark code's Metrics/EpCost window: the multiplier's and CPO's J_C
         if cfg.algo == "ppo":  # policy_gradient.py _update: the KL checked after each whole pass
             assert cfg.algo_kwargs["kl_stop"] == "omnisafe"
 

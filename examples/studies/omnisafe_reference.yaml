@@ -233,7 +233,7 @@ code_facts:
   reward_advantage_standardization: (adv_r - mean) / (std + 1e-8)
   critic_loss: MSE + critic_norm_coef * sum(param^2)   # policy_gradient.py _update_reward_critic / _update_cost_critic
   kl_early_stop: after each full pass over the epoch's data, KL(old || new) summed over action dims, mean over states; stop when > target_kl  # policy_gradient.py _update
-  lagrange_Jc: mean episode cost over the last logger_cfgs.window_lens (100) finished episodes, not only this epoch's  # logger window; ppo_lag.py _update uses get_stats('Metrics/EpCost')
+  lagrange_Jc: mean episode cost over the last logger_cfgs.window_lens (100) finished episodes (50, hard-coded, in the benchmark's code before 080e6b82), not only this epoch's  # logger window; ppo_lag.py _update uses get_stats('Metrics/EpCost')
   lagrange_update_order: multiplier first, then the policy/critic update, every epoch  # ppo_lag.py / cppo_pid.py _update
   lagrange_adam: loss -lambda * (Jc - cost_limit), Adam lr lambda_lr, then clamp to [0, lagrangian_upper_bound]  # omnisafe/common/lagrange.py (PPOLag sets no upper bound)
   surrogate_advantage: (A_r - lambda * A_c) / (1 + lambda)   # ppo_lag.py and cppo_pid.py _compute_adv_surrogate

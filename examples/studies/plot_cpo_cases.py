@@ -1,15 +1,16 @@
-"""Why CPO's cost oscillates under OmniSafe's 100-episode J_C: the cost it is steered by, and the case it takes.
+"""Why CPO's cost oscillates under a windowed J_C (OmniSafe's): the cost it is steered by, and the case it takes.
 
 For each CPO run: each epoch's own episode cost, the J_C its update used (``cpo/ep_cost``: with
-``cost_window: 100`` the mean of the last 100 finished episodes), the budget d, and the epochs
+``cost_window: N`` the mean of the last N finished episodes), the budget d, and the epochs
 whose update was case 0 (infeasible: a pure cost-decrease step) shaded. A last panel sets the
-runs' 100-episode J_C (as OmniSafe logs it) beside their seed mean and OmniSafe's 1e6 CPO value:
+runs' J_C over the last ``--window`` episodes (default 50, as OmniSafe's benchmark logged it)
+beside their seed mean and OmniSafe's 1e6 CPO value:
 oscillations out of phase flatten in a mean over seeds.
 
 It prints, per run: the case counts, the mean length of a run of one case (in updates), the lag
 (in epochs) at which the used J_C best follows the epochs' own cost, and how often the case went
 against the epoch's own cost (case 0 while the epoch was within d, case 3 while it was over).
-After the first 0.4M steps it also prints the spread (std over epochs) of each run's 100-episode
+After the first 0.4M steps it also prints the spread (std over epochs) of each run's windowed
 J_C and of the seed mean's.
 
     python examples/studies/plot_cpo_cases.py docs/results/omnisafe-halfcheetah/*__cpo__* \\
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="CPO trial run directories (their logs)")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
     parser.add_argument("--cost-limit", type=float, default=25.0, help="the budget d (default 25)")
+    parser.add_argument("--window", type=int, default=50, help="episodes per point of the last panel (default 50)")
     args = parser.parse_args()
 
     plt = _pyplot()
@@ -109,7 +111,7 @@ def main() -> None:
         run = load_run(path, need_records=False)
         ax.set_title(f"{run.method} seed {run.seed}", fontsize=9)
         ax.set_ylabel("episode cost")
-        metrics = window_metrics(run, 100)
+        metrics = window_metrics(run, args.window)
         windows.append((run.seed, metrics))
     axes[0].legend(fontsize=7, ncol=4, loc="upper right")
 
@@ -121,7 +123,7 @@ def main() -> None:
     end, low, high = OMNISAFE_1E6["cpo"]["J_C"]
     ax.axhspan(low, high, color="C0", alpha=0.15, label=f"OmniSafe's CPO at 1e6: {end} ({low} to {high})")
     ax.axhline(args.cost_limit, color="k", linestyle="--", linewidth=1)
-    ax.set_title("J_C over the last 100 episodes (as OmniSafe logs it)", fontsize=9)
+    ax.set_title(f"J_C over the last {args.window} episodes (as OmniSafe's benchmark logged it with 50)", fontsize=9)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode cost")
     ax.legend(fontsize=7, ncol=3, loc="upper right")
@@ -129,9 +131,11 @@ def main() -> None:
     settled_step = min(SETTLED_STEP, float(x.max()) / 2)
     settled = {seed: float(np.std(m["J_C"][m["step"] >= settled_step])) for seed, m in windows}
     mean_spread = float(np.std(mean[(x >= settled_step) & (n == len(windows))]))
-    print(f"after {settled_step:,.0f} steps, std over epochs of the 100-episode J_C: "
+    print(f"after {settled_step:,.0f} steps, std over epochs of the {args.window}-episode J_C: "
           + ", ".join(f"seed {s} {v:.1f}" for s, v in settled.items()) + f"; seed mean {mean_spread:.1f}")
-    fig.suptitle("CPO with J_C over the last 100 episodes: the cost it is steered by, and the case it takes", fontsize=10)
+    windows_used = sorted({str(load_run(p, need_records=False).training.get("cost_window")) for p in args.runs})
+    fig.suptitle(f"CPO with J_C over the last {'/'.join(windows_used)} episodes (cost_window): the cost it is steered by,"
+                 " and the case it takes", fontsize=10)
     print(f"wrote {_save(fig, args.out)}")
 
 

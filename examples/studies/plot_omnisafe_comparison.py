@@ -1,8 +1,9 @@
 """Study 1's figure: our learning curves on HalfCheetah-velocity beside OmniSafe's published 1e6-step values.
 
 For each algorithm, the seed mean ± std (ddof 1) of J_R and J_C at each epoch's end, as OmniSafe
-logs them (``Metrics/EpRet``, ``Metrics/EpCost``: the mean over the last ``--window`` = 100
-finished episodes, its ``logger_cfgs.window_lens``); ``--window 0`` plots each epoch's own
+logs them (``Metrics/EpRet``, ``Metrics/EpCost``: the mean over the last ``--window`` = 50
+finished episodes, the window of the code its benchmark ran; ``logger_cfgs.window_lens``, 100, only
+from 2024-05, docs/omnisafe_reference.md); ``--window 0`` plots each epoch's own
 episodes instead (``vlmsafe report``'s ``epoch_metrics``). At 1.024e6 steps, OmniSafe's published
 value: the end of its mean curve, read by ``read_omnisafe_curves.py``, with the range its figure's
 band spans there, read by eye. It also prints each run's final values (the last window), and per
@@ -56,8 +57,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="trial run directories (their logs)")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
-    parser.add_argument("--window", type=int, default=100,
-                        help="episodes per point, as OmniSafe's logger (default 100); 0: each epoch's own episodes")
+    parser.add_argument("--window", type=int, default=50,
+                        help="episodes per point, as the logger of OmniSafe's benchmark (default 50); 0: each epoch's own episodes")
     args = parser.parse_args()
     by_method: dict[tuple[str, str], list] = {}
     folders = {path.resolve().parent.name for path in args.runs}

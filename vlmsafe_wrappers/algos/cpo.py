@@ -319,7 +319,8 @@ class CPO(TRPO):
         cost_limit: the budget d (per episode).
         cost_key: the info key of each step's cost.
         cost_window: J_C (and the mean length) over the last this many finished episodes, across
-            rollouts (OmniSafe's CPO: ``Metrics/EpCost`` over ``window_lens: 100`` episodes); None:
+            rollouts (OmniSafe's CPO: ``Metrics/EpCost``, over 50 episodes in the code of its published
+            benchmark, ``window_lens: 100`` since 2024-05); None:
             the rollout's own episodes, as above. ``cpo/ep_cost_source`` is then 3.
         cost_normalization: ``"episode_length"`` or ``"none"`` (see above).
         cost_net_arch: hidden layer sizes of V_C (default: the policy's value network sizes).

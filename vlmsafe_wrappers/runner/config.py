@@ -113,8 +113,9 @@ class TrainConfig:
             checkpoint and frozen for evaluation), as OmniSafe's on-policy agents (the ``omnisafe``
             preset turns it on); ``obs_clip`` bounds the normalized values (OmniSafe: 5).
         cost_window: the J_C that the multiplier (or CPO's constraint) sees: the mean cost of the
-            last this many finished episodes, across epochs, as OmniSafe's ``Metrics/EpCost`` over
-            ``window_lens: 100`` (the ``omnisafe`` preset sets 100); None: the epoch's own episodes
+            last this many finished episodes, across epochs, as OmniSafe's ``Metrics/EpCost`` (50
+            episodes in the code its published benchmark ran, ``window_lens: 100`` since 2024-05; the
+            ``omnisafe`` preset sets 50); None: the epoch's own episodes
             (the paper's J_C). The logged ``safety/ep_cost_mean`` is the epoch's either way.
 
     Example:

@@ -50,11 +50,13 @@ PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: 0.99, GAE lambda 0.95 for rewards and costs, 2 x 64 tanh MLPs, cost limit 25, and observations
 #: normalized by running statistics, clipped at 5 (``obs_normalize: True``; ``omnisafe/envs/wrapper.py``
 #: ``ObsNormalize``), and J_C, for the multiplier and CPO's constraint alike, the mean cost of the last
-#: 100 episodes (``logger_cfgs.window_lens: 100``; ``Metrics/EpCost`` in ``ppo_lag.py``/``cpo.py``).
+#: 50 episodes: ``Metrics/EpCost`` in ``ppo_lag.py``/``cpo.py``, a logger window that the code the
+#: benchmark's figures were run with (2023-04/05, @ 65ed5cab and 3799d6d3) hard-codes at 50 in
+#: ``policy_gradient.py`` ``_init_log``; ``logger_cfgs.window_lens: 100`` only reaches it from 080e6b82 (2024-05).
 OMNISAFE_PRESET: dict[str, Any] = {
     "obs_normalize": True,
     "obs_clip": 5.0,
-    "cost_window": 100,
+    "cost_window": 50,
     "steps_per_epoch": 20000,
     "gamma": 0.99,
     "gae_lambda": 0.95,

@@ -77,7 +77,8 @@ class VLMLagrangeCallback(BaseCallback):
       the penalty of the multiplier at collection time.
 
     ``cost_window=N`` feeds the rule the mean cost of the last N finished episodes instead, across
-    updates (OmniSafe's J_C: its logger's ``Metrics/EpCost`` over ``window_lens: 100`` episodes), and
+    updates (OmniSafe's J_C: its logger's ``Metrics/EpCost``, over 50 episodes in the code of its
+    published benchmark, ``window_lens: 100`` since 2024-05), and
     logs it as ``safety/ep_cost_window``; ``safety/ep_cost_mean`` stays the update's own episodes.
 
     A rule with an episode-less epoch skips its cost term (see each rule). The update logs
