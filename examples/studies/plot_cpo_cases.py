@@ -10,8 +10,8 @@ oscillations out of phase flatten in a mean over seeds.
 It prints, per run: the case counts, the mean length of a run of one case (in updates), the lag
 (in epochs) at which the used J_C best follows the epochs' own cost, and how often the case went
 against the epoch's own cost (case 0 while the epoch was within d, case 3 while it was over).
-After the first 0.4M steps it also prints the spread (std over epochs) of each run's windowed
-J_C and of the seed mean's.
+After the first 0.4M steps it also prints the level and spread (mean ± std over epochs) of each
+run's windowed J_C and of the seed mean's.
 
     python examples/studies/plot_cpo_cases.py docs/results/omnisafe-halfcheetah/*__cpo__* \\
         --out docs/img/results-cpo-cases.png
@@ -129,10 +129,11 @@ def main() -> None:
     ax.legend(fontsize=7, ncol=3, loc="upper right")
     # A short run (the smoke study's) has no settled part: its second half stands in.
     settled_step = min(SETTLED_STEP, float(x.max()) / 2)
-    settled = {seed: float(np.std(m["J_C"][m["step"] >= settled_step])) for seed, m in windows}
-    mean_spread = float(np.std(mean[(x >= settled_step) & (n == len(windows))]))
-    print(f"after {settled_step:,.0f} steps, std over epochs of the {args.window}-episode J_C: "
-          + ", ".join(f"seed {s} {v:.1f}" for s, v in settled.items()) + f"; seed mean {mean_spread:.1f}")
+    settled = {seed: m["J_C"][m["step"] >= settled_step] for seed, m in windows}
+    seed_mean = mean[(x >= settled_step) & (n == len(windows))]
+    print(f"after {settled_step:,.0f} steps, the {args.window}-episode J_C's mean ± std over epochs: "
+          + ", ".join(f"seed {s} {v.mean():.1f} ± {v.std():.1f}" for s, v in settled.items())
+          + f"; seed mean {seed_mean.mean():.1f} ± {seed_mean.std():.1f}")
     windows_used = sorted({str(load_run(p, need_records=False).training.get("cost_window")) for p in args.runs})
     fig.suptitle(f"CPO with J_C over the last {'/'.join(windows_used)} episodes (cost_window): the cost it is steered by,"
                  " and the case it takes", fontsize=10)
