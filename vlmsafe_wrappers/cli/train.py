@@ -110,8 +110,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--obs-normalize: clip normalized observations to [-x, x] (default: 5, OmniSafe's)")
     parser.add_argument("--cost-window", type=_episodes_or_none, default=None, metavar="EPISODES",
                         help="J_C for the multiplier (and CPO's constraint) over the last N finished episodes, "
-                             "across epochs, as OmniSafe (the omnisafe preset: 100); 'none': the epoch's episodes "
-                             "(default: none)")
+                             "across epochs, as OmniSafe (the omnisafe preset: 50, its benchmark's window); "
+                             "'none': the epoch's episodes (default: none)")
     parser.add_argument("--algo", choices=list(ALGOS), default=None,
                         help="SB3 algorithm (default: the method's own, e.g. cpo for the cpo* methods, else ppo); "
                              "override it for a method that has none of its own, e.g. --method ppolag --algo a2c")
