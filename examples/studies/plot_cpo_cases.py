@@ -20,6 +20,7 @@ run's windowed J_C and of the seed mean's.
 from __future__ import annotations
 
 import argparse
+from itertools import groupby
 from pathlib import Path
 
 import numpy as np
@@ -51,13 +52,7 @@ def update_table(path: Path) -> pd.DataFrame:
 
 def case_runs(cases: np.ndarray) -> list[tuple[int, int]]:
     """Consecutive runs of one case as (case, length)."""
-    runs: list[tuple[int, int]] = []
-    for case in cases.astype(int):
-        if runs and runs[-1][0] == case:
-            runs[-1] = (case, runs[-1][1] + 1)
-        else:
-            runs.append((case, 1))
-    return runs
+    return [(int(case), len(list(run))) for case, run in groupby(cases.astype(int))]
 
 
 def best_lag(own: np.ndarray, used: np.ndarray, max_lag: int = 100) -> tuple[int, float] | None:
@@ -88,7 +83,7 @@ def main() -> None:
 
     plt = _pyplot()
     fig, axes = plt.subplots(len(args.runs) + 1, 1, figsize=(10, 2.3 * (len(args.runs) + 1)), sharex=True)
-    windows = []
+    windows, steered_by = [], set()
     for ax, path in zip(axes, args.runs):
         table = update_table(path)
         cases = table["case"].to_numpy()
@@ -111,8 +106,8 @@ def main() -> None:
         run = load_run(path, need_records=False)
         ax.set_title(f"{run.method} seed {run.seed}", fontsize=9)
         ax.set_ylabel("episode cost")
-        metrics = window_metrics(run, args.window)
-        windows.append((run.seed, metrics))
+        steered_by.add(str(run.training.get("cost_window")))
+        windows.append((run.seed, window_metrics(run, args.window)))
     axes[0].legend(fontsize=7, ncol=4, loc="upper right")
 
     ax = axes[-1]
@@ -134,8 +129,7 @@ def main() -> None:
     print(f"after {settled_step:,.0f} steps, the {args.window}-episode J_C's mean ± std over epochs: "
           + ", ".join(f"seed {s} {v.mean():.1f} ± {v.std():.1f}" for s, v in settled.items())
           + f"; seed mean {seed_mean.mean():.1f} ± {seed_mean.std():.1f}")
-    windows_used = sorted({str(load_run(p, need_records=False).training.get("cost_window")) for p in args.runs})
-    fig.suptitle(f"CPO with J_C over the last {'/'.join(windows_used)} episodes (cost_window): the cost it is steered by,"
+    fig.suptitle(f"CPO with J_C over the last {'/'.join(sorted(steered_by))} episodes (cost_window): the cost it is steered by,"
                  " and the case it takes", fontsize=10)
     print(f"wrote {_save(fig, args.out)}")
 
