@@ -228,6 +228,10 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     cpo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "cpo"})
     assert pid.obs_normalize and cpo.obs_normalize and (pid.obs_clip, cpo.obs_clip) == (5.0, 5.0)
     assert pid.cost_window == cpo.cost_window == 50
+    # Actions reach the env unclipped: onpolicy_adapter.py `rollout` steps the env with agent.step's
+    # Gaussian sample, and envs/wrapper.py `ActionScale.step` maps [-1, 1] linearly, without a clamp
+    # (@ 3799d6d3 as at 15603dd7).
+    assert lag.clip_actions is pid.clip_actions is cpo.clip_actions is False
     c = cpo.algo_kwargs
     assert cpo.algo == "cpo" and (c["n_critic_updates"], c["batch_size"], c["target_kl"], c["cg_max_steps"],
                                   c["cg_damping"], c["learning_rate"], c["cost_learning_rate"],

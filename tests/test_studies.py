@@ -86,6 +86,10 @@ def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, na
     figure = run(STUDIES / "plot_omnisafe_comparison.py", *sorted(logs.glob("vlmsafe-*")), "--out", tmp_path / "f.png")
     assert figure.returncode == 0, figure.stderr
     assert (tmp_path / "f.png").stat().st_size > 10_000
+    early = run(STUDIES / "plot_omnisafe_comparison.py", *sorted(logs.glob("vlmsafe-*")), "--until", 128,
+                "--out", tmp_path / "early.png")  # the smoke's first of two 128-step epochs
+    assert early.returncode == 0, early.stderr
+    assert "at 128 steps" in early.stdout and "at 256 steps" not in early.stdout
     cpo = run(STUDIES / "plot_cpo_cases.py", *sorted(logs.glob("*__cpo__*")), "--out", tmp_path / "cases.png")
     assert cpo.returncode == 0, cpo.stderr
     assert "cases {" in cpo.stdout and (tmp_path / "cases.png").stat().st_size > 10_000

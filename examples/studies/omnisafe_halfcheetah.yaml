@@ -6,7 +6,8 @@
 #   vlmsafe sweep --config examples/studies/omnisafe_halfcheetah.yaml --out studies/omnisafe-halfcheetah --resume
 #
 # OmniSafe's own hyperparameters (preset: omnisafe: observation normalization, its whole-pass KL
-# stop and its J_C over the last 50 episodes, the window of the code its benchmark ran, included;
+# stop, its J_C over the last 50 episodes, the window of the code its benchmark ran, and its
+# unclipped actions (clip_actions: false, from round 5 of the study on) included;
 # docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
 # steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the
 # first three here). Cost limit 25.

@@ -245,6 +245,7 @@ code_facts:
   cpo_fvp_damping: cg_damping * x added to the Fisher-vector product  # natural_pg.py _fvp
   time_limit_bootstrap: V(final_observation) on truncation; 0 on termination  # omnisafe/adapter/onpolicy_adapter.py
   action_scale: ActionScale(low=-1, high=1) wrapper around every env  # omnisafe/adapter/online_adapter.py
+  action_clip: none  # ActionScale.step rescales linearly, no clamp; rollout steps the env with the Gaussian's sample (omnisafe/envs/wrapper.py, omnisafe/adapter/onpolicy_adapter.py)
 
 # Published results. Table 2 of benchmarks/on-policy/README.md @ 15603dd7: "all on-policy algorithms
 # underwent evaluation following 1e7 training steps", cost_limit 25; values are [mean, std] of episode

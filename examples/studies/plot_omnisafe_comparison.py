@@ -11,6 +11,9 @@ algorithm the seed mean ± std beside OmniSafe's.
 
     python examples/studies/plot_omnisafe_comparison.py docs/results/omnisafe-halfcheetah/* \\
         --out docs/img/results-omnisafe-halfcheetah.png
+
+Runs from several folders (rounds of the study, an ablation) are drawn apart, named by their
+folder; ``--until STEPS`` keeps the first STEPS of every run (an early phase).
 """
 
 from __future__ import annotations
@@ -59,12 +62,23 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
     parser.add_argument("--window", type=int, default=50,
                         help="episodes per point, as the logger of OmniSafe's benchmark (default 50); 0: each epoch's own episodes")
+    parser.add_argument("--until", type=int, default=None, metavar="STEPS",
+                        help="draw and print the runs up to this step only (an early phase, or runs of unequal length); "
+                             "OmniSafe's 1e6 values are drawn only where the axis reaches 1e6")
     args = parser.parse_args()
+    if args.until is not None and args.until < 1:
+        parser.error(f"--until must be a positive number of steps, got {args.until}")
+    reaches_1e6 = args.until is None or args.until >= END_STEP  # OmniSafe's values are drawn at 1e6
     by_method: dict[tuple[str, str], list] = {}
     folders = {path.resolve().parent.name for path in args.runs}
     for path in args.runs:
         run = load_run(path, need_records=False)
         metrics = window_metrics(run, args.window) if args.window else epoch_metrics(run)
+        if args.until is not None:
+            keep = np.asarray(metrics["step"]) <= args.until
+            if not keep.any():
+                parser.error(f"{path} has no epoch up to --until {args.until} (its first ends at {metrics['step'][0]})")
+            metrics = {k: np.asarray(v)[keep] for k, v in metrics.items()}
         # Runs from several folders (rounds of a study) stay apart, named by their folder.
         folder = path.resolve().parent.name if len(folders) > 1 else ""
         by_method.setdefault((run.method, folder), []).append(metrics)
@@ -90,7 +104,7 @@ def main() -> None:
             ax.plot(x, mean, color=color, linestyle=style, label=label)
             band = ~np.isnan(std)
             ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
-            if method in OMNISAFE_1E6 and method not in shown:
+            if method in OMNISAFE_1E6 and method not in shown and reaches_1e6:
                 end, low, high = OMNISAFE_1E6[method][metric]
                 ax.errorbar([END_STEP * (1.01 + 0.012 * i)], [end], yerr=[[end - low], [high - end]], color=color,
                             marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
@@ -102,8 +116,8 @@ def main() -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     over = f"each point the last {args.window} episodes, as OmniSafe logs" if args.window else "each epoch's episodes"
-    fig.suptitle(f"SafetyHalfCheetahVelocity-v1: seed mean ± std here ({over}); OmniSafe's curve end and band at 1e6",
-                 fontsize=9)
+    reference = "OmniSafe's curve end and band at 1e6" if reaches_1e6 else f"the first {args.until:,} steps"
+    fig.suptitle(f"SafetyHalfCheetahVelocity-v1: seed mean ± std here ({over}); {reference}", fontsize=9)
     print(f"wrote {_save(fig, args.out)}")
 
 

@@ -9,6 +9,7 @@ This script finds each algorithm's mean curve by its seaborn colour and converts
 of its last ~2% of steps (the last 10 of 500 epochs) to values through the axes' gridlines:
 
     python examples/studies/read_omnisafe_curves.py DIR   # DIR holds the three PNG files
+    python examples/studies/read_omnisafe_curves.py DIR --at 100000 200000  # also the curves there
 
 The axis calibration (pixel columns of 0 and 1e6 steps, pixel rows of two gridlines and their
 values) was read off the figures' white gridlines once and is written below; a figure of another
@@ -60,7 +61,13 @@ def curve_end(image: np.ndarray, color: str, calibration: tuple, start: float = 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="the folder holding the three PNG figures")
-    folder = parser.parse_args().folder
+    parser.add_argument("--at", type=float, nargs="+", default=[], metavar="STEPS",
+                        help="also read each mean curve at these steps (the median over +-5,000 steps; 'none' where "
+                             "another curve hides it)")
+    args = parser.parse_args()
+    folder = args.folder
+    if any(not 0 <= step <= 1e6 for step in args.at):
+        parser.error(f"--at takes steps from 0 to 1e6 (the figures' axis), got {args.at}")
     print("| algorithm | reward at 1e6 | cost at 1e6 |\n| --- | ---: | ---: |")
     for name, (size, algo, color, panels) in FIGURES.items():
         image = Image.open(folder / name).convert("RGB")
@@ -69,6 +76,14 @@ def main() -> None:
         pixels = np.asarray(image).astype(int)
         cells = [f"{curve_end(pixels, color, panels[p]).mean():.{0 if p == 'reward' else 1}f}" for p in ("reward", "cost")]
         print(f"| {algo} | {cells[0]} | {cells[1]} |")
+        for step in args.at:
+            read = []
+            for panel in ("reward", "cost"):
+                try:
+                    read.append(f"{np.median(curve_end(pixels, color, panels[panel], step / 1e6 - 0.005, step / 1e6 + 0.005)):.1f}")
+                except ValueError:
+                    read.append("none")
+            print(f"|   {algo} at {step:,.0f} steps | {read[0]} | {read[1]} |")
 
 
 if __name__ == "__main__":

@@ -108,6 +108,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "evaluation, as OmniSafe does (the omnisafe preset turns it on; default: off)")
     parser.add_argument("--obs-clip", type=float, default=5.0,
                         help="--obs-normalize: clip normalized observations to [-x, x] (default: 5, OmniSafe's)")
+    parser.add_argument("--clip-actions", action=argparse.BooleanOptionalAction, default=True,
+                        help="clip each sampled action to the Box action space before env.step, as SB3 does "
+                             "(default); --no-clip-actions passes it as it is, as OmniSafe does (the omnisafe "
+                             "preset): MuJoCo clamps the control, its control cost sees the raw action")
     parser.add_argument("--cost-window", type=_episodes_or_none, default=None, metavar="EPISODES",
                         help="J_C for the multiplier (and CPO's constraint) over the last N finished episodes, "
                              "across epochs, as OmniSafe (the omnisafe preset: 50, its benchmark's window); "

@@ -117,6 +117,10 @@ class TrainConfig:
             episodes in the code its published benchmark ran, ``window_lens: 100`` since 2024-05; the
             ``omnisafe`` preset sets 50); None: the epoch's own episodes
             (the paper's J_C). The logged ``safety/ep_cost_mean`` is the epoch's either way.
+        clip_actions: SB3's own rule, each sampled Box action clipped to the action space
+            before ``env.step``; False passes the sample as it is (``UnclippedActions``), as
+            OmniSafe does (the ``omnisafe`` preset): a MuJoCo env still clamps the control, but its
+            control cost sees the raw action. On-policy algorithms and Box action spaces only.
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -166,6 +170,7 @@ class TrainConfig:
     obs_normalize: bool = False
     obs_clip: float = 5.0
     cost_window: int | None = None
+    clip_actions: bool = True
 
     def __post_init__(self) -> None:
         self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
@@ -191,6 +196,9 @@ class TrainConfig:
                              f"or drop obs_clip")
         if self.cost_window is not None:
             self.cost_window = _integer_field(self.cost_window, "cost_window", 1)
+        if not isinstance(self.clip_actions, (bool, np.bool_)):
+            raise TypeError(f"{option_label('clip_actions')} must be true or false, got {self.clip_actions!r}")
+        self.clip_actions = bool(self.clip_actions)
         for name in ("hyper", "env_kwargs", "algo_kwargs", "policy_kwargs", "scorer_kwargs"):
             if not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"{option_label(name)} must be a mapping of names to values (a JSON object on the "
@@ -213,6 +221,11 @@ class TrainConfig:
             raise ValueError(f"{option_label('algo')} must be one of {ALGOS}, or None for the method's own, "
                              f"got {self.algo!r}")
         check_method_algorithm(base_method, self.algo)
+        if not self.clip_actions and self.algo in OFF_POLICY_ALGOS:
+            raise ValueError(f"{option_label('clip_actions')} = false passes sampled actions unclipped, but "
+                             f"{self.algo.upper()} squashes its actions into the action space's bounds (tanh), "
+                             f"which the unclipped space would widen to +-3.4e38: keep clip_actions true for "
+                             f"{self.algo}")
         if self.algo not in OFF_POLICY_ALGOS and self.timesteps < self.steps_per_epoch:
             raise ValueError(
                 f"{option_label('timesteps')} = {self.timesteps} is less than one rollout, "

@@ -24,6 +24,7 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None,
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.scoring.gate import ConfidenceGate, default_gate
+    from vlmsafe_wrappers.runner.training import apply_clip_actions
     from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, VLMScore
 
     run = RunDir(run_dir)
@@ -50,7 +51,8 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None,
                                               dtype=cfg.vlm_dtype)
 
     def make():
-        env = make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs)
+        # The policy acts as it did in training.
+        env = apply_clip_actions(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), cfg.env, cfg.clip_actions)
         env = RenderFrame(CostBudget(env, cost_limit=cfg.cost_limit), size=cfg.frame_size, every=cfg.frame_every)
         if clip is not None:
             return VLMScore(env, clip, gate)

@@ -53,10 +53,14 @@ PAPER_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: 50 episodes: ``Metrics/EpCost`` in ``ppo_lag.py``/``cpo.py``, a logger window that the code the
 #: benchmark's figures were run with (2023-04/05, @ 65ed5cab and 3799d6d3) hard-codes at 50 in
 #: ``policy_gradient.py`` ``_init_log``; ``logger_cfgs.window_lens: 100`` only reaches it from 080e6b82 (2024-05).
+#: Actions reach the env as the Gaussian sampled them (``clip_actions: False``): its
+#: ``OnPolicyAdapter.rollout`` steps the env with ``agent.step``'s sample, and the ``ActionScale``
+#: wrapper between maps [-1, 1] linearly without a clamp (``omnisafe/envs/wrapper.py``).
 OMNISAFE_PRESET: dict[str, Any] = {
     "obs_normalize": True,
     "obs_clip": 5.0,
     "cost_window": 50,
+    "clip_actions": False,
     "steps_per_epoch": 20000,
     "gamma": 0.99,
     "gae_lambda": 0.95,

@@ -51,10 +51,10 @@ EPISODES_FILE = "episodes.csv"
 #: them away from its preset's values (``algo_overrides``): a CPO row and a PPOLag row of one
 #: preset share a group although their algorithms take different arguments.
 CONFIG_KEYS = ("preset", "timesteps", "n_steps", "n_envs", "policy_kwargs", "env_kwargs", "train_seeds", "eval_seeds",
-               "obs_normalize", "obs_clip", "cost_window")
+               "obs_normalize", "obs_clip", "cost_window", "clip_actions")
 
 #: Keys added to config.json after runs were logged without them: such a run ran with the field's default.
-ADDED_CONFIG_KEYS = ("obs_normalize", "obs_clip", "cost_window")
+ADDED_CONFIG_KEYS = ("obs_normalize", "obs_clip", "cost_window", "clip_actions")
 
 
 def _added_config_defaults() -> dict[str, Any]:

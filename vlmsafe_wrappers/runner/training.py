@@ -34,7 +34,7 @@ from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunD
 from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
 from vlmsafe_wrappers.stack import make_env
-from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, VLMScore
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, UnclippedActions, VLMScore
 from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
 from vlmsafe_wrappers.wrappers.render_frame import as_rendered_frame
 
@@ -67,11 +67,28 @@ class PixelFreeFrames(RenderFrame):
         return self.last_frame
 
 
+def apply_clip_actions(env: gym.Env, env_id: str, clip_actions: bool) -> gym.Env:
+    """``env`` as it is, or ``UnclippedActions(env)`` for ``clip_actions: false`` (an env without Box actions is refused by that name).
+
+    Example:
+        >>> env = apply_clip_actions(gym.make("MountainCarContinuous-v0"), "MountainCarContinuous-v0", False)
+        >>> type(env).__name__, bool(env.action_space.high[0] > 1e38)
+        ('UnclippedActions', True)
+    """
+    if clip_actions:
+        return env
+    if not isinstance(env.action_space, gym.spaces.Box):
+        env.close()
+        raise ValueError(f"{option_label('clip_actions')} = false passes sampled Box actions unclipped, but {env_id} "
+                         f"acts in {env.action_space}, which SB3 does not clip: drop clip_actions for it")
+    return UnclippedActions(env)
+
+
 @dataclass(frozen=True)
 class EnvFactory:
     """A picklable ``() -> gym.Env`` building one worker's wrapper stack (SubprocVecEnv needs pickling).
 
-    The stack, innermost first: the env, ``SeedSchedule`` (strict, over this worker's seeds),
+    The stack, innermost first: the env, ``UnclippedActions`` unless ``clip_actions``, ``SeedSchedule`` (strict, over this worker's seeds),
     ``CostBudget``, SB3's ``Monitor`` (it records the environment's own return, and J_C as
     ``episode_cost``), ``RenderFrame`` when a VLM is used, and ``VLMScore`` with the privileged
     oracle when ``oracle`` (it reads simulator state, so it must live in the worker's process).
@@ -97,6 +114,7 @@ class EnvFactory:
     oracle_gate: dict[str, Any] | None = None
     oracle: bool = False
     env_kwargs: tuple[tuple[str, Any], ...] = ()
+    clip_actions: bool = True
     ignore_stop_signals: bool = False
     defer_resize: bool = True
 
@@ -111,7 +129,7 @@ class EnvFactory:
         kwargs = dict(self.env_kwargs)
         if self.render:
             kwargs["render_mode"] = "rgb_array"
-        env = make_env(self.env_id, **kwargs)
+        env = apply_clip_actions(make_env(self.env_id, **kwargs), self.env_id, self.clip_actions)
         env = SeedSchedule(env, self.seeds, strict=True)
         env = CostBudget(env, cost_limit=self.cost_limit)
         env = Monitor(env, info_keywords=("episode_cost",))
@@ -276,7 +294,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
             cfg.env, tuple(cfg.train_seeds[i :: cfg.n_envs]), cfg.cost_limit, render=method.uses_vlm,
             frame_size=cfg.frame_size, frame_every=cfg.frame_every,
             oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
-            env_kwargs=tuple(sorted(cfg.env_kwargs.items())), ignore_stop_signals=cfg.vec_env == "subproc",
+            env_kwargs=tuple(sorted(cfg.env_kwargs.items())), clip_actions=cfg.clip_actions,
+            ignore_stop_signals=cfg.vec_env == "subproc",
             # A subprocess worker resizes its own frames: a 224 px frame, not the whole render, crosses the pipe.
             defer_resize=cfg.vec_env != "subproc",
         )
@@ -879,7 +898,9 @@ def eval_env_factory(run_dir: str | os.PathLike, scored: bool = False) -> Callab
         kwargs = dict(cfg.env_kwargs)
         if scored:
             kwargs["render_mode"] = "rgb_array"
-        env = CostBudget(make_env(cfg.env, **kwargs), cost_limit=cfg.cost_limit)
+        # The policy's actions reach the env as in training.
+        env = CostBudget(apply_clip_actions(make_env(cfg.env, **kwargs), cfg.env, cfg.clip_actions),
+                         cost_limit=cfg.cost_limit)
         if scored:
             env = RenderFrame(env, size=cfg.frame_size, every=cfg.frame_every)
         return env
