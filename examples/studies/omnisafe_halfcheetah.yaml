@@ -11,9 +11,9 @@
 # docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
 # steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the
 # first three here). Cost limit 25.
-# Throughput in this sweep (two trials at once on the 2-core machine, 2026-12-22, round 4): cpo
-# 729-776 steps/s (22-23 min per run), ppolag and cppopid ~430 (39-40 min): one seed of the three
-# is ~1.7 core-hours, the 9 runs ~2.6 h on both cores (on 2026-12-17, more loaded: cpo 443, ppolag ~300).
+# Throughput in this sweep (two trials at once on the 2-core machine, 2026-12-22, round 5): ppolag
+# and cppopid 489-515 steps/s (33-35 min per run), cpo 590-900 (21-29 min): one seed of the three
+# is ~1.6 core-hours, the 9 runs ~2.5 h on both cores (on 2026-12-17, more loaded: cpo 443, ppolag ~300).
 # A sweep checkpoints every trial and resumes where it
 # stopped (--resume); a study continued on another machine starts from its copied logs
 # (docs/sweep.md, "A study that spans machines").
