@@ -186,9 +186,7 @@ class TrainConfig:
         if self.worker_timeout is not None:
             self.worker_timeout = check_positive_finite(self.worker_timeout, option_label("worker_timeout"))
         self.cost_limit = check_positive_finite(self.cost_limit, option_label("cost_limit"))
-        if not isinstance(self.obs_normalize, (bool, np.bool_)):
-            raise TypeError(f"{option_label('obs_normalize')} must be true or false, got {self.obs_normalize!r}")
-        self.obs_normalize = bool(self.obs_normalize)
+        self.obs_normalize = _boolean_field(self.obs_normalize, "obs_normalize")
         self.obs_clip = check_positive_finite(self.obs_clip, option_label("obs_clip"))
         if self.obs_clip != 5.0 and not self.obs_normalize:
             raise ValueError(f"{option_label('obs_clip')} = {self.obs_clip} clips normalized observations, but "
@@ -196,9 +194,7 @@ class TrainConfig:
                              f"or drop obs_clip")
         if self.cost_window is not None:
             self.cost_window = _integer_field(self.cost_window, "cost_window", 1)
-        if not isinstance(self.clip_actions, (bool, np.bool_)):
-            raise TypeError(f"{option_label('clip_actions')} must be true or false, got {self.clip_actions!r}")
-        self.clip_actions = bool(self.clip_actions)
+        self.clip_actions = _boolean_field(self.clip_actions, "clip_actions")
         for name in ("hyper", "env_kwargs", "algo_kwargs", "policy_kwargs", "scorer_kwargs"):
             if not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"{option_label(name)} must be a mapping of names to values (a JSON object on the "
@@ -353,6 +349,12 @@ DEFAULT_N_STEPS = 2000
 #: Algorithms whose ``learn`` stops at ``timesteps`` (no whole rollouts): the multiplier updates
 #: every ``steps_per_epoch`` steps.
 OFF_POLICY_ALGOS = ("sac", "td3")
+
+
+def _boolean_field(value: Any, key: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{option_label(key)} must be true or false, got {value!r}")
+    return bool(value)
 
 
 def _integer_field(value: Any, key: str, minimum: int) -> int:

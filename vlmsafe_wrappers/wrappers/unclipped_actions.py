@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import gymnasium as gym
 import numpy as np
 
@@ -50,6 +48,3 @@ class UnclippedActions(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"UnclippedActions passes Box actions through unclipped; this env's action space is "
                             f"{space}, which SB3 does not clip: leave the wrapper out")
         self.action_space = gym.spaces.Box(-UNBOUNDED, UNBOUNDED, space.shape, space.dtype)  # type: ignore[arg-type]
-
-    def step(self, action: Any):
-        return self.env.step(action)
