@@ -13,7 +13,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from vlmsafe_wrappers.runner.sweep import FINISHED_FILE, SweepConfig, _check_resume, parse_seeds  # noqa: E402
+from vlmsafe_wrappers.runner.sweep import FINISHED_FILE, SweepConfig, parse_seeds  # noqa: E402
+from vlmsafe_wrappers.runner.sweep.run import _check_resume  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CARREACH = {"width": 32, "height": 32, "max_episode_steps": 64}
@@ -192,7 +193,7 @@ def test_trials_run_seed_by_seed_so_a_stopped_sweep_stays_balanced():
 def test_ray_stop_advice_is_dropped_and_every_other_message_passes():
     import logging
 
-    from vlmsafe_wrappers.runner.sweep import _without_ray_stop_advice
+    from vlmsafe_wrappers.runner.sweep.cluster import _without_ray_stop_advice
 
     seen: list[str] = []
 

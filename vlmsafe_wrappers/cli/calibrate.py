@@ -30,8 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _check_arguments(args: argparse.Namespace) -> None:
     """Every value checked before an env is built or a model loaded, in the flags' own names."""
-    from vlmsafe_wrappers.cli.errors import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
-                                             check_output_file)
+    from vlmsafe_wrappers.runner.inputs import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
+                                                check_output_file)
     from vlmsafe_wrappers.validation import check_positive_int
 
     check_positive_int(args.frames, "frames (--frames)")

@@ -42,7 +42,7 @@ DEMO_MARKER = ".vlmsafe-demo"
 
 def _refuse_foreign_out(out: Path) -> None:
     """The demo deletes ``--out`` before it trains: only an empty folder or a previous demo's output."""
-    from vlmsafe_wrappers.cli.errors import CommandLineError
+    from vlmsafe_wrappers.runner.inputs import CommandLineError
 
     if out.is_dir() and not (out / DEMO_MARKER).is_file() and any(out.iterdir()):
         raise CommandLineError(f"--out {out}: the folder holds files and is not a previous demo's output (it has no "
@@ -73,8 +73,8 @@ def _choose_scorer(args: argparse.Namespace):
 
 def _check_arguments(args: argparse.Namespace) -> None:
     """Every value checked before minutes of training (an --episodes 0 would otherwise fail after them)."""
-    from vlmsafe_wrappers.cli.errors import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
-                                             check_output_dir)
+    from vlmsafe_wrappers.runner.inputs import (CommandLineError, check_checkpoint_path, check_env, check_numpy_seed,
+                                                check_output_dir)
     from vlmsafe_wrappers.runner.methods import get_method
     from vlmsafe_wrappers.validation import check_positive_finite, check_positive_int
 

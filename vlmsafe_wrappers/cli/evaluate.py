@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.cli.errors import check_run_dirs
+    from vlmsafe_wrappers.runner.inputs import check_run_dirs
     from vlmsafe_wrappers.validation import check_positive_int
 
     # Before the imports below (scipy, SB3: seconds) and before any episode runs.

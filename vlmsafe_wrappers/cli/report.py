@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.cli.errors import check_output_dir, check_run_dirs
+    from vlmsafe_wrappers.runner.inputs import check_output_dir, check_run_dirs
     from vlmsafe_wrappers.validation import check_positive_int
 
     check_positive_int(args.resamples, "resamples (--resamples)")

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from vlmsafe_wrappers.cli.errors import CommandLineError, check_output_dir
+    from vlmsafe_wrappers.runner.inputs import CommandLineError, check_output_dir
     from vlmsafe_wrappers.runner.sweep import require_ray, run_sweep
 
     if not Path(args.config).is_file():  # said before Ray takes seconds to import

@@ -179,8 +179,8 @@ def _saved_config_as_base(args: argparse.Namespace):
 
 def _check_before_training(cfg, args: argparse.Namespace) -> None:
     """Mistakes that would surface deep inside SB3 or gym.make, or after minutes of training, said in flag terms."""
-    from vlmsafe_wrappers.cli.errors import (check_checkpoint_path, check_env, check_numpy_seed, check_output_dir,
-                                             check_scorer_factory)
+    from vlmsafe_wrappers.runner.inputs import (check_checkpoint_path, check_env, check_numpy_seed, check_output_dir,
+                                                check_scorer_factory)
 
     check_numpy_seed(cfg.seed, "seed", "--seed")
     check_scorer_factory(cfg.resolved_scorer(), cfg.scorer_kwargs)  # first: importing its module may register envs

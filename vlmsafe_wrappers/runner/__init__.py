@@ -6,7 +6,8 @@
 - ``training``: builds the scorer, gate, vector env, callback and model of a config, and trains
   it into a run directory (``rundir``), with ``checkpoint``s and ``logs``;
 - ``report`` and ``diagnose``: tables, figures and danger-signal diagnostics of run directories;
-- ``sweep``: many runs on Ray Tune; ``zoo``: the rl-baselines3-zoo hook.
+- ``sweep``: many runs on Ray Tune; ``zoo``: the rl-baselines3-zoo hook;
+- ``inputs``: the commands' checks of what they are given (seeds, paths, env ids, scorers, run dirs).
 
 Your own training scripts need none of this: ``vlmsafe_wrappers`` (the wrappers) and
 ``vlmsafe_wrappers.sb3`` (the callback) are the library; this package composes them.

@@ -1,0 +1,223 @@
+"""Running a sweep on Ray Tune: one trial (train, evaluate, mark finished), and ``run_sweep`` over all of them."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any, Mapping
+
+from vlmsafe_wrappers.runner.lock import holding_dir_lock
+from vlmsafe_wrappers.runner.sweep.cluster import (CONNECT_TIMEOUT_S, _ray_for_sweep, _without_ray_stop_advice,
+                                                   parse_ray_address, require_ray)
+from vlmsafe_wrappers.runner.sweep.config import SweepConfig, SweepConfigError
+from vlmsafe_wrappers.runner.sweep.results import FINISHED_FILE, ProgressReporter, check_finished_trial, evaluate_run, is_finished
+
+SWEEP_FILE = "sweep.json"
+
+
+def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None) -> dict[str, Any]:
+    """Train (or resume) and evaluate one trial into ``out/<name>``; skip it when it has finished.
+
+    A run directory that already holds a run (an earlier attempt that failed or was killed)
+    is resumed from its last checkpoint with ``train(..., resume=True)``.
+    """
+    import torch
+
+    from vlmsafe_wrappers.fileio import read_json
+    from vlmsafe_wrappers.runner.rundir import write_json
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import train
+
+    torch.set_num_threads(1)  # one trial per CPU: torch's own threads would oversubscribe the machine
+    run_dir = Path(out) / trial["name"]
+    if is_finished(run_dir):
+        return read_json(run_dir / FINISHED_FILE, "the sweep trial's finished marker")
+    cfg = TrainConfig.from_dict(trial["train_config"])
+    resume = (run_dir / "config.json").is_file()
+    reporter = ProgressReporter(run_dir, report, trial["name"]) if report is not None else None
+    if reporter is not None:
+        reporter.start()
+    try:
+        train(cfg, run_dir, progress_bar=False, resume=resume)
+    finally:
+        if reporter is not None:
+            reporter.stop()
+    heldout = evaluate_run(run_dir, trial["eval_seeds"], trial["episodes_per_seed"])
+    state = read_json(run_dir / "lagrange.json", "the trial's multiplier state")
+    result = {"trial": trial["name"], "status": "finished", "timesteps": cfg.timesteps, "resumed": resume,
+              "lambda": state.get("rule", {}).get("state", {}).get("lambda"),
+              **{f"heldout_{k}": v for k, v in heldout.items()}}
+    write_json(run_dir / FINISHED_FILE, result)  # last: a trial counts as finished only once this exists
+    return result
+
+
+def _trainable(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    result = run_trial(config["trial"], config["out"], report=tune.report)
+    tune.report({**result, "done": True})
+
+
+def _tune_callback():
+    from ray.tune import Callback
+
+    class PrintProgress(Callback):
+        """One line per reported epoch and per finished or failed trial: steps, lambda, J_C."""
+
+        def on_trial_result(self, iteration, trials, trial, result, **info):
+            if result.get("done"):
+                print(f"[sweep] {result.get('trial')}: finished; held-out J_C {result.get('heldout_J_C', float('nan')):.3g}, "
+                      f"catastrophe rate {result.get('heldout_catastrophe_rate', float('nan')):.2f}", flush=True)
+                return
+            parts = [f"steps {result.get('timesteps')}"]
+            for key in ("lambda", "J_C"):
+                if key in result:
+                    parts.append(f"{key} {result[key]:.4g}")
+            print(f"[sweep] {result.get('trial')}: " + ", ".join(parts), flush=True)
+
+        def on_trial_recover(self, iteration, trials, trial, **info):
+            name = trial.config.get("trial", {}).get("name", trial.trial_id)
+            print(f"[sweep] {name}: FAILED (attempt {trial.num_failures}); Ray Tune retries it, resuming from its "
+                  f"run directory's last checkpoint", flush=True)
+
+        def on_trial_error(self, iteration, trials, trial, **info):
+            name = trial.config.get("trial", {}).get("name", trial.trial_id)
+            print(f"[sweep] {name}: FAILED for good after {trial.num_failures} attempts", flush=True)
+
+    return PrintProgress()
+
+
+def _check_resume(out: Path, sweep: SweepConfig, resume: bool, save: bool = True) -> None:
+    """Refuse a sweep into a folder that holds another (or a ``resume`` of none); save a new one's file."""
+    from vlmsafe_wrappers.fileio import read_json
+    from vlmsafe_wrappers.runner.rundir import write_json
+
+    saved_path = out / SWEEP_FILE
+    if saved_path.is_file():
+        if not resume:
+            raise FileExistsError(f"{out} already holds a sweep ({saved_path}): pass --resume to continue it, "
+                                  f"or pick another --out")
+        saved = read_json(saved_path, "the sweep's configuration")
+        now = json.loads(json.dumps(sweep.to_dict()))
+        diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+        if diff:
+            raise ValueError(f"cannot resume the sweep in {out}: its configuration differs in {diff} "
+                             f"(saved: {', '.join(f'{k}={saved.get(k)!r}' for k in diff)}); resume with the same file")
+    elif resume:
+        raise FileNotFoundError(f"cannot resume: {saved_path} does not exist (no sweep was started in {out})")
+    elif save:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(saved_path, sweep.to_dict())
+
+
+def _positive_int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise SweepConfigError(f"{what} must be a positive integer, got {value!r}")
+    return value
+
+
+@holding_dir_lock("out", what="sweep directory")  # one sweep process per --out (RunDirLocked names the holder)
+def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: str | os.PathLike,
+              address: str | None = None, max_concurrent: int | None = None, resume: bool = False,
+              num_cpus: int | None = None, report: bool = True,
+              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict[str, Any]:
+    """Run every trial of a sweep on Ray Tune, then write ``out/report/report.md``.
+
+    ``config`` is a ``SweepConfig``, its mapping, or the path of a sweep YAML file. Returns
+    ``{"finished": [...], "failed": [...], "unfinished": [...], "skipped": [...], "report": path or None}``:
+    failed trials ran out of retries, unfinished ones were stopped (Ctrl-C) or never started, and
+    skipped ones had finished before a ``resume``.
+
+    Without ``address`` the sweep starts a Ray instance of its own on this machine (``num_cpus``
+    CPUs, by default all), also where another Ray runs; with it, it connects to that cluster,
+    failing within ``connect_timeout_s`` seconds when nothing answers there. Everything is checked
+    before Ray starts (``SweepConfigError``), and before Tune starts that some node can run a
+    trial (``RayClusterError``); a process already connected to Ray (``ray.init`` before the call)
+    runs the trials there.
+
+    Example:
+        >>> run_sweep("examples/sweeps/carreach_racetrack.yaml", "sweeps/demo")  # doctest: +SKIP
+    """
+    ray, tune = require_ray()
+    if isinstance(config, SweepConfig):
+        sweep = config
+    elif isinstance(config, Mapping):
+        sweep = SweepConfig.from_dict(config)
+    else:
+        sweep = SweepConfig.load(config)
+    if max_concurrent is not None:
+        _positive_int(max_concurrent, "max_concurrent (--max-concurrent)")
+    if num_cpus is not None:
+        _positive_int(num_cpus, "num_cpus (--num-cpus)")
+    if isinstance(connect_timeout_s, bool) or not isinstance(connect_timeout_s, (int, float)) \
+            or not math.isfinite(connect_timeout_s) or connect_timeout_s <= 0:
+        raise SweepConfigError(f"connect_timeout_s must be a positive number of seconds, got {connect_timeout_s!r}")
+    if address is not None:
+        if address != "auto":  # Ray's "auto" (the cluster running on this machine) is resolved when connecting
+            parse_ray_address(address)
+        if num_cpus is not None:
+            raise SweepConfigError("num_cpus (--num-cpus) sizes the Ray the sweep starts on this machine; with an "
+                                   "address the cluster's nodes bring their own CPUs, so drop one of the two")
+    if ray.is_initialized() and (address is not None or num_cpus is not None):
+        raise SweepConfigError("this process is already connected to Ray (ray.init was called), so address and "
+                               "num_cpus cannot apply; drop them, or call ray.shutdown() first")
+    if address is None and not ray.is_initialized():
+        cpus = num_cpus or os.cpu_count() or 1
+        if sweep.resources["cpu"] > cpus:
+            raise SweepConfigError(f"each trial asks for {sweep.resources['cpu']:g} CPUs (resources.cpu) but the Ray "
+                                   f"this sweep starts has {cpus} (--num-cpus); lower resources.cpu or raise --num-cpus")
+    out = Path(out).resolve()
+    _check_resume(out, sweep, resume, save=False)  # a wrong --resume (or a missing one) is refused before Ray starts
+    trials = sweep.trials()
+    skipped = [t.name for t in trials if is_finished(out / t.name)]
+    for trial in trials:
+        if trial.name in skipped:
+            check_finished_trial(out / trial.name, trial.train_config)
+    todo = [t for t in trials if t.name not in skipped]
+    failed: list[str] = []
+    # Ray's workers inherit the environment; MuJoCo needs EGL there too.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    with _ray_for_sweep(ray, address, num_cpus, sweep.resources, connect_timeout_s) if todo else nullcontext():
+        # Saved only now that Ray is up and can run a trial, so a cluster that cannot leaves no sweep
+        # behind that would need --resume.
+        _check_resume(out, sweep, resume)
+        print(f"[sweep] {len(trials)} trials ({len(skipped)} already finished, {len(todo)} to run) in {out}", flush=True)
+        if todo:
+            attempt = 1 + sum(1 for p in (out / ".ray").glob("sweep-*")) if (out / ".ray").is_dir() else 1
+            trainable = tune.with_resources(_trainable, {k: v for k, v in sweep.resources.items() if v})
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"trial": tune.grid_search([t.to_dict() for t in todo]), "out": str(out)},
+                tune_config=tune.TuneConfig(num_samples=1, max_concurrent_trials=max_concurrent,
+                                            trial_dirname_creator=lambda trial: trial.config["trial"]["name"]),
+                run_config=tune.RunConfig(name=f"sweep-{attempt}", storage_path=str(out / ".ray"), verbose=0,
+                                          failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+                                          callbacks=[_tune_callback()]),
+            )
+            with _without_ray_stop_advice():
+                results = tuner.fit()
+            for result in results:
+                name = (result.config or {}).get("trial", {}).get("name")
+                if result.error is not None and name:
+                    failed.append(name)
+                    print(f"[sweep] {name}: failed after {sweep.max_failures} retries: {result.error!r}"[:2000]
+                          + f" (the whole error: {out / '.ray' / f'sweep-{attempt}' / name / 'error.txt'})", flush=True)
+    finished = [t.name for t in trials if is_finished(out / t.name)]
+    unfinished = [t.name for t in trials if t.name not in finished and t.name not in failed]
+    if unfinished:
+        print(f"[sweep] {len(unfinished)} trials did not finish (the sweep was stopped); run the same command with "
+              f"--resume to continue them: {', '.join(unfinished)}", flush=True)
+    report_path = None
+    if report and finished:
+        from vlmsafe_wrappers.runner.report import LAST_EPOCHS, PAPER_TABLE_RESAMPLES, make_report
+
+        opts = sweep.report  # the defaults of `vlmsafe report`, so the two reports of one sweep agree
+        report_path = make_report([out / n for n in finished], out / "report", baseline=opts.get("baseline"),
+                                  n_resamples=opts.get("resamples", PAPER_TABLE_RESAMPLES),
+                                  last_epochs=opts.get("last_epochs", LAST_EPOCHS))
+    return {"finished": finished, "failed": failed, "unfinished": unfinished, "skipped": skipped,
+            "report": report_path}
