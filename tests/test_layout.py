@@ -25,7 +25,7 @@ DATA = Path(__file__).parent / "data" / "runs_before_layout"
 
 #: Rooms from the bottom up; a room may import its own modules and any room of a lower rank.
 LAYERS: list[set[str]] = [
-    {"_compat", "_llvm_guard", "_optional", "validation", "fileio", "worker_faults"},  # plumbing, no toolkit concepts
+    {"_compat", "_llvm_guard", "_optional", "_version", "validation", "fileio", "worker_faults"},  # plumbing, no toolkit concepts
     {"lagrange"},    # the multiplier rules, pure Python
     {"scoring"},     # frames -> VLM reward, cost, margin; the confidence gate
     {"wrappers"},    # the Gymnasium wrappers, with the held-out seed pools
@@ -36,6 +36,7 @@ LAYERS: list[set[str]] = [
     {"evaluation"},  # held-out episodes, statistics, diagnostics, figures
     {"runner"},      # the toolkit's experiment runner: configs, training, run dirs, report, sweeps
     {"cli"},         # the vlmsafe command
+    {"__main__"},    # `python -m vlmsafe_wrappers`: the vlmsafe command
 ]
 RANK = {room: i for i, rooms in enumerate(LAYERS) for room in rooms}
 

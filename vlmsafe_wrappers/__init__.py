@@ -42,7 +42,7 @@ from vlmsafe_wrappers.wrappers import (  # noqa: E402
     VLMShaping,
 )
 
-__version__ = "0.2.0"
+from vlmsafe_wrappers._version import __version__  # noqa: E402
 
 __all__ = [
     "DEFAULT_EVAL_SEEDS",

@@ -14,6 +14,7 @@ import sys
 import tempfile
 from typing import Sequence
 
+from vlmsafe_wrappers._version import __version__
 from vlmsafe_wrappers.cli import calibrate, demo, evaluate, report, sweep, train
 from vlmsafe_wrappers.cli.errors import debug_requested, run_command, use_json_value_types
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="vlmsafe", description="Safe RL with a frozen vision-language model's danger signal."
     )
     parser.add_argument("--debug", action="store_true", help=_DEBUG_HELP)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module in COMMANDS.items():
         command = sub.add_parser(name, help=module.HELP, description=module.HELP)
