@@ -320,3 +320,19 @@ def test_a_cppopid_run_whose_epochs_finish_no_episode_resumes(tmp_path):
     vlmsafe_train(out, "cppopid", timesteps=256, n_steps=64, resume=True)
     state = json.loads((out / "lagrange.json").read_text())
     assert state["n_updates"] == state["rule"]["state"]["n_updates"] == 4
+
+
+def test_a_segment_started_in_the_same_second_writes_the_event_file_tensorboard_reads_last(tmp_path):
+    # TensorBoard reads event files in name order; the per-process counter at the end of the name sorts
+    # "10" before "9", so a segment opened within the same second would be read first, and the purge of the
+    # crashed segment's steps would apply to the wrong file.
+    import time as _time
+
+    from vlmsafe_wrappers.runner.logs import ResumingTensorBoardOutputFormat
+
+    stamp = int(_time.time())
+    (tmp_path / f"events.out.tfevents.{stamp:010d}.~.1.9").write_bytes(b"")
+    writer = ResumingTensorBoardOutputFormat(str(tmp_path), purge_step=101)
+    writer.close()
+    names = sorted(p.name for p in tmp_path.glob("events.out.tfevents.*"))
+    assert len(names) == 2 and names[-1] != f"events.out.tfevents.{stamp:010d}.~.1.9", names

@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -257,6 +258,27 @@ class AppendCSVOutputFormat(KVWriter):
                     raise
 
 
+def _wait_until_a_new_event_file_sorts_last(folder: Path) -> None:
+    """Wait (at most about a second) until an event file made now would sort after the folder's others.
+
+    TensorBoard reads a folder's event files in name order, and ``purge_step`` only hides events
+    of the files read before it. A file is named ``events.out.tfevents.<seconds>.<host>.<pid>.<n>``,
+    with ``n`` a per-process counter: a segment started within the same second as the last one
+    (a resume in the same process, as tests and notebooks do) gets a name that may sort first
+    ("...10" < "...9"), and then the crashed segment's steps would win.
+    """
+    stamps = []
+    for path in folder.glob("events.out.tfevents.*"):
+        try:
+            stamps.append(int(path.name.split(".")[3]))
+        except (IndexError, ValueError):
+            continue
+    if stamps:
+        deadline = time.monotonic() + 2.0
+        while int(time.time()) <= max(stamps) and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+
 class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
     """SB3's TensorBoard writer that hides what an interrupted segment logged after the checkpoint.
 
@@ -279,6 +301,7 @@ class ResumingTensorBoardOutputFormat(TensorBoardOutputFormat):
     def __init__(self, folder: str, purge_step: int | None = None) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
+        _wait_until_a_new_event_file_sorts_last(Path(folder))
         # Not super().__init__: it would open a second writer (and event file) without purge_step.
         self.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
         self._is_closed = False
