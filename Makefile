@@ -26,10 +26,19 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/vlmsafe demo
 
-# pytest exits 5 when it collected no test: that is a broken suite, not a pass.
+# The whole suite in two runs: the tests marked serial (process kills and timings that need the
+# machine to themselves) alone, then the rest on one pytest-xdist worker per core (tests/conftest.py
+# says how the work is shared). pytest exits 5 when it collected no test: a broken suite, not a pass.
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	@MUJOCO_GL=egl $(BIN)/python -m pytest; rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
+	@echo "== tests marked serial, alone"; \
+	MUJOCO_GL=egl $(BIN)/python -m pytest -m serial; serial=$$?; \
+	echo "== every other test, on $(TEST_WORKERS) xdist workers"; \
+	MUJOCO_GL=egl $(BIN)/python -m pytest -m "not serial" -n $(TEST_WORKERS) --dist loadgroup; rest=$$?; \
+	for rc in $$serial $$rest; do \
+	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; \
+	  if [ $$rc -ne 0 ]; then exit $$rc; fi; \
+	done
 
 # Benchmarks print ratios measured side by side in one run; they are not tests.
 bench: $(STAMP)
