@@ -24,6 +24,11 @@
    forward passes per frame, against the paper's 113 ms per call (Qwen2-VL-7B, fp16, A100,
    transformers 4.46.3), and the per-step cost at k = 1 and 8 (docs/backbones.md). (e) r and c on
    real highway-fast-v0 frames under a random policy, printed for a human to read (no threshold).
+5. One scorer per node (``scorer_service: node``): ``benchmarks/bench_scorer_service.py --device cuda``,
+   4 simulated trials x 4 envs with one scorer service against 4 trials with their own CLIP ViT-B/32
+   on the GPU: host memory (RSS, PSS, USS) and GPU memory (nvidia-smi) of all processes, frames/s,
+   mean batch. Printed for a human to read (the expected shape: GPU memory about 1/4, batches of
+   ~16 frames, frames/s at least the own scorers').
 
 Without CUDA it prints that it skipped and exits 0. Run on a GPU machine:
     MUJOCO_GL=egl .venv/bin/python benchmarks/gpu_check.py [--quick]
@@ -147,6 +152,17 @@ def training_overhead(quick: bool) -> list[str]:
     return []
 
 
+def scorer_service(quick: bool) -> list[str]:
+    """Section 5: bench_scorer_service.py on CUDA (the numbers are printed, not thresholded)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import bench_scorer_service
+
+    argv = ["--device", "cuda"] + (["--quick"] if quick else [])
+    print("  bench_scorer_service.py " + " ".join(argv))
+    bench_scorer_service.main(argv)
+    return []
+
+
 VLM_TOL = {"batch": 1e-2, "fp32": 5e-2, "rho": 0.9}
 PAPER_QWEN_MS = 113.0  # the paper's per-call time, Qwen2-VL-7B-Instruct fp16 on an A100 (its appendix)
 
@@ -255,8 +271,8 @@ def vlm_backbone(torch, names: list[str], quick: bool, exact: bool, device: str 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (about 2 minutes)")
-    parser.add_argument("--only", choices=["all", "clip", "vlm"], default="all",
-                        help="clip: sections 1-3; vlm: section 4 (needs --vlm-model); default all")
+    parser.add_argument("--only", choices=["all", "clip", "vlm", "service"], default="all",
+                        help="clip: sections 1-3; vlm: section 4 (needs --vlm-model); service: section 5; default all")
     parser.add_argument("--vlm-model", action="append", default=[], metavar="NAME_OR_PATH",
                         help="a chat VLM for section 4 (hub id in the local cache, or a directory); repeatable")
     parser.add_argument("--vlm-exact", action="store_true", help="section 4 also compares fp16 with fp32")
@@ -284,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
             failures += vlm_backbone(torch, args.vlm_model, args.quick, args.vlm_exact)
         else:
             print("4. generative yes/no backbone: skipped (give --vlm-model NAME_OR_PATH, e.g. Qwen/Qwen2-VL-2B-Instruct)")
+    if args.only in ("all", "service"):
+        print("5. one scorer per node: 4 trials x 4 envs, one scorer service against a scorer per trial (CUDA)")
+        failures += scorer_service(args.quick)
     print("all checks passed" if not failures else "FAILED: " + "; ".join(failures))
     return 1 if failures else 0
 

@@ -263,3 +263,47 @@ def test_a_finished_trial_trained_with_another_configuration_is_not_skipped(tmp_
     (run / "config.json").write_text(_json.dumps({"train_config": {**saved, "timesteps": saved["timesteps"] * 2}}))
     with pytest.raises(SweepConfigError, match=r"\(timesteps: the run has \d+, this call \d+\)"):
         check_finished_trial(run, trial.train_config)  # a resume may raise its total; a finished trial may not
+
+
+@pytest.mark.slow
+def test_the_trials_of_a_sweep_share_the_nodes_one_scorer_service(tmp_path):
+    # Two VLM trials at once with scorer_service: node: one service, started before the trials and held
+    # for the sweep, scores both (its counts, printed at the end, show two trials at once).
+    import re
+
+    import yaml
+
+    pytest.importorskip("ray")
+    service_dir = Path(__import__("tempfile").mkdtemp(prefix="vss-", dir="/tmp"))  # a socket path is short
+    config, out = tmp_path / "sweep.yaml", tmp_path / "out"
+    config.write_text(yaml.safe_dump({
+        "envs": ["vlmsafe/CarReach-v0"], "methods": ["vlmppolag"], "seeds": [0, 1], "timesteps": 256,
+        "scorer": "helpers_scorers:brightness",
+        "train": {"n_steps": 128, "frame_size": 32, "env_kwargs": CARREACH, "n_epochs": 1, "net_arch": [16],
+                  "scorer_service": "node"},
+        "eval": {"seeds": "10000:10002"}, "max_failures": 0}))
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": str(ROOT / "tests"), "VLMSAFE_SCORER_SERVICE_DIR":
+           str(service_dir), "VLMSAFE_SCORER_SERVICE_IDLE_S": "2"}
+    try:
+        proc = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers.cli.main", "sweep", "--config", str(config),
+                               "--out", str(out), "--num-cpus", "2", "--no-report"], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=600)
+        errors = "".join(p.read_text()[-3000:] for p in (out / ".ray").rglob("error.txt"))
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + errors
+        for s in (0, 1):
+            run = out / f"vlmsafe-CarReach-v0__vlmppolag__seed{s}"
+            assert (run / FINISHED_FILE).is_file()
+            assert json.loads((run / "config.json").read_text())["train_config"]["scorer_service"] == "node"
+        assert "1 scorer service(s) on each of 1 node(s)" in proc.stdout
+        (counts,) = re.findall(r"\[sweep\] scorer service BrightnessScorer \(pid \d+\): (\d+) frames in \d+ batches, "
+                               r"(\d+) trials at most at once, (\d+) requests refused", proc.stdout)
+        frames, at_once, refused = map(int, counts)
+        assert at_once == 2 and refused == 0, proc.stdout[-2000:]  # both trials were its clients together
+        assert frames >= 2 * 256  # every training step's frame of both trials (and their resets)
+    finally:
+        for info in service_dir.glob("*.json"):
+            try:
+                os.kill(json.loads(info.read_text())["pid"], signal.SIGKILL)
+            except (OSError, ValueError, KeyError):
+                pass
+        __import__("shutil").rmtree(service_dir, ignore_errors=True)

@@ -121,6 +121,11 @@ class TrainConfig:
             before ``env.step``; False passes the sample as it is (``UnclippedActions``), as
             OmniSafe does (the ``omnisafe`` preset): a MuJoCo env still clamps the control, but its
             control cost sees the raw action. On-policy algorithms and Box action spaces only.
+        scorer_service: "own" (the run loads its scorer) or "node": the run sends its frames to the
+            node's one scorer service (``vlmsafe_wrappers.scoring.service``; started by the first run
+            that finds none), which batches every run's frames through one model; the scores are the
+            same as the run's own scorer gives (docs/performance.md, "One scorer per node"). A
+            resumed run may change it. Not for the oracle (it reads its own env's state).
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -171,6 +176,7 @@ class TrainConfig:
     obs_clip: float = 5.0
     cost_window: int | None = None
     clip_actions: bool = True
+    scorer_service: str = "own"
 
     def __post_init__(self) -> None:
         self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
@@ -274,6 +280,14 @@ class TrainConfig:
         if scorer == "oracle" and method.scoring == "vlm-rm":
             raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
                              f"privileged oracle has no embeddings to project, so use scorer='clip'")
+        if self.scorer_service not in ("own", "node"):
+            raise ValueError(f"{option_label('scorer_service')} must be 'own' (the run loads its scorer) or 'node' "
+                             f"(the node's shared scorer service), got {self.scorer_service!r}")
+        if self.scorer_service == "node" and scorer in ("none", "oracle"):
+            why = ("the privileged oracle reads the state of each worker's own env, so it cannot be shared" if
+                   scorer == "oracle" else f"method {method.name!r} uses no VLM, so there is nothing to serve")
+            raise ValueError(f"{option_label('scorer_service')} 'node' shares one VLM between the runs of a node, but "
+                             f"{why}: drop scorer_service (or set it to 'own')")
 
     def _resolve_rollout(self) -> None:
         """``n_steps`` (per env) and ``steps_per_epoch`` (all envs): one given, the other derived; both must agree."""

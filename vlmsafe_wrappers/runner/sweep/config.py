@@ -325,6 +325,9 @@ class SweepConfig:
                 if value and value != "none":
                     raise SweepConfigError(f"sweep config: {key} is for the methods that use a VLM, and none of "
                                            f"{self.methods} does; drop it")
+            if self.train.get("scorer_service") == "node":
+                raise SweepConfigError(f"sweep config: train.scorer_service is for the methods that use a VLM, and "
+                                       f"none of {self.methods} does; drop it")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SweepConfig":
@@ -390,6 +393,7 @@ class SweepConfig:
                     train = dict(self.train)
                     if not uses_vlm:
                         train.pop("scorer_kwargs", None)  # like the scorer, its arguments are the VLM methods'
+                        train.pop("scorer_service", None)  # and so is where the scorer runs
                     try:
                         cfg = resolve_train_config(train, overrides, where="sweep train block")
                     except ValueError as exc:

@@ -5,14 +5,14 @@ from __future__ import annotations
 import json
 import math
 import os
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 from vlmsafe_wrappers.runner.lock import holding_dir_lock
 from vlmsafe_wrappers.runner.sweep.cluster import (CONNECT_TIMEOUT_S, _ray_for_sweep, _without_ray_stop_advice,
                                                    parse_ray_address, require_ray)
-from vlmsafe_wrappers.runner.sweep.config import SweepConfig, SweepConfigError
+from vlmsafe_wrappers.runner.sweep.config import SweepConfig, SweepConfigError, Trial
 from vlmsafe_wrappers.runner.sweep.results import FINISHED_FILE, ProgressReporter, check_finished_trial, evaluate_run, is_finished
 
 SWEEP_FILE = "sweep.json"
@@ -89,6 +89,77 @@ def _tune_callback():
             print(f"[sweep] {name}: FAILED for good after {trial.num_failures} attempts", flush=True)
 
     return PrintProgress()
+
+
+class _ServiceHolder:
+    """A Ray actor on one node that starts that node's scorer services and holds them open for the sweep."""
+
+    def __init__(self, descriptions: list[dict[str, Any]]) -> None:
+        from vlmsafe_wrappers.scoring.service import connect_scorer
+
+        # Ray hides every GPU from a worker that asked for none (CUDA_VISIBLE_DEVICES=""); the node's one
+        # model is for all its trials, so its service sees the node's devices.
+        if os.environ.get("CUDA_VISIBLE_DEVICES") == "":
+            del os.environ["CUDA_VISIBLE_DEVICES"]
+        self.clients = [connect_scorer(d, client=f"sweep's holder on node {os.uname().nodename}") for d in descriptions]
+
+    def ready(self) -> int:
+        return len(self.clients)
+
+    def close(self) -> list[str]:
+        """Each service's counts, in words; then the connections are closed."""
+        lines = []
+        for client in self.clients:
+            stats = client.stats()
+            lines.append(f"{client.scorer_name} (pid {client.pid}): {int(stats['frames'])} frames in "
+                         f"{int(stats['batches'])} batches, {int(stats['max_clients']) - 1} trials at most at once, "
+                         f"{int(stats['refused'])} requests refused")
+            client.close()
+        return lines
+
+
+@contextmanager
+def _node_scorer_services(ray, trials: Sequence[Trial]) -> Iterator[None]:
+    """``scorer_service: node``: each node's services started before the trials, and held until the sweep ends.
+
+    A service that a trial started would be a Ray worker's descendant, and Ray cleans up what its
+    workers leave behind when they exit: the first trial to finish would take the node's model
+    with it while the node's other trials still score with it. A zero-CPU actor per node starts
+    them instead and keeps a connection open for the whole sweep; the trials connect to the
+    running services, and after the sweep each exits once its grace period has passed.
+    """
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.scorer_service import scorer_description
+    from vlmsafe_wrappers.scoring.service import description_key
+
+    descriptions: dict[str, dict[str, Any]] = {}
+    for trial in trials:
+        cfg = TrainConfig.from_dict(dict(trial.train_config))
+        if cfg.scorer_service == "node":
+            description = scorer_description(cfg, cfg.get_method())
+            descriptions[description_key(description)] = description
+    if not descriptions:
+        yield
+        return
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    holder = ray.remote(num_cpus=0)(_ServiceHolder)
+    holders = [holder.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node["NodeID"], soft=False))
+               .remote(list(descriptions.values())) for node in ray.nodes() if node.get("Alive")]
+    try:
+        ray.get([h.ready.remote() for h in holders])  # every node's model is loaded before a trial starts
+        print(f"[sweep] scorer_service node: {len(descriptions)} scorer service(s) on each of {len(holders)} "
+              f"node(s), shared by the trials there", flush=True)
+        yield
+    finally:
+        try:
+            for lines in ray.get([h.close.remote() for h in holders], timeout=60):
+                for line in lines:
+                    print(f"[sweep] scorer service {line}", flush=True)
+        except Exception as exc:  # noqa: BLE001 - the counts are a report; a dead holder must not fail the sweep
+            print(f"[sweep] the scorer services' counts could not be read: {exc!r}"[:500], flush=True)
+        for h in holders:
+            ray.kill(h)
 
 
 def _check_resume(out: Path, sweep: SweepConfig, resume: bool, save: bool = True) -> None:
@@ -188,6 +259,7 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
         print(f"[sweep] {len(trials)} trials ({len(skipped)} already finished, {len(todo)} to run) in {out}", flush=True)
         if todo:
             attempt = 1 + sum(1 for p in (out / ".ray").glob("sweep-*")) if (out / ".ray").is_dir() else 1
+            services = _node_scorer_services(ray, todo)
             trainable = tune.with_resources(_trainable, {k: v for k, v in sweep.resources.items() if v})
             tuner = tune.Tuner(
                 trainable,
@@ -198,7 +270,7 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
                                           failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                                           callbacks=[_tune_callback()]),
             )
-            with _without_ray_stop_advice():
+            with services, _without_ray_stop_advice():
                 results = tuner.fit()
             for result in results:
                 name = (result.config or {}).get("trial", {}).get("name")
