@@ -44,9 +44,11 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scoring.py --quick
 	$(BIN)/python benchmarks/bench_vec_scoring.py --quick
+	$(BIN)/python benchmarks/bench_scorer_service.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_envs.py
 	$(BIN)/python benchmarks/bench_overhead.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_render.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_training.py --quick
+	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_algorithms.py --quick
 	$(BIN)/python benchmarks/bench_vlm_scorers.py --quick
 	MUJOCO_GL=egl $(BIN)/python benchmarks/bench_reference_tasks.py --steps-per-epoch 2048 --epochs 1 --max-seconds 30

@@ -58,3 +58,26 @@ def test_torch_threads_sets_the_threads_torch_trains_with(tmp_path, monkeypatch)
     finally:
         torch.set_num_threads(before)
     assert seen == [1]
+
+
+def test_train_runs_torch_on_one_thread_unless_told_and_records_it(tmp_path, monkeypatch):
+    # The default (docs/performance.md, section 8): one thread, whatever torch's own default is.
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    seen = []
+    learn = PPO.learn
+    monkeypatch.setattr(PPO, "learn", lambda self, *a, **k: (seen.append(torch.get_num_threads()), learn(self, *a, **k))[1])
+    before = torch.get_num_threads()
+    args = ["train", "--env", "vlmsafe/CarReach-v0", "--method", "ppo", "--timesteps", "64", "--n-steps", "64",
+            "--no-progress"]
+    try:
+        torch.set_num_threads(2)
+        assert main([*args, "--out", str(tmp_path / "default")]) == 0
+        assert main([*args, "--torch-threads", "2", "--out", str(tmp_path / "two")]) == 0
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1, 2]
+    recorded = [json.loads((tmp_path / run / "config.json").read_text())["torch_threads"] for run in ("default", "two")]
+    assert recorded == [1, 2]

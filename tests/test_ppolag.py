@@ -159,6 +159,56 @@ def test_lambda_zero_is_ppos_update_exactly(critic_lr_scale):
     assert ours.cost_critic_optimizer.param_groups[0]["lr"] == pytest.approx(3e-4 * critic_lr_scale)
 
 
+def test_the_cost_critics_update_is_the_plain_loop_over_buffer_get_bit_for_bit():
+    # _train_cost_critic reads its minibatches through minibatch_indices (fewer tensors made): the
+    # critic after it, and NumPy's RNG, must be those of the textbook loop over buffer.get.
+    from stable_baselines3.common.utils import update_learning_rate
+    from torch.nn import functional as F
+
+    models = [PPOLag("MlpPolicy", make_venv(n_envs=2, continuous=True), n_steps=12, batch_size=5, n_epochs=3,
+                     **tiny()) for _ in range(2)]
+    for model in models:
+        collect_one_rollout(model)
+    ours, plain = models
+    np.random.seed(3)
+    ours._train_cost_critic(ours.rollout_buffer)
+    rng_after_ours = np.random.random()
+    np.random.seed(3)
+    update_learning_rate(plain.cost_critic_optimizer, plain._cost_lr(plain._current_progress_remaining))
+    losses = []
+    for _ in range(plain.n_epochs):
+        for data in plain.rollout_buffer.get(plain.batch_size):
+            loss = F.mse_loss(plain.cost_critic(data.observations), data.cost_returns)
+            plain.cost_critic_optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(plain.cost_critic.parameters(), plain.max_grad_norm)
+            plain.cost_critic_optimizer.step()
+            losses.append(loss.item())
+    assert np.random.random() == rng_after_ours
+    assert len(losses) == 3 * 5  # 24 samples in minibatches of 5: four full and one of 4, per epoch
+    for (name, p), q in zip(ours.cost_critic.named_parameters(), plain.cost_critic.parameters()):
+        assert th.equal(p, q), name
+    assert ours.logger.name_to_value["train/cost_value_loss"] == float(np.mean(losses))
+
+
+def test_minibatch_indices_are_the_minibatches_of_get():
+    buffer = PPOLag("MlpPolicy", make_venv(n_envs=2, continuous=True), n_steps=12, **tiny()).rollout_buffer
+    buffer.observations[:] = np.arange(buffer.observations.size).reshape(buffer.observations.shape)
+    buffer.full = True
+    np.random.seed(0)
+    from_get = [data.observations.numpy() for data in buffer.get(7)]
+    np.random.seed(0)
+    indices = list(buffer.minibatch_indices(7))
+    assert [len(i) for i in indices] == [7, 7, 7, 3]
+    for rows, index in zip(from_get, indices):
+        np.testing.assert_array_equal(rows, buffer.observations[index])
+        assert th.equal(buffer.batch_tensor(buffer.observations[index]), th.as_tensor(rows))
+    # Between two of its minibatches, a get() of another loop still yields samples.
+    pairs = zip(buffer.minibatch_indices(7), buffer.get(7))
+    index, data = next(pairs)
+    assert isinstance(index, np.ndarray) and data.observations.shape == (7, *buffer.obs_shape)
+
+
 def test_a_positive_lambda_changes_the_actor_update():
     def trained(lam):
         model = PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=16, batch_size=16, n_epochs=1,

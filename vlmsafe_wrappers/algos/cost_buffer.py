@@ -62,6 +62,7 @@ class CostRolloutBuffer(RolloutBuffer):
         if isinstance(n_costs, bool) or not isinstance(n_costs, int) or n_costs < 1:
             raise ValueError(f"n_costs must be an integer >= 1, got {n_costs!r}")
         self.n_costs = n_costs
+        self._indices_only = False  # minibatch_indices() is running get()
         super().__init__(*args, **kwargs)
 
     def reset(self) -> None:
@@ -138,9 +139,59 @@ class CostRolloutBuffer(RolloutBuffer):
                 setattr(self, name, self.swap_and_flatten(getattr(self, name)))
         yield from super().get(batch_size)
 
+    def minibatch_indices(self, batch_size: int | None = None) -> Generator[np.ndarray, None, None]:
+        """The index arrays of the minibatches ``get(batch_size)`` yields, drawn by ``get`` itself.
+
+        For a loop that reads a few fields only (PPOLag's cost critic: the observations and the
+        cost returns), where building every field of every minibatch as a tensor would be most of
+        a small network's minibatch time. SB3's ``get`` runs as it is (its permutation from NumPy's
+        global RNG, its flattening, its slicing); only ``_get_samples`` hands back the indices. So
+        a loop over these sees the same minibatches, and leaves the RNG in the same state, as the
+        same loop over ``get``. Index the flattened arrays (``buffer.observations``, ...) with them;
+        :meth:`batch_tensor` makes the rows a tensor.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> buf = CostRolloutBuffer(4, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Discrete(2), n_envs=1)
+            >>> buf.observations[:] = np.arange(8).reshape(4, 1, 2); buf.full = True
+            >>> np.random.seed(0); a = [s.observations.tolist() for s in buf.get(3)]
+            >>> np.random.seed(0); b = [buf.observations[i].tolist() for i in buf.minibatch_indices(3)]
+            >>> a == b, [len(x) for x in b]
+            (True, [3, 1])
+        """
+        samples = self.get(batch_size)
+        while True:
+            # Only while get() runs: a get() of someone else's between two of ours gets samples.
+            self._indices_only = True
+            try:
+                indices = next(samples)
+            except StopIteration:
+                return
+            finally:
+                self._indices_only = False
+            yield indices
+
+    def batch_tensor(self, rows: np.ndarray) -> th.Tensor:
+        """``to_torch(rows)`` for rows just indexed out of the buffer (a fresh array that nothing else holds).
+
+        On the CPU the tensor takes the array's memory instead of copying it: the same values
+        (``th.tensor`` would copy them unchanged), for a third of the time.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> buf = CostRolloutBuffer(4, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Discrete(2), n_envs=1)
+            >>> buf.batch_tensor(buf.observations[[0, 2]]).shape
+            torch.Size([2, 1, 2])
+        """
+        if self.device.type == "cpu":
+            return th.from_numpy(rows)
+        return self.to_torch(rows)
+
     def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> CostRolloutBufferSamples:  # type: ignore[override]
+        if self._indices_only:
+            return batch_inds  # type: ignore[return-value]  # minibatch_indices()'s get()
         base = super()._get_samples(batch_inds, env)
-        cost_advantages = self.to_torch(self.cost_advantages[batch_inds])
+        cost_advantages = self.batch_tensor(self.cost_advantages[batch_inds])
         advantages = base.advantages
         if self.mix is not None:
             lambdas, normalize = self.mix
@@ -153,6 +204,6 @@ class CostRolloutBuffer(RolloutBuffer):
             advantages = (adv_r - (adv_c * lam).sum(dim=1)) / (1.0 + lam.sum())
         return CostRolloutBufferSamples(
             base.observations, base.actions, base.old_values, base.old_log_prob, advantages, base.returns,
-            base.advantages, self.to_torch(self.cost_values[batch_inds]), cost_advantages,
-            self.to_torch(self.cost_returns[batch_inds]),
+            base.advantages, self.batch_tensor(self.cost_values[batch_inds]), cost_advantages,
+            self.batch_tensor(self.cost_returns[batch_inds]),
         )

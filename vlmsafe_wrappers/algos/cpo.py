@@ -603,15 +603,19 @@ class CPO(TRPO):
 
         value_losses, cost_value_losses = [], []
         for _ in range(self.n_critic_updates):
-            for batch in buffer.get(self.batch_size):
-                value_loss = F.mse_loss(batch.returns, self.policy.predict_values(batch.observations).flatten())
+            # buffer.get's minibatches (the same RNG draws), only the three fields read here made tensors.
+            for indices in buffer.minibatch_indices(self.batch_size):
+                observations = buffer.batch_tensor(buffer.observations[indices])
+                returns = buffer.batch_tensor(buffer.returns[indices].flatten())
+                cost_returns = buffer.batch_tensor(buffer.cost_returns[indices])
+                value_loss = F.mse_loss(returns, self.policy.predict_values(observations).flatten())
                 value_losses.append(value_loss.item())
                 self.policy.optimizer.zero_grad()
                 value_loss.backward()
                 for param in actor_params:  # shared parameters must not move outside the trust region
                     param.grad = None
                 self.policy.optimizer.step()
-                cost_loss = F.mse_loss(batch.cost_returns[:, 0], self.cost_critic(batch.observations))
+                cost_loss = F.mse_loss(cost_returns[:, 0], self.cost_critic(observations))
                 cost_value_losses.append(cost_loss.item())
                 self.cost_optimizer.zero_grad()
                 cost_loss.backward()

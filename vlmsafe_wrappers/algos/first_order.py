@@ -210,6 +210,9 @@ class FirstOrderPPOLag(PPOLag):
         """
         logs: dict[str, list[float]] = defaultdict(list)
         passes, kl_value = 0, 0.0
+        # Walked once, not per minibatch (parameters() visits every submodule each time).
+        policy_parameters = list(self.policy.parameters())
+        cost_parameters = list(self.cost_critic.parameters())
         if main:
             self.cost_critic.train()
         for _ in range(self.n_epochs):
@@ -242,13 +245,13 @@ class FirstOrderPPOLag(PPOLag):
                     logs["value_loss"].append(float(value_loss.detach()))
                 self.policy.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                th.nn.utils.clip_grad_norm_(policy_parameters, self.max_grad_norm)
                 self.policy.optimizer.step()
                 if main:
                     cost_loss = F.mse_loss(self.cost_critic(obs), data.cost_returns)
                     self.cost_critic_optimizer.zero_grad(set_to_none=True)
                     cost_loss.backward()
-                    th.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), self.max_grad_norm)
+                    th.nn.utils.clip_grad_norm_(cost_parameters, self.max_grad_norm)
                     self.cost_critic_optimizer.step()
                     logs["cost_value_loss"].append(float(cost_loss.detach()))
             passes += 1

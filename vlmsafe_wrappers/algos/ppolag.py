@@ -288,8 +288,12 @@ class PPOLag(PPO):
     def _stage_step_costs(self, locals_: dict[str, Any], buffer: CostRolloutBuffer) -> None:
         infos, dones = locals_["infos"], locals_["dones"]
         costs = self._step_costs(infos)
+        # SB3's collect_rollouts made this step's observation a tensor for the policy: V_C reads the same one.
+        obs = locals_.get("obs_tensor")
+        if not isinstance(obs, th.Tensor):
+            obs = obs_as_tensor(self._last_obs, self.device)
         with th.no_grad():
-            values = self.cost_critic(obs_as_tensor(self._last_obs, self.device)).cpu().numpy()
+            values = self.cost_critic(obs).cpu().numpy()
             # The timeout bootstrap SB3 applies to rewards (GH issue #633), on the costs.
             for idx, done in enumerate(dones):
                 if done and infos[idx].get("terminal_observation") is not None \
@@ -363,14 +367,20 @@ class PPOLag(PPO):
         lr = self._cost_lr(self._current_progress_remaining)
         update_learning_rate(self.cost_critic_optimizer, lr)
         self.cost_critic.train()
+        # The minibatches of buffer.get (the same RNG draws), with only the two fields this loop reads
+        # made tensors, and the parameter list walked once: at 2 x 64 MLPs these were a fifth of its time.
+        parameters = list(self.cost_critic.parameters())
+        optimizer = self.cost_critic_optimizer
         losses = []
         for _ in range(self.n_epochs):
-            for data in buffer.get(self.batch_size):
-                loss = F.mse_loss(self.cost_critic(data.observations), data.cost_returns)
-                self.cost_critic_optimizer.zero_grad()
+            for indices in buffer.minibatch_indices(self.batch_size):
+                observations = buffer.batch_tensor(buffer.observations[indices])
+                cost_returns = buffer.batch_tensor(buffer.cost_returns[indices])
+                loss = F.mse_loss(self.cost_critic(observations), cost_returns)
+                optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), self.max_grad_norm)
-                self.cost_critic_optimizer.step()
+                th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
+                optimizer.step()
                 losses.append(loss.item())
         self.cost_critic.eval()
         self.logger.record("train/cost_value_loss", float(np.mean(losses)))

@@ -15,6 +15,11 @@ from vlmsafe_wrappers.runner.methods import METHODS
 
 HELP = "train a method of the paper (ppo, ppolag, ..., vlmppolag+conf) and write a run directory"
 
+#: Torch's intra-op threads unless --torch-threads says otherwise: one per process. The MLPs of
+#: these policies are too small to gain from more, and torch's own default (one per core) made
+#: the paper preset on CarReach 10x slower on a busy 2-core machine (docs/performance.md).
+DEFAULT_TORCH_THREADS = 1
+
 
 def _pretrained(value: str) -> str | None:
     return None if value.lower() == "none" else value
@@ -96,6 +101,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
     parser.add_argument("--overlap", action="store_true",
                         help="score step t's frames in the background while the envs compute step t+1 (ppo/a2c, clip)")
+    parser.add_argument("--scorer-service", nargs="?", const="node", default="own", choices=["node", "own"],
+                        metavar="node|own",
+                        help="score frames in this node's one scorer service, shared by every run on the node that "
+                             "uses the same scorer (started by the first; the scores are the run's own); 'own' (the "
+                             "default) loads a scorer in this run")
     parser.add_argument("--n-steps", type=int, default=None,
                         help="steps per env per rollout, SB3's n_steps (default: 2000, unless --steps-per-epoch); "
                              "a rollout is n_steps x n_envs steps")
@@ -139,9 +149,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--subproc: stop the run, naming the worker, when one takes longer than this to answer a "
                              "step or reset (hung, SIGSTOPped); 'none' waits as long as it lives (default: 60)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--torch-threads", type=int, default=None, metavar="N",
-                        help="threads torch may use (default: torch's own, one per core); 1 for small MLPs beside other "
-                             "busy processes, whose threads would otherwise contend for the same cores")
+    parser.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, metavar="N",
+                        help=f"threads torch may use (default: {DEFAULT_TORCH_THREADS}: the policy's MLPs gain nothing "
+                             f"from more, and on a busy machine torch's own one per core was 10x slower; a CLIP scorer "
+                             f"on the CPU of an otherwise idle machine may score faster with one per core)")
     from vlmsafe_wrappers.runner.config import add_config_arguments
 
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
@@ -198,19 +209,17 @@ def run(args: argparse.Namespace) -> int:
     with _saved_config_as_base(args):
         cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
     _check_before_training(cfg, args)
-    if args.torch_threads is not None:
-        from vlmsafe_wrappers.validation import check_positive_int
+    from vlmsafe_wrappers.validation import check_positive_int
 
-        check_positive_int(args.torch_threads, "torch_threads (--torch-threads)")
+    check_positive_int(args.torch_threads, "torch_threads (--torch-threads)")
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
             "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
         scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
-    if args.torch_threads is not None:
-        import torch
+    import torch
 
-        torch.set_num_threads(args.torch_threads)
+    torch.set_num_threads(args.torch_threads)  # the run's config.json records it (torch_threads)
     from vlmsafe_wrappers.runner.checkpoint import TrainingInterrupted
 
     try:

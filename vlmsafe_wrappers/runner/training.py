@@ -67,6 +67,27 @@ class PixelFreeFrames(RenderFrame):
         return self.last_frame
 
 
+def pixel_free_oracle(env: gym.Env) -> Any:
+    """The privileged oracle bound to ``env``, taking ``PixelFreeFrames``' placeholders as they are.
+
+    It reads simulator state, never pixels, so it declares ``resizes_frames``: the scoring wrappers
+    then hand it the 1 x 1 placeholder instead of resizing it to ``frame_size`` with OpenCV first
+    (~0.03 ms a step, ~4% of an oracle run's rollout on CarReach), and its scores are the same.
+
+    Example:
+        >>> import vlmsafe_wrappers.envs
+        >>> env = PixelFreeFrames(gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array"), size=224)
+        >>> _ = env.reset(seed=0)
+        >>> type(pixel_free_oracle(env)).__name__, pixel_free_oracle(env).resizes_frames
+        ('PrivilegedOracleScorer', True)
+    """
+    from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+    scorer = PrivilegedOracleScorer(env)
+    scorer.resizes_frames = True
+    return scorer
+
+
 def apply_clip_actions(env: gym.Env, env_id: str, clip_actions: bool) -> gym.Env:
     """``env`` as it is, or ``UnclippedActions(env)`` for ``clip_actions: false`` (an env without Box actions is refused by that name).
 
@@ -137,10 +158,8 @@ class EnvFactory:
             frames = PixelFreeFrames if self.oracle else RenderFrame
             env = frames(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
         if self.oracle:
-            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
-
             gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
-            env = VLMScore(env, PrivilegedOracleScorer(env), gate)
+            env = VLMScore(env, pixel_free_oracle(env), gate)
         return env
 
 
@@ -177,16 +196,14 @@ def make_rule(method: Method) -> LagrangeRule:
 
 
 def make_clip_scorer(cfg: TrainConfig, method: Method):
-    """The CLIP scorer of a config, in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``)."""
-    from vlmsafe_wrappers.scoring.clip import CLIPScorer
+    """The CLIP scorer of a config, in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``).
 
-    if method.scoring == "vlm-rm":
-        from vlmsafe_wrappers.scoring.vlmrm import VLMRMScorer
+    Built from ``scorer_description``, as the node's scorer service builds it (``scorer_service:
+    node``), so both hold the same model; random weights come from a fixed seed in a forked RNG.
+    """
+    from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
 
-        return VLMRMScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts,
-                           alpha=method.hyper["vlmrm_alpha"], device=cfg.clip_device)
-    return CLIPScorer(cfg.clip_model, pretrained=cfg.clip_pretrained, prompts=cfg.prompts, mode=method.scoring,
-                      device=cfg.clip_device)
+    return build_described_scorer(**scorer_description(cfg, method)["kwargs"])
 
 
 def make_yesno_scorer(cfg: TrainConfig):
@@ -199,10 +216,9 @@ def make_yesno_scorer(cfg: TrainConfig):
     Example:
         >>> make_yesno_scorer(TrainConfig(method="vlmppolag+conf", scorer="yesno", vlm_model="Qwen/Qwen2-VL-2B-Instruct"))  # doctest: +SKIP
     """
-    from vlmsafe_wrappers.scoring.yesno import YesNoVLMScorer
+    from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
 
-    return YesNoVLMScorer.from_pretrained(cfg.vlm_model, descriptors=cfg.prompts, device=cfg.clip_device,
-                                          dtype=cfg.vlm_dtype)
+    return build_described_scorer(**scorer_description(cfg, cfg.get_method())["kwargs"])  # as the service builds it
 
 
 @dataclass
@@ -247,9 +263,7 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
     try:
         batch_size = 32
         if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
-            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
-
-            scorer, batch_size = PrivilegedOracleScorer(env), 1
+            scorer, batch_size = pixel_free_oracle(env), 1
         return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
                               seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
     finally:
@@ -281,6 +295,10 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     custom = is_custom_scorer(scorer_kind)
     if scorer is not None and scorer_kind not in ("clip", "yesno") and not custom:
         raise ValueError(f"a scorer was passed but the config's scorer is {scorer_kind!r}; use scorer='clip'")
+    if scorer is None and cfg.scorer_service == "node":
+        from vlmsafe_wrappers.runner.scorer_service import node_scorer
+
+        scorer = node_scorer(cfg, method)  # the node's one model, shared with every run on it
     if scorer is None and scorer_kind == "clip":
         scorer = make_clip_scorer(cfg, method)
     if scorer is None and scorer_kind == "yesno":
@@ -410,7 +428,8 @@ def _versions() -> dict[str, str]:
 
 
 #: TrainConfig fields a resumed run may change: the total, how often it checkpoints, where it runs.
-RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device", "worker_timeout"})
+RESUMABLE_FIELDS = frozenset({"timesteps", "checkpoint_every", "progress", "device", "clip_device", "worker_timeout",
+                              "scorer_service"})
 
 
 def _shown(value: Any) -> str:
@@ -445,7 +464,7 @@ def _check_resumable(run: RunDir, cfg: TrainConfig) -> None:
         raise ValueError(
             f"cannot resume {run.root} with another configuration: " + "; ".join(differences)
             + ". Resume with the options the run was started with (only --timesteps, --checkpoint-every, "
-              "--worker-timeout and the devices may change), or train into another --out"
+              "--worker-timeout, --scorer-service and the devices may change), or train into another --out"
         )
     if run.seeds.is_file():
         seeds = HeldOutSeeds.from_dict(read_json(run.seeds, "the run's seed pools"))
@@ -465,7 +484,15 @@ def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
         "method_config": method.to_dict(),
         "train_config": cfg.to_dict(),
         "versions": _versions(),
+        # Not part of the configuration (a resume may change it), but the floats of a run depend on it.
+        "torch_threads": _torch_threads(),
     }
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,

@@ -291,18 +291,20 @@ class VLMLagrangeCallback(BaseCallback):
         if not self._checked_first_step:
             self._check_first_step(rewards, infos)
             self._checked_first_step = True
-        costs = np.array([self._read(info, self.cost_key, i) for i, info in enumerate(infos)], dtype=np.float64)
-        if (costs < 0.0).any():
-            raise ValueError(f"info[{self.cost_key!r}] must be >= 0 (a cost), got {costs.tolist()} at step "
+        cost_values = [self._read(info, self.cost_key, i) for i, info in enumerate(infos)]
+        if min(cost_values) < 0.0:
+            raise ValueError(f"info[{self.cost_key!r}] must be >= 0 (a cost), got {cost_values} at step "
                              f"{self.num_timesteps}")
+        costs = np.array(cost_values, dtype=np.float64)
         ungated, gated = self._vlm_step_costs(infos)
-        vlm_step = gated if self.vlm_cost == "gated" else ungated
         raw = np.array(rewards, dtype=np.float64)
         self.raw_rewards = raw
         if not self._separate_critic:
-            penalized = self.rule.penalize(
-                raw, costs, vlm_step if self.rule.penalizes_vlm_cost else None, normalize=self.normalize
-            )
+            vlm_step = None
+            if self.rule.penalizes_vlm_cost:
+                chosen = gated if self.vlm_cost == "gated" else ungated
+                vlm_step = np.array([np.nan if c is None else c for c in chosen], dtype=np.float64)
+            penalized = self.rule.penalize(raw, costs, vlm_step, normalize=self.normalize)
             # In place: SB3 stores this very array after on_step returns; rebinding would not reach the buffer.
             rewards[:] = penalized
 
@@ -315,12 +317,12 @@ class VLMLagrangeCallback(BaseCallback):
             self._episode_cost[i] = 0.0
             self._episode_return[i] = 0.0
         pending.steps += len(infos)
-        present = ~np.isnan(ungated)
-        pending.vlm_cost_sum += float(ungated[present].sum())
-        pending.vlm_cost_n += int(present.sum())
-        present = ~np.isnan(gated)
-        pending.gated_cost_sum += float(gated[present].sum())
-        pending.gated_cost_n += int(present.sum())
+        present = [c for c in ungated if c is not None]
+        pending.vlm_cost_sum += _sum(present)
+        pending.vlm_cost_n += len(present)
+        present = [c for c in gated if c is not None]
+        pending.gated_cost_sum += _sum(present)
+        pending.gated_cost_n += len(present)
         for info in infos:
             if "vlm_reward" in info:
                 pending.vlm_reward_sum += info_number(info["vlm_reward"], "vlm_reward")
@@ -431,16 +433,20 @@ class VLMLagrangeCallback(BaseCallback):
             )
         return info_number(info[key], key)
 
-    def _vlm_step_costs(self, infos: list[dict]) -> tuple[np.ndarray, np.ndarray]:
-        """Each env's per-step VLM cost, ungated and gated (kappa * c_vlm); NaN where absent and not needed."""
+    def _vlm_step_costs(self, infos: list[dict]) -> tuple[list[float | None], list[float | None]]:
+        """Each env's per-step VLM cost, ungated and gated (kappa * c_vlm); None where absent and not needed.
+
+        Python floats, not arrays: with a few envs, numpy's per-call cost was most of the callback's step.
+        """
         required = self.needs_vlm_cost
         gated_required = required and self.vlm_cost == "gated"
-        ungated, gated = np.full(len(infos), np.nan), np.full(len(infos), np.nan)
+        ungated: list[float | None] = [None] * len(infos)
+        gated: list[float | None] = [None] * len(infos)
         for i, info in enumerate(infos):
             if required or "vlm_cost" in info:
-                ungated[i] = self._read(info, "vlm_cost", i)
+                cost = ungated[i] = self._read(info, "vlm_cost", i)
                 if gated_required or "vlm_kappa" in info:
-                    gated[i] = ungated[i] * self._read(info, "vlm_kappa", i)
+                    gated[i] = cost * self._read(info, "vlm_kappa", i)
         return ungated, gated
 
     # ------------------------------------------------------------------ state
@@ -568,6 +574,22 @@ class VLMLagrangeCallback(BaseCallback):
             self.load_state_dict(data)
         except (ValueError, TypeError) as error:
             raise StateFileError(f"{os.fspath(path)} ({what}) cannot be resumed from: {error}") from None
+
+
+def _sum(values: list[float]) -> float:
+    """``float(np.sum(values))``: Python's sum for up to two values, where it adds in numpy's order.
+
+    numpy adds the first value to the sum of the others, summed from 0.0; with one or two values
+    that is Python's left-to-right sum from 0.0, so both give the same float. With more, numpy's.
+
+    Example:
+        >>> values = [0.1, 0.2, 0.3]
+        >>> _sum([]), _sum(values[:2]) == float(np.sum(values[:2])), _sum(values) == float(np.sum(values))
+        (0.0, True, True)
+    """
+    if len(values) <= 2:
+        return sum(values, 0.0)
+    return float(np.sum(values))
 
 
 def _pending_from_dict(data: Any) -> _Pending:
