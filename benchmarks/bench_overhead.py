@@ -28,12 +28,17 @@ Run:  .venv/bin/python benchmarks/bench_overhead.py [--quick] [--repeats 3] [--s
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import tempfile
 import time
 import warnings
 
 import gymnasium as gym
 import numpy as np
+
+# pygame (CartPole's renderer) prints an error on every env without one, on a headless machine.
+os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="bench-xdg-"))
 
 TARGET_MS = 0.15
 N_ENVS = 4
