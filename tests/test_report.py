@@ -356,6 +356,11 @@ def test_the_multiplier_table_says_when_lambda_moved_and_which_term_moved_it(tmp
     assert float(vlm["eta1_mean"]) == pytest.approx(np.mean(eta1))
     assert float(vlm["eta2_mean"]) == pytest.approx(np.mean([np.mean(eta2[k]) for k in "ab"]))
     assert float(vlm["eta2_up"]) == pytest.approx((2 / 5 + 0 / 5) / 2)
+    # The eta2 term's share of each step, |eta2| / (|eta1| + |eta2|), median over a run's updates, mean over seeds.
+    shares = [np.median([abs(e2) / (abs(0.035 * (c - d)) + abs(e2)) for e2, c in zip(eta2[k], epoch_costs[k])])
+              for k in "ab"]
+    assert float(vlm["eta2_share"]) == pytest.approx(np.mean(shares))
+    assert f"| {100 * np.mean(shares):.2f} |" in (tmp_path / "report" / "report.md").read_text()
     assert rows["cppopid"]["lambda_final"] == "nan" or np.isnan(float(rows["cppopid"]["lambda_final"]))
     text = (tmp_path / "report" / "report.md").read_text()
     section = text.split("### The multiplier")[1].split("###")[0]

@@ -176,8 +176,11 @@ def test_first_rollout_without_episode_logs_no_cost_keys():
     callback = VLMLagrangeCallback(**ARGS)
     ppo(make_venv(), n_steps=4).learn(4, callback=callback)
     assert callback.multiplier == pytest.approx(anticipatory_step(0.2, None, sum(VLM_COSTS[:4]) / 4), abs=1e-12)
-    assert set(callback.last_log) == {"safety/lambda", "safety/episodes", "safety/eta2_term", "vlm/cost_mean",
+    assert set(callback.last_log) == {"safety/lambda", "safety/lambda_step", "safety/episodes", "safety/eta2_term",
+                                      "safety/eta1_share", "safety/eta2_share", "vlm/cost_mean",
                                       "vlm/gated_cost_mean", "vlm/reward_mean", "vlm/kappa_mean"}
+    # No episode ended: the whole step was the anticipatory term's.
+    assert (callback.last_log["safety/eta1_share"], callback.last_log["safety/eta2_share"]) == (0.0, 1.0)
 
 
 def test_pid_rule_in_the_callback():
@@ -527,3 +530,66 @@ def test_cost_window_survives_save_and_load_and_is_checked(tmp_path):
             VLMLagrangeCallback(rule=RecordingRule(cost_limit=1.0, eta1=0.1, eta2=0.0, init=0.2), cost_window=3).load(path)
     with pytest.raises(ValueError, match="cost_window must be"):
         VLMLagrangeCallback(cost_window=0)
+
+
+# ----------------------------------------------------------------------------- each term's share of the step
+
+
+def _hand_adam(lr):
+    """torch.optim.Adam's update on one scalar, written out (betas 0.9, 0.999, eps 1e-8)."""
+    state = {"m": 0.0, "v": 0.0, "t": 0}
+
+    def step(param, grad):
+        state["t"] += 1
+        state["m"] = 0.9 * state["m"] + 0.1 * grad
+        state["v"] = 0.999 * state["v"] + 0.001 * grad * grad
+        m_hat, v_hat = state["m"] / (1 - 0.9 ** state["t"]), state["v"] / (1 - 0.999 ** state["t"])
+        return param - lr * m_hat / (v_hat ** 0.5 + 1e-8)
+
+    return step
+
+
+@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+def test_each_update_logs_the_step_lambda_took_and_each_terms_share_of_it(tmp_path, optimizer):
+    # 16-step rollouts over 8-step episodes: J_C = 2 every update; d = 1.5, so eta1 (J_C - d) = 0.05; the
+    # anticipatory term 0.5 (0.45 - 0.3) = 0.075. Shares 0.4 / 0.6 under both optimizers (Adam sees the
+    # gradient (J_C - d) + (eta2 / eta1)(v - tau), each term divided by eta1).
+    rule = AnticipatoryLagrange(cost_limit=1.5, eta1=0.1, eta2=0.5, tau=0.3, init=0.2, optimizer=optimizer)
+    callback = VLMLagrangeCallback(rule=rule)
+    model = ppo(make_venv(n_envs=1), n_steps=16)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(3 * 16, callback=callback)
+    with open(tmp_path / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3
+    lam, adam = 0.2, _hand_adam(0.1)
+    for row in rows:
+        new = lam + 0.05 + 0.075 if optimizer == "sgd" else adam(lam, -(0.5 + (0.5 / 0.1) * (MEAN_VLM - 0.3)))
+        assert float(row["safety/lambda_step"]) == pytest.approx(new - lam, abs=1e-9)
+        assert float(row["safety/lambda"]) == pytest.approx(new, abs=1e-9)
+        assert float(row["safety/eta1_share"]) == pytest.approx(0.05 / 0.125, abs=1e-9)
+        assert float(row["safety/eta2_share"]) == pytest.approx(0.075 / 0.125, abs=1e-9)
+        lam = new
+
+
+def test_the_clamp_shows_in_the_step_not_in_the_terms():
+    # J_C - d = -1 and a quiet VLM: the formula would take lambda below 0; the step is what was left of lambda.
+    rule = AnticipatoryLagrange(cost_limit=3.0, eta1=0.1, eta2=0.5, tau=0.9, init=0.05)
+    callback = VLMLagrangeCallback(rule=rule)
+    ppo(make_venv(n_envs=1), n_steps=16).learn(16, callback=callback)
+    assert callback.last_log["safety/lambda"] == 0.0 and callback.last_log["safety/lambda_step"] == -0.05
+    assert callback.last_log["safety/eta1_term"] == pytest.approx(-0.1)
+    assert callback.last_log["safety/eta2_term"] == pytest.approx(0.5 * (MEAN_VLM - 0.9))
+
+
+def test_vlg_logs_its_factor_and_warns_once_that_adam_cancels_it():
+    from vlmsafe_wrappers.lagrange import VLGFactorUnderAdamWarning, VLGLagrange
+
+    callback = VLMLagrangeCallback(rule=VLGLagrange(cost_limit=1.0, eta1=0.1, init=0.2))
+    ppo(make_venv(n_envs=1), n_steps=16).learn(16, callback=callback)
+    g = 1.0 + MEAN_VLM  # the paper's amplifying factor
+    assert callback.last_log["safety/vlg_factor"] == pytest.approx(g, abs=1e-12)
+    assert callback.last_log["safety/vlg_factor_share"] == pytest.approx((g - 1) / g, abs=1e-12)
+    assert callback.last_log["safety/lambda_step"] == pytest.approx(0.1 * g * (2.0 - 1.0), abs=1e-12)
+    with pytest.warns(VLGFactorUnderAdamWarning, match="lambda_optimizer: sgd"):
+        VLGLagrange(cost_limit=1.0, eta1=0.1, optimizer="adam")

@@ -33,10 +33,10 @@ from typing import Any
 
 from vlmsafe_wrappers.lagrange.adam import ADAM_BETAS, ADAM_EPS, ScalarAdam
 from vlmsafe_wrappers.lagrange.anticipatory import AnticipatoryLagrange
-from vlmsafe_wrappers.lagrange.base import OPTIMIZERS, STATE_VERSION, LagrangeRule
+from vlmsafe_wrappers.lagrange.base import OPTIMIZERS, STATE_VERSION, LagrangeRule, term_shares
 from vlmsafe_wrappers.lagrange.pid import PIDLagrange
 from vlmsafe_wrappers.lagrange.two_multiplier import TwoMultiplierLagrange
-from vlmsafe_wrappers.lagrange.vlg import VLG_GAINS, VLGLagrange
+from vlmsafe_wrappers.lagrange.vlg import VLG_GAINS, VLGFactorUnderAdamWarning, VLGLagrange
 
 __all__ = [
     "STATE_VERSION",
@@ -48,9 +48,11 @@ __all__ = [
     "ScalarAdam",
     "PIDLagrange",
     "TwoMultiplierLagrange",
+    "VLGFactorUnderAdamWarning",
     "VLGLagrange",
     "VLG_GAINS",
     "rule_from_state_dict",
+    "term_shares",
 ]
 
 

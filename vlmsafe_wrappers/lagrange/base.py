@@ -21,6 +21,29 @@ STATE_VERSION = 2
 # ----------------------------------------------------------------------------- the interface
 
 
+def term_shares(terms: dict[str, float | None]) -> dict[str, float]:
+    """Each term's share of a multiplier step: ``|term| / sum |terms|`` (a skipped term counts 0).
+
+    For the anticipatory rule, ``eta2_share = |eta2 (mean c_vlm - tau)| / (|eta1 (J_C - d)| +
+    |eta2 (mean c_vlm - tau)|)``. Under Adam the same shares hold for the gradient Adam sees
+    (``(J_C - d) + (eta2 / eta1) (mean c_vlm - tau)``: each term divided by eta1). Empty when every
+    term is 0 or skipped (nothing moved the step).
+
+    Example:
+        >>> shares = term_shares({"eta1_term": 0.35, "eta2_term": -0.0013})   # the paper's numbers at J_C = 35
+        >>> round(shares["eta1_share"], 4), round(shares["eta2_share"], 4)
+        (0.9963, 0.0037)
+        >>> term_shares({"eta1_term": None, "eta2_term": 0.0})
+        {}
+    """
+    sizes = {name: abs(value) if value is not None else 0.0 for name, value in terms.items()}
+    total = sum(sizes.values())
+    if not total > 0.0:
+        return {}
+    return {name.replace("_term", "_share"): size / total for name, size in sizes.items()}
+
+
+
 class LagrangeRule(abc.ABC):
     """What every multiplier rule offers: ``value``, ``update``, ``penalize`` and its state.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 from vlmsafe_wrappers.lagrange._checks import (
@@ -16,6 +17,15 @@ from vlmsafe_wrappers.lagrange.anticipatory import AnticipatoryLagrange
 #: paper's VLG: the VLM enters the lambda update without gating and can only enlarge the step),
 #: ``"scale"`` g = v (the toolkit's reading before 0.2: a step that a quiet VLM shrinks towards 0).
 VLG_GAINS = ("amplify", "scale")
+
+
+class VLGFactorUnderAdamWarning(UserWarning):
+    """VLG's factor g barely moves lambda under Adam, whose step size ignores a gradient's scale.
+
+    Example:
+        >>> issubclass(VLGFactorUnderAdamWarning, UserWarning)
+        True
+    """
 
 
 class VLGLagrange(AnticipatoryLagrange):
@@ -59,6 +69,14 @@ class VLGLagrange(AnticipatoryLagrange):
         self.gain = gain
         super().__init__(cost_limit=cost_limit, eta1=eta1, eta2=0.0, tau=0.5, init=init, upper=upper,
                          optimizer=optimizer)
+        #: the factor g of the last update (None before the first, and after one without an episode)
+        self.last_factor: float | None = None
+        if self.optimizer == "adam":
+            warnings.warn(
+                "VLGLagrange(optimizer='adam'): Adam divides each step by the running RMS of its gradient, so the "
+                "VLM factor g that multiplies the gradient largely cancels (over 50 random updates the lambdas of "
+                "vlg and ppolag differed by at most 0.011); with lambda_optimizer: sgd the factor scales the step "
+                "as the paper's formula says", VLGFactorUnderAdamWarning, stacklevel=2)
 
     def factor(self, vlm_cost_mean: float) -> float:
         """The step's factor g for the epoch's VLM cost statistic.
@@ -94,6 +112,7 @@ class VLGLagrange(AnticipatoryLagrange):
             grad = -(g * (ep_cost_mean - self.cost_limit))
             self._lambda = _clamp(self._adam.step(self._lambda, grad), self.upper)
         self.last_terms = {"eta1_term": eta1_term}
+        self.last_factor = None if eta1_term is None else g
         self.n_updates += 1
         return self._lambda
 

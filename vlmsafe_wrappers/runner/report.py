@@ -406,7 +406,10 @@ class MultiplierRow:
     the multiplier in force during that epoch (the last update before it; 0 if none);
     ``eta1_mean`` / ``eta2_mean``: the mean per-update cost term eta1 (J_C - d) and anticipatory
     term eta2 (mean c_vlm - tau); ``eta2_up``: the share of updates whose eta2 term was > 0 (it
-    pushed lambda up). The eta columns are NaN for rules that log no such terms (PID), and every
+    pushed lambda up); ``eta2_share``: the median over updates of the eta2 term's share of the step,
+    ``|eta2 term| / (|eta1 term| + |eta2 term|)`` (``vlmsafe_wrappers.lagrange.term_shares``; the
+    same share of the gradient under Adam), read from the logged terms, so runs logged before the
+    share was have it too. The eta columns are NaN for rules that log no such terms (PID), and every
     multiplier column for methods without a multiplier (CPO).
     """
 
@@ -418,6 +421,7 @@ class MultiplierRow:
     eta1_mean: float
     eta2_mean: float
     eta2_up: float
+    eta2_share: float = float("nan")
 
     def cells(self) -> list[str]:
         def f(x: float, spec: str) -> str:
@@ -425,13 +429,31 @@ class MultiplierRow:
 
         return [self.variant, str(self.n_seeds), f(self.first_violation_step, ",.0f"), f(self.lambda_then, ".3f"),
                 f(self.lambda_final, ".3f"), f(self.eta1_mean, "+.4f"), f(self.eta2_mean, "+.4f"),
-                f(100 * self.eta2_up, ".0f")]
+                f(100 * self.eta2_up, ".0f"), f(100 * self.eta2_share, ".2f")]
 
 
 def _logged(cols: Mapping[str, np.ndarray], key: str) -> np.ndarray:
     """A column's values on the rows that logged it (empty when the column is absent)."""
     values = cols.get(key)
     return np.array([]) if values is None else values[~np.isnan(values)]
+
+
+def _median_eta2_share(cols: Mapping[str, np.ndarray]) -> float:
+    """The median over updates of the eta2 term's share of the step (NaN where no update moved it)."""
+    from vlmsafe_wrappers.lagrange import term_shares
+
+    eta2 = cols.get("safety/eta2_term")
+    if eta2 is None:
+        return float("nan")
+    eta1 = cols.get("safety/eta1_term", np.full(len(eta2), np.nan))
+    shares = []
+    for a, b in zip(eta1, eta2):
+        if math.isnan(b):
+            continue  # not an update row
+        share = term_shares({"eta1_term": None if math.isnan(a) else float(a), "eta2_term": float(b)})
+        if share:
+            shares.append(share["eta2_share"])
+    return float(np.median(shares)) if shares else float("nan")
 
 
 def _has_multiplier(run: RunInfo) -> bool:
@@ -452,7 +474,7 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
     """
     rows = []
     for variant, runs in group.variants().items():
-        firsts, thens, finals, eta1s, eta2s, ups = [], [], [], [], [], []
+        firsts, thens, finals, eta1s, eta2s, ups, shares = [], [], [], [], [], [], []
         for run in runs:
             m = epoch_metrics(run)
             cols = progress_columns(run)
@@ -475,9 +497,12 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
             if len(eta2):
                 eta2s.append(float(eta2.mean()))
                 ups.append(float(np.mean(eta2 > 0)))
+                share = _median_eta2_share(cols)
+                if not math.isnan(share):
+                    shares.append(share)
         mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
         rows.append(MultiplierRow(variant, len(runs), mean(firsts), mean(thens), mean(finals), mean(eta1s),
-                                  mean(eta2s), mean(ups)))
+                                  mean(eta2s), mean(ups), mean(shares)))
     return rows
 
 
@@ -769,9 +794,11 @@ def make_report(
         if any(not math.isnan(r.lambda_final) for r in mrows):
             lines += ["", "### The multiplier: when the first violation came, and what moved lambda (mean over seeds)",
                       "", "eta1 term: eta1 (J_C - d) per update; eta2 term: the anticipatory eta2 (mean c_vlm - tau); "
-                      "eta2 up: % of updates in which it raised lambda. '-': the rule logs no such term.", ""]
+                      "eta2 up: % of updates in which it raised lambda; eta2 share: the eta2 term's share of the step, "
+                      "|eta2 term| / (|eta1 term| + |eta2 term|), median over updates (%). '-': the rule logs no such term.", ""]
             lines += _table(["method", "seeds", "first violation (step)", "lambda then", "final lambda",
-                             "eta1 term", "eta2 term", "eta2 up %"], [r.cells() for r in mrows])
+                             "eta1 term", "eta2 term", "eta2 up %", "eta2 share of the step %"],
+                            [r.cells() for r in mrows])
             for r in mrows:
                 multiplier_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **r.__dict__})
 

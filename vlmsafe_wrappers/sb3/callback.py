@@ -18,7 +18,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from vlmsafe_wrappers.fileio import StateFileError, read_json, write_json
-from vlmsafe_wrappers.lagrange import STATE_VERSION, AnticipatoryLagrange, LagrangeRule
+from vlmsafe_wrappers.lagrange import STATE_VERSION, AnticipatoryLagrange, LagrangeRule, term_shares
 from vlmsafe_wrappers.validation import check_positive_int, info_number
 
 __all__ = ["VLMLagrangeCallback"]
@@ -359,10 +359,12 @@ class VLMLagrangeCallback(BaseCallback):
         if self.cost_window is not None:
             self._window_costs = (self._window_costs + pending.episode_costs)[-self.cost_window:]
             constraint_cost = float(np.mean(self._window_costs)) if self._window_costs else None
+        before = self.rule.value
         self.rule.update(constraint_cost, vlm_cost_mean)
         self.n_updates += 1
 
-        log: dict[str, float] = {"safety/lambda": self.rule.value}
+        # The step lambda actually took (after the clamp at 0 and any cap), and what each term made of it.
+        log: dict[str, float] = {"safety/lambda": self.rule.value, "safety/lambda_step": self.rule.value - before}
         if len(self.rule.values) == 2:
             log["safety/lambda_vlm"] = self.rule.values[1]
         log["safety/episodes"] = float(n_episodes)
@@ -375,6 +377,13 @@ class VLMLagrangeCallback(BaseCallback):
         for name, term in self.rule.last_terms.items():
             if term is not None:
                 log[f"safety/{name}"] = term
+        if {"eta1_term", "eta2_term"} <= set(self.rule.last_terms):
+            for name, share in term_shares(self.rule.last_terms).items():
+                log[f"safety/{name}"] = share
+        factor = getattr(self.rule, "last_factor", None)
+        if factor is not None:  # VLG: the step eta1 g (J_C - d) is PPO-Lagrangian's eta1 (J_C - d) plus the VLM's part
+            log["safety/vlg_factor"] = factor
+            log["safety/vlg_factor_share"] = abs(factor - 1.0) / (1.0 + abs(factor - 1.0))
         # Both, whichever the rule uses, so that gated and ungated runs can be compared on either.
         if ungated_mean is not None:
             log["vlm/cost_mean"] = ungated_mean
