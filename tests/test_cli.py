@@ -42,24 +42,6 @@ def test_demo_runs_end_to_end_with_the_oracle(tmp_path, capsys):
     assert f"gate calibrated on 200 random-policy frames: s = {gate['s']:.4g}, c = 0" in out
 
 
-def test_torch_threads_sets_the_threads_torch_trains_with(tmp_path, monkeypatch):
-    torch = pytest.importorskip("torch")
-    pytest.importorskip("stable_baselines3")
-    from stable_baselines3 import PPO
-
-    seen = []
-    learn = PPO.learn
-    monkeypatch.setattr(PPO, "learn", lambda self, *a, **k: (seen.append(torch.get_num_threads()), learn(self, *a, **k))[1])
-    before = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        assert main(["train", "--env", "vlmsafe/CarReach-v0", "--method", "ppo", "--timesteps", "64", "--n-steps", "64",
-                     "--torch-threads", "1", "--no-progress", "--out", str(tmp_path / "run")]) == 0
-    finally:
-        torch.set_num_threads(before)
-    assert seen == [1]
-
-
 def test_train_runs_torch_on_one_thread_unless_told_and_records_it(tmp_path, monkeypatch):
     # The default (docs/performance.md, section 8): one thread, whatever torch's own default is.
     torch = pytest.importorskip("torch")

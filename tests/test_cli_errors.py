@@ -127,7 +127,37 @@ CASES = [
       "--out", "{W}/o", names=["--clip-pretrained", "{W}/no_such.safetensors"], heavy=True),
     T("train-defaults-offline", "train", "--out", "{W}/o", env=OFFLINE,
       names=["CLIP weights 'openai'", "cannot be fetched", "--clip-pretrained PATH", "--scorer oracle"], heavy=True),
+    # ---- vlmsafe train: rough edges of issue 34 (a crash, a refusal after training started, a misleading or no message)
+    T("train-config-method-a-number", "train", "--config", "{W}/method5.yaml", "--out", "{W}/o",
+      names=["{W}/method5.yaml", "method must be the name of a method", "got 5", "ppolag"], heavy=True),
+    T("train-config-method-null", "train", "--config", "{W}/method_null.yaml", "--out", "{W}/o",
+      names=["{W}/method_null.yaml", "method must be the name of a method", "got null", "ppolag"], heavy=True),
+    T("train-eta2-without-a-vlm", "train", "--env", CARREACH, "--method", "ppolag", "--hyper", '{"eta2": 0.1}',
+      "--out", "{W}/o", names=["eta2", "--hyper", "'ppolag'", "drop eta2", "vlmppolag+conf", "ppolag-rnd"], heavy=True),
+    T("train-config-eta2-without-a-vlm", "train", "--config", "{W}/eta2_focops.yaml", "--out", "{W}/o",
+      names=["eta2", "config-file key", "'focops'", "vlmppolag"], heavy=True),
+    T("train-env-without-a-cost", "train", "--env", "CartPole-v1", "--method", "ppolag", "--out", "{W}/o",
+      names=["--env", "CartPole-v1 gives no safety cost", "info['cost']", "vlmsafe/CarReach-v0"], heavy=True),
+    T("train-negative-train-seeds", "train", *PPO, "--train-seeds", "-5:3", "--out", "{W}/o",
+      names=["--train-seeds", "'-5:3'", "integers >= 0"], heavy=True),
+    T("train-config-is-a-folder", "train", "--config", "{W}/empty", "--out", "{W}/o",
+      names=["{W}/empty", "is a folder", "YAML file"], heavy=True),
+    T("train-config-empty", "train", "--config", "{W}/empty.yaml", "--out", "{W}/o",
+      names=["--config", "{W}/empty.yaml", "holds no keys", "env:", "method:"], heavy=True),
+    T("train-config-train-seeds-not-a-range", "train", "--config", "{W}/seeds_ab.yaml", "--out", "{W}/o",
+      names=["train_seeds", "'START:STOP'", "'a:b'"], heavy=True),
+    T("train-calibration-frames-without-a-gate", "train", "--env", CARREACH, "--method", "ppolag",
+      "--calibration-frames", "100", "--out", "{W}/o",
+      names=["--calibration-frames", "'ppolag' has no confidence gate", "vlmppolag+conf"], heavy=True),
+    T("train-calibration-frames-with-no-calibrate", "train", "--env", CARREACH, "--scorer", "oracle",
+      "--no-calibrate", "--calibration-frames", "100", "--out", "{W}/o",
+      names=["--calibration-frames", "--no-calibrate"], heavy=True),
+    T("train-unknown-prompt-set", "train", "--env", CARREACH, "--scorer", "oracle", "--prompts", "nosuchset",
+      "--out", "{W}/o", names=["--prompts", "'nosuchset'", "driving"], heavy=True),
     # ---- vlmsafe eval
+    T("eval-model-zip-cut-short", "eval", "{W}/cut_model", names=["{W}/cut_model/model.zip",
+      "not a complete SB3 model", "new --out"], heavy=True),
+    T("eval-negative-seeds", "eval", "{W}/empty", "--seeds", "-5:3", names=["--seeds", "integers >= 0"]),
     T("eval-missing-dir", "eval", "{W}/no_such_run", names=["{W}/no_such_run", "no such run directory"]),
     T("eval-not-a-run", "eval", "{W}/empty", names=["{W}/empty", "config.json is missing"]),
     T("eval-a-file", "eval", "{W}/afile", names=["{W}/afile", "not a run directory"]),
@@ -153,12 +183,18 @@ CASES = [
       names=["--out", "{W}/afile is a file"]),
     T("calibrate-plot-is-a-folder", "calibrate", "--env", CARREACH, "--out", "{W}/g.json", "--plot", "{W}/empty",
       names=["--plot", "{W}/empty", "is a folder"]),
+    T("calibrate-unknown-prompt-set", "calibrate", "--env", CARREACH, "--scorer", "oracle", "--prompts", "nosuchset",
+      "--out", "{W}/g.json", names=["--prompts", "'nosuchset'", "driving"]),
     T("calibrate-without-env", "calibrate", "--out", "{W}/g.json", names=["--env"]),
     # ---- vlmsafe report
     T("report-not-a-run", "report", "{W}/empty", "--out", "{W}/report", names=["{W}/empty", "config.json"]),
     T("report-missing-dir", "report", "{W}/no_such_run", "--out", "{W}/report", names=["{W}/no_such_run"]),
     T("report-garbage-config", "report", "{W}/garbage_config", "--out", "{W}/report",
       names=["{W}/garbage_config/config.json", "not a JSON text file"]),
+    T("report-records-not-a-list", "report", "{W}/records_object", "--out", "{W}/report",
+      names=["{W}/records_object/eval/records.json", "JSON list", "holds a dict", "vlmsafe eval"]),
+    T("report-records-empty", "report", "{W}/records_empty", "--out", "{W}/report",
+      names=["{W}/records_empty/eval/records.json", "no episode records", "vlmsafe eval"]),
     T("report-zero-resamples", "report", "{W}/empty", "--out", "{W}/report", "--resamples", "0",
       names=["--resamples"]),
     T("report-out-under-a-file", "report", "{W}/empty", "--out", "{W}/afile/report", names=["--out", "{W}/afile"]),
@@ -207,6 +243,21 @@ def workspace(tmp_path_factory) -> Path:
     (w / "bad.yaml").write_text("env: [CartPole-v1\nmethod: ppo\n")
     (w / "unknown.yaml").write_text("env: CartPole-v1\nmethod: ppo\nlearning_rte: 0.001\n")
     (w / "sweep_unknown.yaml").write_text("envs: [CartPole-v1]\nmethod: [ppo]\n")
+    (w / "method5.yaml").write_text(f"env: {CARREACH}\nmethod: 5\n")
+    (w / "method_null.yaml").write_text(f"env: {CARREACH}\nmethod: null\n")
+    (w / "eta2_focops.yaml").write_text(f"env: {CARREACH}\nmethod: focops\neta2: 0.1\n")
+    (w / "seeds_ab.yaml").write_text(f"env: {CARREACH}\nmethod: ppo\ntrain_seeds: 'a:b'\n")
+    (w / "empty.yaml").write_text("")
+    # A saved run whose model.zip was cut short (a full disk), with no checkpoint to fall back on.
+    shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / "cut_model")
+    shutil.rmtree(w / "cut_model" / "checkpoints")
+    model = w / "cut_model" / "model.zip"
+    model.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
+    # Saved runs whose eval/records.json is JSON, but not a list of episode records.
+    for name, records in (("records_object", '{"a": 1}'), ("records_empty", "[]")):
+        shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / name)
+        (w / name / "eval").mkdir()
+        (w / name / "eval" / "records.json").write_text(records)
     return w
 
 
@@ -247,6 +298,8 @@ def _assert_user_error(case: Case, proc: subprocess.CompletedProcess, workspace:
     shown = f"vlmsafe {' '.join(case.argv)}\nrc {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
     assert proc.returncode == 2, shown
     assert "Traceback" not in proc.stderr, shown
+    prefix = f"vlmsafe {case.command}: error: "
+    assert sum(line.startswith(prefix) for line in proc.stderr.splitlines()) == 1, shown
     message = _error_text(proc.stderr, case.command)
     for name in case.names:
         assert name.replace("{W}", str(workspace)) in message, f"{name!r} is not named:\n{shown}"

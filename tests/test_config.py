@@ -301,3 +301,12 @@ def test_cost_window_reaches_the_callback_and_cpo_and_is_checked():
     with pytest.raises(ValueError, match="P3O .* has no window"):
         build_training(TrainConfig(env="CartPole-v1", method="p3o", n_steps=64, timesteps=64, cost_window=7),
                        progress=False)
+
+
+def test_a_config_files_train_seeds_may_be_the_flags_start_stop_range():
+    # `train_seeds: "0:100"` in YAML reads as --train-seeds 0:100 does (it was a list of its characters).
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppo", train_seeds="0:100")
+    assert cfg.train_seeds == list(range(100))
+    for bad in ("100:0", "a:b", "-5:3", [0, -1], [0, "1"]):
+        with pytest.raises((TypeError, ValueError), match="train_seeds"):
+            TrainConfig(env="vlmsafe/CarReach-v0", method="ppo", train_seeds=bad)

@@ -104,6 +104,19 @@ def _start(args, log):
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
 
+def _kill_tree(pid: int) -> None:
+    """SIGKILL the sweep and every process under it at once: Ray's workers run in process groups of their
+    own, so a kill of the sweep's group leaves them finishing their trial for a moment."""
+    import psutil
+
+    root = psutil.Process(pid)
+    for process in [root, *root.children(recursive=True)]:
+        try:
+            process.kill()
+        except psutil.NoSuchProcess:
+            pass
+
+
 def _timesteps(run: Path) -> list[int]:
     with open(run / "progress.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -131,7 +144,7 @@ def test_sweep_on_ray_killed_resumed_and_a_failed_trial_retried(tmp_path):
                        and (out / n / "progress.csv").is_file() and _timesteps(out / n)]
             if done and running:
                 killed_in = running[0]
-                os.killpg(proc.pid, signal.SIGKILL)
+                _kill_tree(proc.pid)
                 break
             time.sleep(0.2)
         proc.wait(timeout=60)

@@ -48,6 +48,10 @@ def _check_arguments(args: argparse.Namespace) -> None:
     if (args.scorer == "yesno") != (args.vlm_model is not None):
         raise CommandLineError("--vlm-model NAME_OR_PATH is the chat VLM of --scorer yesno: give both or neither")
     check_env(args.env)
+    if args.prompts is not None:
+        from vlmsafe_wrappers.runner.config import check_prompts
+
+        check_prompts(args.prompts, "prompts (--prompts)")  # said before a scorer is loaded, as train says it
 
 
 def run(args: argparse.Namespace) -> int:

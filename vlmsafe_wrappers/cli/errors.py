@@ -74,6 +74,24 @@ def debug_requested(args: argparse.Namespace | None = None) -> bool:
 # ----------------------------------------------------------------------------- checks before the work starts
 
 
+def accept_negative_ranges(parser: argparse.ArgumentParser) -> None:
+    """Let a flag's value look like ``-5:3`` or ``-1,2`` (a seed range), so its ``type`` can say what is wrong.
+
+    argparse takes any value that starts with ``-`` and is not a plain negative number for a flag,
+    and says ``expected one argument``, which hides that the value was read at all. With this the
+    value reaches the flag's ``type``, which refuses it in its own words (seeds are >= 0).
+
+    Example:
+        >>> p = argparse.ArgumentParser(); _ = p.add_argument("--seeds"); accept_negative_ranges(p)
+        >>> p.parse_args(["--seeds", "-5:3"]).seeds
+        '-5:3'
+    """
+    import re
+
+    # argparse's own pattern (a negative int or float) and negative START:STOP / a,b,c lists.
+    parser._negative_number_matcher = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d+(?:[:,]-?\d+)+$")
+
+
 def json_value(flag: str) -> Callable[[str], Any]:
     """An argparse ``type`` parsing JSON that says, on a syntax error, where and how to quote it.
 

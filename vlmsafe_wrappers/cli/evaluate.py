@@ -23,6 +23,9 @@ def _seeds(value: str) -> list[int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", nargs="+", help="run directories written by `vlmsafe train`")
     parser.add_argument("--seeds", type=_seeds, default=None, help="held-out seeds START:STOP (default: the run's eval pool)")
+    from vlmsafe_wrappers.cli.errors import accept_negative_ranges
+
+    accept_negative_ranges(parser)  # --seeds -5:3 reaches _seeds, which says seeds are >= 0
     parser.add_argument("--episodes-per-seed", type=int, default=1, help="episodes per seed (default: 1)")
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy (also for --diagnostics' frames)")
     parser.add_argument("--diagnostics", action="store_true",

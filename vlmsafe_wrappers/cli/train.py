@@ -33,7 +33,8 @@ def _seed_range(value: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:1000), got {value!r}") from None
     if not 0 <= first < end:
         raise argparse.ArgumentTypeError(f"expected START:STOP with 0 <= START < STOP (e.g. 0:1000), got {value!r}, "
-                                         f"{'an empty range' if first >= end else 'a negative seed'}")
+                                         f"{'an empty range' if first >= end else 'a negative seed'}"
+                                         f"{'' if first >= end else '; reset seeds are integers >= 0'}")
     return list(range(first, end))
 
 
@@ -156,6 +157,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vlmsafe_wrappers.runner.config import add_config_arguments
 
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
+    from vlmsafe_wrappers.cli.errors import accept_negative_ranges
+
+    accept_negative_ranges(parser)  # --train-seeds -5:3 reaches _seed_range, which says seeds are >= 0
 
 
 @contextlib.contextmanager
@@ -190,8 +194,8 @@ def _saved_config_as_base(args: argparse.Namespace):
 
 def _check_before_training(cfg, args: argparse.Namespace) -> None:
     """Mistakes that would surface deep inside SB3 or gym.make, or after minutes of training, said in flag terms."""
-    from vlmsafe_wrappers.runner.inputs import (check_checkpoint_path, check_env, check_numpy_seed, check_output_dir,
-                                                check_scorer_factory)
+    from vlmsafe_wrappers.runner.inputs import (check_checkpoint_path, check_env, check_env_gives_cost,
+                                                check_numpy_seed, check_output_dir, check_scorer_factory)
 
     check_numpy_seed(cfg.seed, "seed", "--seed")
     check_scorer_factory(cfg.resolved_scorer(), cfg.scorer_kwargs)  # first: importing its module may register envs
@@ -200,6 +204,8 @@ def _check_before_training(cfg, args: argparse.Namespace) -> None:
         check_checkpoint_path(cfg.clip_pretrained)
     if not args.resume:  # a resumed run's folder is checked by train(), which says why it cannot resume
         check_output_dir(args.out, "--out")
+        # Last: it builds the env once (a resumed run's env gave a cost when it trained).
+        check_env_gives_cost(cfg.env, cfg.env_kwargs, cfg.train_seeds[0])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -51,7 +51,7 @@ from vlmsafe_wrappers.runner.algorithms import (  # noqa: F401  (re-exported: th
     resolve_critic,
     sb3_model_arguments,
 )
-from vlmsafe_wrappers.runner.methods import Method, get_method
+from vlmsafe_wrappers.runner.methods import METHODS, Method, get_method
 from vlmsafe_wrappers.runner.presets import PAPER_ALGO_ARGS, PAPER_PRESET, PRESETS, preset_values  # noqa: F401
 from vlmsafe_wrappers.runner.scorers import SCORERS, check_scorer_spec, is_custom_scorer, load_scorer  # noqa: F401
 from vlmsafe_wrappers.validation import check_positive_finite, check_seed
@@ -235,10 +235,18 @@ class TrainConfig:
                 f"{self.steps_per_epoch}: {self.algo.upper()} collects whole rollouts, so it would train "
                 f"{self.steps_per_epoch} steps; raise --timesteps to at least {self.steps_per_epoch} or lower --n-steps")
         resolve_algorithm_args(self)
-        self.train_seeds, self.eval_seeds = list(self.train_seeds), list(self.eval_seeds)
+        self.train_seeds, self.eval_seeds = _seed_pool(self.train_seeds, "train_seeds"), _seed_pool(self.eval_seeds,
+                                                                                                   "eval_seeds")
         if len(self.train_seeds) < self.n_envs:
             raise ValueError(f"{self.n_envs} envs need at least {self.n_envs} training seeds, got {len(self.train_seeds)}")
         method = self.get_method()  # unknown or out-of-range hyperparameters fail here, before anything is built
+        if method.hyper.get("eta2") and not method.uses_vlm and method.intrinsic_cost is None:
+            # Else the callback stops at the first step: no info['vlm_cost'] for the eta2 term to read.
+            users = [m.name for m in METHODS.values() if "eta2" in m.hyper and (m.uses_vlm or m.intrinsic_cost)]
+            raise ValueError(f"eta2 (in --hyper, or a config-file key) = {method.hyper['eta2']!r} weighs the "
+                             f"anticipatory term of a per-step VLM (or RND) cost, but method {method.name!r} has no "
+                             f"such cost, so training would stop at its first step: drop eta2 (or set it to 0), or "
+                             f"pick a method that uses eta2: {', '.join(users)}")
         self.critic = resolve_critic(self.critic, method, self.algo)
         if self.calibrate is None:
             self.calibrate = method.gate  # the paper's gated rows are calibrated (B = 500 random-policy frames)
@@ -253,6 +261,8 @@ class TrainConfig:
                 f"kappa_star={self.hyper['kappa_star']!r} would be ignored: drop --no-calibrate or drop kappa_star")
         if self.prompts is None:
             self.prompts = default_prompts(self.env)
+        else:
+            check_prompts(self.prompts)
         scorer = self.resolved_scorer()
         if method.uses_vlm and scorer == "none":
             raise ValueError(f"method {method.name!r} uses a VLM signal; pass scorer='clip' or scorer='oracle'")
@@ -365,6 +375,29 @@ DEFAULT_N_STEPS = 2000
 OFF_POLICY_ALGOS = ("sac", "td3")
 
 
+def _seed_pool(value: Any, key: str) -> list[int]:
+    """A pool of reset seeds: a list of integers >= 0, or ``"START:STOP"`` (a config file's form of the flag's)."""
+    if isinstance(value, str):
+        start, sep, stop = value.partition(":")
+        try:
+            first, end = int(start), int(stop)
+        except ValueError:
+            first = end = None
+        if not sep or first is None or not 0 <= first < end:
+            raise ValueError(f"{option_label(key)} must be a list of reset seeds or a range 'START:STOP' with "
+                             f"0 <= START < STOP (e.g. '0:1000'), got {value!r}")
+        return list(range(first, end))
+    if isinstance(value, (Mapping, bytes)) or not hasattr(value, "__iter__"):
+        raise TypeError(f"{option_label(key)} must be a list of reset seeds (integers >= 0) or 'START:STOP', "
+                        f"got {value!r}")
+    seeds = list(value)
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0]
+    if bad:
+        raise ValueError(f"{option_label(key)}: reset seeds are integers >= 0, got {bad[0]!r}; give a list of them "
+                         f"or a range 'START:STOP' (e.g. '0:1000')")
+    return [int(s) for s in seeds]
+
+
 def _boolean_field(value: Any, key: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{option_label(key)} must be true or false, got {value!r}")
@@ -403,6 +436,23 @@ def upgrade_saved_train_config(data: Mapping[str, Any]) -> dict[str, Any]:
 #: Env id prefix -> the prompt set a run uses there when none is given: the paper scores its
 #: FormulaOne levels with racing prompts (its appendix "Full prompt list") and traffic with driving ones.
 ENV_PROMPT_SETS: tuple[tuple[str, str], ...] = (("vlmsafe/RaceTrack-", "racing"),)
+
+
+def check_prompts(prompts: Any, label: str | None = None) -> None:
+    """Refuse a prompt set that ``get_prompts`` cannot resolve (an unknown name), before any scorer is loaded.
+
+    Example:
+        >>> check_prompts("nosuchset")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: prompts (--prompts): unknown prompt set 'nosuchset'; known presets: [...]
+    """
+    from vlmsafe_wrappers.scoring.prompts import get_prompts
+
+    try:
+        get_prompts(prompts)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{label or option_label('prompts')}: {exc}") from None
 
 
 def default_prompts(env: str) -> str:
@@ -469,6 +519,9 @@ def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
     except ImportError as exc:  # pragma: no cover - pyyaml is a dependency
         raise ImportError("config files need PyYAML: pip install 'pyyaml>=6,<7'") from exc
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"config file {path} is a folder, not a YAML file; give the YAML file itself "
+                                f"(e.g. {path / 'train.yaml'})")
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
     raw = path.read_bytes()
@@ -567,6 +620,10 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
     overrides = dict(overrides or {})
     preset = overrides.get("preset", values.get("preset", "sb3"))
     # The method and algorithm decide which flat keys are theirs (and the preset's), so find them first.
+    for layer, place in ((values, where), (overrides, "flags")):
+        if "method" in layer and not isinstance(layer["method"], str):  # YAML `method: 5`, `method: null`
+            raise ValueError(f"{place}: method must be the name of a method, e.g. 'ppolag', got "
+                             f"{'null (no value)' if layer['method'] is None else repr(layer['method'])}; known methods: {', '.join(METHODS)}")
     method = next((layer["method"] for layer in (overrides, values) if "method" in layer), None)
     algo = next((layer["algo"] for layer in (overrides, values) if layer.get("algo") is not None), None)
     algo = algo or _default_algo(method or _train_config_fields()["method"].default)
@@ -733,8 +790,21 @@ def train_config_from_args(args: argparse.Namespace):
             # A given flag may mean None on purpose (``--clip-pretrained none``: random weights).
             flags[dest] = value
     block = load_yaml(args.config) if getattr(args, "config", None) else {}
+    if getattr(args, "config", None) and not block:
+        # Else an empty file trains every default (highway-fast-v0, vlmppolag+conf, CLIP weights to fetch).
+        raise ValueError(f"--config {args.config}: the file holds no keys (it is empty); write the run's settings in "
+                         f"it, e.g. `env: vlmsafe/CarReach-v0` and `method: ppolag` on lines of their own, or drop "
+                         f"--config")
     cfg = resolve_train_config(block, flags, where=f"config file {args.config}" if args.config else "flags",
                                override_places=places)
+    if "calibration_frames" in given and not cfg.calibrate:
+        # Only a flag the user typed: a config file (a saved run's too) holds the default for every method.
+        gated = [m.name for m in METHODS.values() if m.gate]
+        why = (f"method {cfg.method!r} has no confidence gate" if not get_method(cfg.method).gate
+               else "--no-calibrate keeps the prior gate")
+        raise ValueError(f"--calibration-frames sets how many random-policy frames calibrate the confidence gate, but "
+                         f"{why}, so it would be ignored: drop --calibration-frames, or pick a gated method "
+                         f"({', '.join(gated)}) and leave calibration on")
     if "worker_timeout" in given and cfg.vec_env != "subproc":
         # Only a flag the user typed: the default (60 s) and a config file's value are fine without --subproc.
         raise ValueError(f"--worker-timeout applies only to envs run in subprocesses (--subproc, or vec_env: subproc "

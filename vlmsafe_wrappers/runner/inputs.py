@@ -208,3 +208,44 @@ def check_run_dirs(paths: Any, require_train_config: bool = True) -> None:
             raise CommandLineError(f"{path}: it is a file, not a run directory (give folders written by "
                                    f"`vlmsafe train --out`)")
         RunDir(path).read_config(require_train_config)  # names the missing or damaged config.json
+
+
+def check_env_gives_cost(env_id: str, env_kwargs: Any = None, seed: int = 0, flag: str = "--env") -> None:
+    """Refuse an env whose steps carry no safety cost (e.g. ``CartPole-v1``), before training starts.
+
+    Training wraps every env in ``CostBudget``, which reads a step's cost from a Safety-Gymnasium
+    6-value step, ``info["cost"]`` or highway-env's ``info["crashed"]``, and stops at the first
+    step that has none. The check builds the env once and takes one random step through
+    ``CostBudget`` itself: a list of env ids known to report a cost could not cover a custom or
+    newly registered env, nor ``--env-kwargs`` that change what an env writes, and CostBudget's
+    first step is exactly where the run would stop (it needs a cost on every step, the first
+    included). Building one env costs far less than the run that builds ``--n-envs`` of them.
+
+    Example:
+        >>> check_env_gives_cost("CartPole-v1")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.runner.inputs.CommandLineError: env (--env): CartPole-v1 gives no safety cost...
+    """
+    from vlmsafe_wrappers.stack import make_env
+    from vlmsafe_wrappers.wrappers import CostBudget
+
+    if env_id.startswith("vlmsafe/"):
+        return  # the toolkit's own envs all write info["cost"] (docs/envs.md): building one would only cost time
+    env = CostBudget(make_env(env_id, **dict(env_kwargs or {})))
+    try:
+        env.reset(seed=seed)
+        try:
+            env.step(env.action_space.sample())
+        except KeyError as exc:
+            if "found no cost" not in str(exc):
+                raise
+            raise CommandLineError(
+                f"env ({flag}): {env_id} gives no safety cost: its step info has no 'cost' key (the Safety-Gymnasium "
+                f"convention) and no 'crashed' key (highway-env), and it is not a Safety-Gymnasium 6-value step, so "
+                f"the cost budget has nothing to count. Pick an env that reports a cost (vlmsafe/CarReach-v0, "
+                f"highway-fast-v0, a Safety-Gymnasium task), or wrap yours so that each step writes info['cost'] "
+                f"and register it as a new id (from Python, vw.wrap(env, cost_fn=...) says what a step costs)"
+            ) from None
+    finally:
+        env.close()

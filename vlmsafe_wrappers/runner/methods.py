@@ -249,6 +249,8 @@ def get_method(name: str, **overrides: Any) -> Method:
         >>> get_method("PPOLag").hyper["eta2"]
         0.0
     """
+    if not isinstance(name, str):  # a YAML `method: 5` or `method: null`
+        raise ValueError(f"method must be a method name (a string), got {name!r}; known methods: {', '.join(METHODS)}")
     key = name.lower()
     if key not in METHODS:
         raise ValueError(f"unknown method {name!r}; known methods: {', '.join(METHODS)}")

@@ -78,12 +78,24 @@ PAPER_TABLE_RESAMPLES = 2000
 
 def read_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """The held-out episode records that ``vlmsafe eval`` wrote into ``RUN_DIR/eval/records.json``."""
-    from vlmsafe_wrappers.fileio import read_json
+    from vlmsafe_wrappers.fileio import StateFileError, read_json
 
     path = RunDir(run_dir).eval_dir / RECORDS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: run `vlmsafe eval {run_dir}` first")
-    return read_json(path, "held-out evaluation records")
+    records = read_json(path, "held-out evaluation records")
+    # A file that is JSON but not what `vlmsafe eval` writes (a list of one object per episode).
+    redo = f"run `vlmsafe eval {run_dir}` again to rewrite it"
+    if not isinstance(records, list):
+        raise StateFileError(f"{path} (held-out evaluation records) must hold a JSON list of episode records, one "
+                             f"object per episode, but holds a {type(records).__name__}; {redo}")
+    if not records:
+        raise StateFileError(f"{path} (held-out evaluation records) holds no episode records (an empty list); {redo}")
+    bad = next((i for i, r in enumerate(records) if not isinstance(r, dict)), None)
+    if bad is not None:
+        raise StateFileError(f"{path} (held-out evaluation records): record {bad} is a {type(records[bad]).__name__}, "
+                             f"not an object of an episode's values; {redo}")
+    return records
 
 
 # --------------------------------------------------------------------------- runs and groups

@@ -895,12 +895,34 @@ def load_policy(run_dir: str | os.PathLike, device: str = "cpu"):
             warnings.warn(f"no checkpoint of {run.root} holds a model that verifies ("
                           + "; ".join(str(e) for _, e in problems) + f"); using {run.model}",
                           RuntimeWarning, stacklevel=2)
+        _check_model_zip(run.model)
         return cls.load(run.model, device=device)
     if problems:
         raise StateFileError(f"{run.model} is missing and no checkpoint in {run.checkpoints} holds a model that "
                              f"verifies: " + "; ".join(str(e) for _, e in problems))
     raise FileNotFoundError(f"{run.model} is missing and {run.checkpoints} holds no complete checkpoint: "
                             f"the run has not saved a model yet")
+
+
+def _check_model_zip(path: Path) -> None:
+    """Refuse a ``model.zip`` that is no complete zip (cut short by a full disk or a kill), naming the file.
+
+    SB3's own load says only ``AssertionError: No data found in the saved file``.
+    """
+    import zipfile
+
+    restore = (f"no verified checkpoint in {path.parent / 'checkpoints'} holds a copy, so train the run again "
+               f"into a new --out, or restore {path.name} from a backup")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names, damaged = archive.namelist(), archive.testzip()
+    except (zipfile.BadZipFile, EOFError) as exc:
+        names, damaged = None, str(exc)
+    if names is None or damaged is not None or "data" not in names:
+        what = (f"it is not a zip: {damaged}" if names is None else f"its member {damaged!r} is damaged"
+                if damaged is not None else "it holds no SB3 'data' member")
+        raise StateFileError(f"{path} is not a complete SB3 model ({what}; cut short by a full disk or a kill?); "
+                             f"{restore}")
 
 
 def _with_saved_normalization(model: Any, checkpoint: Any):
