@@ -50,7 +50,7 @@ _SAVED_FILE = re.compile(r"^#\s*([\w.-]+\.ya?ml)\s*$")
 #: (page, text in a block, replacement, why): the only edits made before running a block. Each
 #: shortens training; none changes what a block computes otherwise.
 SUBSTITUTIONS: list[tuple[str, str, str, str]] = [
-    ("README.md", ".learn(200_000,", ".learn(64,", "64 steps instead of 200,000"),
+    ("README.md", ".learn(5_000,", ".learn(64,", "64 steps instead of 5,000"),
     ("README.md", 'PPO("MlpPolicy", env)', 'PPO("MlpPolicy", env, n_steps=64, batch_size=64)',
      "a 64-step rollout instead of SB3's 2048"),
     ("docs/lagrange.md", "n_steps=512)", "n_steps=16)", "4 envs x 16 steps a rollout instead of x 512"),
