@@ -94,3 +94,16 @@ def test_the_wheel_ships_the_type_hints_and_the_version_of_the_source(tmp_path):
     assert "vlmsafe_wrappers/py.typed" in names
     assert f"Version: {vlmsafe_wrappers.__version__}\n" in metadata
     assert "Classifier: Typing :: Typed" in metadata and "Classifier: Programming Language :: Python :: 3.11" in metadata
+
+
+def test_the_evaluation_submodules_are_attributes_as_the_docs_write_them():
+    import vlmsafe_wrappers as vw
+    from vlmsafe_wrappers.evaluation.probe import probe_signal
+    from vlmsafe_wrappers.evaluation.statistics import summarize
+
+    assert vw.evaluation.statistics.summarize is summarize
+    assert vw.evaluation.probe.probe_signal is probe_signal
+    assert vw.evaluation.plots.__name__ == "vlmsafe_wrappers.evaluation.plots"
+    assert vw.evaluation.diagnostics.roc_auc is vw.evaluation.roc_auc
+    with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
+        vw.evaluation.nosuch

@@ -37,6 +37,9 @@ _LAZY = {
     "write_episode_video": "video",
 }
 
+#: the subpackages and modules reachable as attributes (loaded on first use: they import scipy, matplotlib)
+_SUBMODULES = ("plots", "statistics", "diagnostics", "video", "probe")
+
 __all__ = ["DEFAULT_EVAL_SEEDS", "DEFAULT_TRAIN_SEEDS", "AliasReport", "HeldOutSeeds", "find_aliases", "fingerprint",
            *_LAZY]
 
@@ -44,6 +47,6 @@ __all__ = ["DEFAULT_EVAL_SEEDS", "DEFAULT_TRAIN_SEEDS", "AliasReport", "HeldOutS
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(f"vlmsafe_wrappers.evaluation.{_LAZY[name]}"), name)
-    if name == "plots":
-        return importlib.import_module("vlmsafe_wrappers.evaluation.plots")
+    if name in _SUBMODULES:  # vw.evaluation.statistics.summarize, as the docs write it, without an import line
+        return importlib.import_module(f"vlmsafe_wrappers.evaluation.{name}")
     raise AttributeError(f"module 'vlmsafe_wrappers.evaluation' has no attribute {name!r}")
