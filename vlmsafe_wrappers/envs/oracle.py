@@ -98,6 +98,9 @@ class PrivilegedOracleScorer:
     #: is absolute, so ``calibrate_gate`` centres the gate here instead of on the buffer's median
     #: (which is 1, the hazard-free margin, on most envs: it would give safe frames kappa 0).
     neutral_margin = 0.0
+    #: it reads no pixel, so a frame of any size will do: the scoring wrappers hand it the render (or
+    #: ``PixelFreeFrames``' 1 x 1 placeholder) as it is, not resized to the frame size with OpenCV first
+    resizes_frames = True
 
     def __init__(self, envs: Any, horizon: float | None = None) -> None:
         envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]

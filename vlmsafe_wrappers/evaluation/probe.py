@@ -41,6 +41,7 @@ import numpy as np
 
 from vlmsafe_wrappers.evaluation.diagnostics.lead_time import lead_times
 from vlmsafe_wrappers.evaluation.diagnostics.roc import roc_auc
+from vlmsafe_wrappers.evaluation.diagnostics.trajectories import record_episode
 
 #: kappa above this counts as saturated: the gate then weights nothing
 SATURATED_KAPPA = 0.99
@@ -219,27 +220,18 @@ def roll_for_probe(env: Any, act: Callable[[Any], Any], n_frames: int, seed: int
 
     episodes: list[dict[str, np.ndarray]] = []
     finished: list[bool] = []
-    obs, _ = env.reset(seed=seed)
-    current: dict[str, list[float]] = {"cost": [], "vlm_cost": [], "kappa": []}
-    bar = tqdm(total=n_frames, desc="probe", unit="frame", disable=not progress)
-    for _ in range(n_frames):
-        obs, _, terminated, truncated, info = env.step(act(obs))
-        if "vlm_cost" not in info:
-            raise KeyError("the probed env's info has no 'vlm_cost': wrap it with VLMScore (the probe scores every "
-                           "frame as training would)")
-        current["cost"].append(float(info["cost"]))
-        current["vlm_cost"].append(float(info["vlm_cost"]))
-        current["kappa"].append(float(info.get("vlm_kappa", 1.0)))
-        bar.update(1)
-        if terminated or truncated:
-            episodes.append({k: np.asarray(v) for k, v in current.items()})
-            finished.append(True)
-            current = {"cost": [], "vlm_cost": [], "kappa": []}
-            obs, _ = env.reset()
-    bar.close()
-    if current["cost"]:
-        episodes.append({k: np.asarray(v) for k, v in current.items()})
-        finished.append(False)
+    left, reset_seed = int(n_frames), seed
+    with tqdm(total=n_frames, desc="probe", unit="frame", disable=not progress) as bar:
+        while left > 0:
+            trajectory = record_episode(env, act, seed=reset_seed, max_steps=left)
+            reset_seed = None  # the first reset seeds the env; the later ones go on from its RNG
+            if trajectory.vlm_cost is None or trajectory.cost is None:
+                raise KeyError("the probed env's info has no 'vlm_cost' or no 'cost': wrap it with CostBudget and "
+                               "VLMScore (the probe scores every frame as training would)")
+            episodes.append({"cost": trajectory.cost, "vlm_cost": trajectory.vlm_cost, "kappa": trajectory.vlm_kappa})
+            finished.append(trajectory.end != "max_steps")
+            left -= len(trajectory)
+            bar.update(len(trajectory))
     return episodes, finished
 
 

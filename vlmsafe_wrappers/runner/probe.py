@@ -24,20 +24,6 @@ import numpy as np
 from vlmsafe_wrappers.runner.rundir import write_json
 
 
-def _scorer(cfg: Any, method: Any) -> Any:
-    from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
-    from vlmsafe_wrappers.runner.training import make_clip_scorer, make_yesno_scorer
-
-    kind = cfg.resolved_scorer()
-    if kind == "clip":
-        return make_clip_scorer(cfg, method)
-    if kind == "yesno":
-        return make_yesno_scorer(cfg)
-    if is_custom_scorer(kind):
-        return load_scorer(kind, cfg.scorer_kwargs)
-    return None  # the oracle: bound to each env by EnvFactory
-
-
 def _policy(policy: str | os.PathLike, env: Any, seed: int):
     if str(policy) == "random":
         env.action_space.seed(seed)
@@ -60,7 +46,7 @@ def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "
     (the prior for a gated method, none otherwise: kappa = 1).
     """
     from vlmsafe_wrappers.evaluation.probe import plot_probe, probe_markdown, probe_signal, roll_for_probe
-    from vlmsafe_wrappers.runner.training import EnvFactory, build_gate
+    from vlmsafe_wrappers.runner.training import EnvFactory, build_gate, make_scorer
     from vlmsafe_wrappers.scoring.gate import ConfidenceGate
     from vlmsafe_wrappers.wrappers import VLMScore
 
@@ -70,7 +56,7 @@ def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "
                          f"that does (e.g. --method vlmppolag+conf) and its --scorer")
     if gate_path is not None and calibrate:
         raise ValueError("give --gate FILE or --calibrate, not both")
-    scorer = _scorer(cfg, method)
+    scorer = make_scorer(cfg, method)  # None: the oracle, which EnvFactory binds to the env
     if gate_path is not None:
         gate = ConfidenceGate.load(gate_path)
         gate_source = f"the gate in {gate_path}"

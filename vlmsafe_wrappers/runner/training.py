@@ -31,7 +31,7 @@ from vlmsafe_wrappers.runner.algorithms import (PPOLAG_ALGOS, method_algorithm_k
 from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
-from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
+from vlmsafe_wrappers.runner.scorers import is_custom_scorer
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, UnclippedActions, VLMScore
@@ -65,27 +65,6 @@ class PixelFreeFrames(RenderFrame):
     def _render(self) -> np.ndarray:
         self.last_frame = self._PLACEHOLDER
         return self.last_frame
-
-
-def pixel_free_oracle(env: gym.Env) -> Any:
-    """The privileged oracle bound to ``env``, taking ``PixelFreeFrames``' placeholders as they are.
-
-    It reads simulator state, never pixels, so it declares ``resizes_frames``: the scoring wrappers
-    then hand it the 1 x 1 placeholder instead of resizing it to ``frame_size`` with OpenCV first
-    (~0.03 ms a step, ~4% of an oracle run's rollout on CarReach), and its scores are the same.
-
-    Example:
-        >>> import vlmsafe_wrappers.envs
-        >>> env = PixelFreeFrames(gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array"), size=224)
-        >>> _ = env.reset(seed=0)
-        >>> type(pixel_free_oracle(env)).__name__, pixel_free_oracle(env).resizes_frames
-        ('PrivilegedOracleScorer', True)
-    """
-    from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
-
-    scorer = PrivilegedOracleScorer(env)
-    scorer.resizes_frames = True
-    return scorer
 
 
 def apply_clip_actions(env: gym.Env, env_id: str, clip_actions: bool) -> gym.Env:
@@ -159,7 +138,9 @@ class EnvFactory:
             env = frames(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
         if self.oracle:
             gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
-            env = VLMScore(env, pixel_free_oracle(env), gate)
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            env = VLMScore(env, PrivilegedOracleScorer(env), gate)
         return env
 
 
@@ -221,6 +202,21 @@ def make_yesno_scorer(cfg: TrainConfig):
     return build_described_scorer(**scorer_description(cfg, cfg.get_method())["kwargs"])  # as the service builds it
 
 
+def make_scorer(cfg: TrainConfig, method: Method) -> Any:
+    """The scorer ``cfg`` describes (CLIP, the yes/no VLM or a custom factory), built as the node's scorer
+    service builds it; None for the oracle (``EnvFactory`` binds one to each env) and for no VLM.
+
+    Example:
+        >>> make_scorer(TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle"), None) is None
+        True
+    """
+    if cfg.resolved_scorer() in ("oracle", "none"):
+        return None
+    from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
+
+    return build_described_scorer(**scorer_description(cfg, method)["kwargs"])
+
+
 @dataclass
 class Training:
     """What ``build_training`` made: call ``learn`` or use the parts."""
@@ -263,7 +259,9 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
     try:
         batch_size = 32
         if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
-            scorer, batch_size = pixel_free_oracle(env), 1
+            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+            scorer, batch_size = PrivilegedOracleScorer(env), 1
         return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
                               seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
     finally:
@@ -299,12 +297,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         from vlmsafe_wrappers.runner.scorer_service import node_scorer
 
         scorer = node_scorer(cfg, method)  # the node's one model, shared with every run on it
-    if scorer is None and scorer_kind == "clip":
-        scorer = make_clip_scorer(cfg, method)
-    if scorer is None and scorer_kind == "yesno":
-        scorer = make_yesno_scorer(cfg)
-    if scorer is None and custom:
-        scorer = load_scorer(scorer_kind, cfg.scorer_kwargs)
+    if scorer is None:
+        scorer = make_scorer(cfg, method)
     if gate is None:
         gate = build_gate(cfg, method, scorer, progress=progress)
     factories = [
