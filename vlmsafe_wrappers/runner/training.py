@@ -176,35 +176,13 @@ def make_rule(method: Method) -> LagrangeRule:
     raise ValueError(f"method {method.name!r} names an unknown rule {method.rule!r}")
 
 
-def make_clip_scorer(cfg: TrainConfig, method: Method):
-    """The CLIP scorer of a config, in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``).
-
-    Built from ``scorer_description``, as the node's scorer service builds it (``scorer_service:
-    node``), so both hold the same model; random weights come from a fixed seed in a forked RNG.
-    """
-    from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
-
-    return build_described_scorer(**scorer_description(cfg, method)["kwargs"])
-
-
-def make_yesno_scorer(cfg: TrainConfig):
-    """The generative scorer of a config: ``YesNoVLMScorer.from_pretrained(cfg.vlm_model)``.
-
-    Its descriptors are the prompt set's yes/no pair (``driving``: "safe driving conditions" and
-    "driving danger or imminent collision", the paper's), on ``cfg.clip_device`` ("auto": CUDA when
-    present).
-
-    Example:
-        >>> make_yesno_scorer(TrainConfig(method="vlmppolag+conf", scorer="yesno", vlm_model="Qwen/Qwen2-VL-2B-Instruct"))  # doctest: +SKIP
-    """
-    from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
-
-    return build_described_scorer(**scorer_description(cfg, cfg.get_method())["kwargs"])  # as the service builds it
-
-
 def make_scorer(cfg: TrainConfig, method: Method) -> Any:
     """The scorer ``cfg`` describes (CLIP, the yes/no VLM or a custom factory), built as the node's scorer
     service builds it; None for the oracle (``EnvFactory`` binds one to each env) and for no VLM.
+
+    CLIP in the method's scoring mode (VLM-RM's projection: ``VLMRMScorer``), random weights from a
+    fixed seed in a forked RNG; the yes/no VLM is ``YesNoVLMScorer.from_pretrained(cfg.vlm_model)``
+    with the prompt set's yes/no pair, on ``cfg.clip_device`` ("auto": CUDA when present).
 
     Example:
         >>> make_scorer(TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle"), None) is None
