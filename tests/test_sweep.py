@@ -128,7 +128,8 @@ def test_sweep_on_ray_killed_resumed_and_a_failed_trial_retried(tmp_path):
     pytest.importorskip("ray")
     config, out, marker = tmp_path / "sweep.yaml", tmp_path / "out", tmp_path / "scorer-failed-once"
     _write_sweep(config, marker)
-    args = ["--config", str(config), "--out", str(out), "--num-cpus", "1", "--max-concurrent", "1"]
+    # --trust-code: the file names a scorer by import path (docs/sweep.md, "Security").
+    args = ["--config", str(config), "--out", str(out), "--num-cpus", "1", "--max-concurrent", "1", "--trust-code"]
     names = [f"vlmsafe-CarReach-v0__{m}__seed{s}" for m in ("ppolag", "vlmppolag") for s in (0, 1)]
 
     # 1. Start the sweep; kill the whole process group once one trial has finished and a ppolag trial
@@ -299,7 +300,7 @@ def test_the_trials_of_a_sweep_share_the_nodes_one_scorer_service(tmp_path):
            str(service_dir), "VLMSAFE_SCORER_SERVICE_IDLE_S": "2"}
     try:
         proc = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers.cli.main", "sweep", "--config", str(config),
-                               "--out", str(out), "--num-cpus", "2", "--no-report"], cwd=ROOT, env=env,
+                               "--out", str(out), "--num-cpus", "2", "--no-report", "--trust-code"], cwd=ROOT, env=env,
                               capture_output=True, text=True, timeout=600)
         errors = "".join(p.read_text()[-3000:] for p in (out / ".ray").rglob("error.txt"))
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + errors

@@ -31,15 +31,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--diagnostics", action="store_true",
                         help="also record the danger signal: ROC AUC vs cost (vlm_cost, kappa under the prior and the "
                              "calibrated gate), median kappa table, lead times, trace, video (eval/diagnostics/)")
-    parser.add_argument("--scorer", choices=["clip", "oracle", "yesno"], default=None,
-                        help="signal for --diagnostics (default: the run's own scorer)")
+    parser.add_argument("--scorer", type=_scorer, default=None, metavar="clip|oracle|yesno|package.module:factory",
+                        help="signal for --diagnostics (default: the run's own scorer, a custom one built with the "
+                             "run's scorer_kwargs; another factory is called without arguments)")
     parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
                         help="--diagnostics with --scorer yesno: the chat VLM (default: the run's --vlm-model)")
     parser.add_argument("--window", type=int, default=20,
                         help="--diagnostics: steps before a cost onset a warning may come (default: 20)")
     parser.add_argument("--threshold", type=float, default=None,
                         help="--diagnostics: vlm_cost level of a warning (default: 90th percentile on cost-free steps)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="import the code a run's config.json names (an env id module:EnvName; with --diagnostics "
+                             "its scorer package.module:factory) without giving it again as --scorer; only for run "
+                             "directories you trust (model.zip is a pickle: loading it runs code, flag or not)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _scorer(value: str) -> str:
+    from vlmsafe_wrappers.runner.scorers import check_scorer_spec, is_custom_scorer
+
+    if value in ("clip", "oracle", "yesno"):
+        return value
+    if is_custom_scorer(value):
+        try:
+            return check_scorer_spec(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    raise argparse.ArgumentTypeError(f"expected clip, oracle, yesno or package.module:factory, got {value!r}")
+
+
+def _check_every_run(args: argparse.Namespace) -> None:
+    """What would stop the command at a later run, said for every run before the first one is evaluated.
+
+    A run whose config.json names code (its env id ``module:EnvName``; with ``--diagnostics`` its
+    custom scorer) is refused unless ``--trust-code`` or ``--scorer`` gives it; a run that
+    ``--diagnostics`` cannot score (no VLM, a yes/no VLM without a model) is refused naming the
+    flag that fixes it. Else the first runs' evaluations would be written, then the command stop.
+    """
+    from vlmsafe_wrappers.runner.diagnose import check_diagnosable, diagnostics_code_paths
+    from vlmsafe_wrappers.runner.rundir import RunDir
+    from vlmsafe_wrappers.runner.trust import check_trusted, code_paths
+
+    for run_dir in args.run_dir:
+        run = RunDir(run_dir)
+        train_config = run.read_config()["train_config"]  # check_run_dirs has said what is wrong with it
+        named = code_paths(train_config, flags={}, kinds=("env",))  # every evaluation builds the run's env
+        if args.diagnostics:
+            check_diagnosable(run_dir, args.scorer, args.vlm_model, cli=True)
+            named += diagnostics_code_paths(train_config, args.scorer, flag="--scorer")
+        check_trusted(named, given={"scorer": args.scorer}, trust_code=args.trust_code, where=str(run.config))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--threshold is the warning level of --diagnostics; add --diagnostics or drop --threshold")
     check_threshold(args.threshold)
     check_run_dirs(args.run_dir)  # every one before the first is evaluated
+    _check_every_run(args)
     from vlmsafe_wrappers.evaluation.evaluate import evaluate
     from vlmsafe_wrappers.runner.report import RECORDS_FILE
     from vlmsafe_wrappers.evaluation.statistics import summarize, write_summary
@@ -79,9 +120,10 @@ def run(args: argparse.Namespace) -> int:
         if args.diagnostics:
             from vlmsafe_wrappers.runner.diagnose import diagnose_run
 
+            # trust_code: _check_every_run has applied the command line's rule to this run already.
             d = diagnose_run(run_dir, seeds, scorer=args.scorer, vlm_model=args.vlm_model, threshold=args.threshold,
                              window=args.window, stochastic=args.stochastic,
-                             progress=not args.no_progress)
+                             progress=not args.no_progress, trust_code=True)
             from vlmsafe_wrappers.evaluation.diagnostics.gates import KAPPA_TABLE_COLUMNS
 
             kappa_rows.append({**{k: d.get(k) for k in KAPPA_TABLE_COLUMNS}, "run": str(run_dir),

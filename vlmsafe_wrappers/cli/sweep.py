@@ -45,6 +45,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue the interrupted sweep in --out: finished trials are skipped, the others resume "
                              "from their checkpoints")
     parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="import the code the sweep file names (scorer package.module:factory, env ids "
+                             "module:EnvName), here and in its trials; only for sweep files you trust")
+
+
+def _check_trusted_code(args: argparse.Namespace) -> None:
+    """The import paths a sweep file names are imported (when it is read, and by every trial) only with --trust-code.
+
+    ``vlmsafe sweep`` has no flag that gives a scorer or an env id itself, so ``--trust-code`` is
+    the one way; the trials, run by this sweep, then import what it names without asking again.
+    """
+    from vlmsafe_wrappers.runner.config import load_yaml
+    from vlmsafe_wrappers.runner.trust import check_trusted, sweep_code_paths
+
+    try:
+        data = load_yaml(args.config)
+    except (OSError, ValueError):
+        return  # a file that cannot be read names nothing to import; run_sweep says what is wrong with it
+    check_trusted(sweep_code_paths(data), trust_code=args.trust_code, where=args.config, what="sweep file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         what = "is a folder, not a sweep file" if Path(args.config).is_dir() else "does not exist"
         raise CommandLineError(f"--config {args.config}: the sweep file {what} (docs/sweep.md shows one)")
     check_output_dir(args.out, "--out")
+    _check_trusted_code(args)  # before the file is checked: that imports the scorer's and the envs' modules
     require_ray()  # its ImportError says how to install Ray; vlmsafe's handler prints it and exits 2
     result = run_sweep(args.config, args.out, address=args.address, max_concurrent=args.max_concurrent,
                        resume=args.resume, num_cpus=args.num_cpus, report=not args.no_report,

@@ -19,22 +19,78 @@ import numpy as np
 from vlmsafe_wrappers.runner.rundir import RunDir, write_json
 
 
-def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None, vlm_model: str | None = None):
+def check_diagnosable(run_dir: str | os.PathLike, scorer: str | None = None, vlm_model: str | None = None,
+                      cli: bool = False) -> None:
+    """Refuse a run that ``diagnose_run`` cannot score with ``scorer``, before any episode (of any run) is played.
+
+    A run trained without a VLM has no signal of its own, and the yes/no VLM needs a model.
+    ``cli``: the message names ``vlmsafe eval``'s flags (``--scorer oracle``) instead of the
+    function's arguments (``scorer='oracle'``).
+
+    Example:
+        >>> check_diagnosable("runs/ppolag-0", cli=True)  # doctest: +SKIP
+        Traceback (most recent call last):
+        ...
+        ValueError: runs/ppolag-0 trained without a VLM signal (method 'ppolag'), so --diagnostics has none of its own to record: give one with --scorer oracle (the vlmsafe/* envs' simulator signal) or --scorer clip, or leave runs/ppolag-0 out
+    """
+    from vlmsafe_wrappers.runner.config import TrainConfig
+
+    cfg = TrainConfig.from_dict(RunDir(run_dir).read_config()["train_config"])
+    kind = scorer or cfg.resolved_scorer()
+    if kind == "none":
+        if cli:
+            raise ValueError(f"{run_dir} trained without a VLM signal (method {cfg.method!r}), so --diagnostics has "
+                             f"none of its own to record: give one with --scorer oracle (the vlmsafe/* envs' "
+                             f"simulator signal) or --scorer clip, or leave {run_dir} out")
+        raise ValueError(f"{run_dir} trained without a VLM signal; pass scorer='clip' or scorer='oracle' to diagnose one")
+    if kind == "yesno" and not (vlm_model or cfg.vlm_model):
+        how = "--vlm-model NAME_OR_PATH" if cli else "vlm_model='NAME_OR_PATH'"
+        raise ValueError(f"{run_dir} was not trained with the yes/no VLM scorer: give the model to score with ({how})")
+
+
+def diagnostics_code_paths(train_config: Any, scorer: str | None = None, flag: str | None = None) -> list:
+    """The scorer import path of a run's saved ``train_config`` that ``diagnose_run(scorer=...)`` would import.
+
+    The run's own custom scorer, where ``scorer`` is None (the run's) or that same path; another
+    ``scorer`` is the caller's, not the run's. ``flag`` names how the caller gives it themselves.
+
+    Example:
+        >>> diagnostics_code_paths({"scorer": "mypkg.scorers:make"}, flag="--scorer")
+        [CodePath(kind='scorer', path='mypkg.scorers:make', flag='--scorer')]
+        >>> diagnostics_code_paths({"scorer": "mypkg.scorers:make"}, scorer="oracle")
+        []
+    """
+    from vlmsafe_wrappers.runner.trust import code_paths
+
+    found = code_paths(train_config, flags={"scorer": flag} if flag else {}, kinds=("scorer",))
+    return [p for p in found if scorer is None or scorer == p.path]
+
+
+def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None, vlm_model: str | None = None,
+                            trust_code: bool = False):
     from vlmsafe_wrappers.runner.methods import get_method
     from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.scorers import is_custom_scorer, load_scorer
+    from vlmsafe_wrappers.runner.trust import check_trusted
     from vlmsafe_wrappers.stack import make_env
     from vlmsafe_wrappers.scoring.gate import ConfidenceGate, default_gate
     from vlmsafe_wrappers.runner.training import apply_clip_actions
     from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, VLMScore
 
     run = RunDir(run_dir)
-    cfg = TrainConfig.from_dict(run.read_config()["train_config"])
+    saved = run.read_config()["train_config"]
+    cfg = TrainConfig.from_dict(saved)
     kind = scorer_kind or cfg.resolved_scorer()
-    if kind == "none":
-        raise ValueError(f"{run_dir} trained without a VLM signal; pass scorer='clip' or scorer='oracle' to diagnose one")
+    check_diagnosable(run_dir, scorer_kind, vlm_model)
+    # Before the import: the run's config.json is code only for a caller who trusts it.
+    check_trusted(diagnostics_code_paths(saved, scorer_kind, flag="scorer="), given={"scorer": scorer_kind},
+                  trust_code=trust_code, where=str(run.config), trust_flag="trust_code=True")
     gate = ConfidenceGate.load(run.gate) if run.gate.is_file() else None
     clip = None
-    if kind == "clip":
+    if is_custom_scorer(kind):
+        # The run's own factory scores as it did in training, with its scorer_kwargs; another is called bare.
+        clip = load_scorer(kind, cfg.scorer_kwargs if kind == cfg.scorer else {})
+    elif kind == "clip":
         from vlmsafe_wrappers.scoring.clip import CLIPScorer
 
         mode = get_method(cfg.method).scoring or "decoupled"
@@ -43,12 +99,12 @@ def _scorer_and_env_factory(run_dir: str | os.PathLike, scorer_kind: str | None,
     elif kind == "yesno":
         from vlmsafe_wrappers.scoring.yesno import YesNoVLMScorer
 
-        model = vlm_model or cfg.vlm_model
-        if not model:
-            raise ValueError(f"{run_dir} was not trained with the yes/no VLM scorer: give the model to score with "
-                             f"(--vlm-model NAME_OR_PATH)")
+        model = vlm_model or cfg.vlm_model  # check_diagnosable refused a run with neither
         clip = YesNoVLMScorer.from_pretrained(model, descriptors=cfg.prompts, device=cfg.clip_device,
                                               dtype=cfg.vlm_dtype)
+    elif kind != "oracle":
+        # Else it would score with the oracle below while the summary named another scorer.
+        raise ValueError(f"scorer must be 'clip', 'oracle', 'yesno' or a factory 'package.module:factory', got {kind!r}")
 
     def make():
         # The policy acts as it did in training.
@@ -96,6 +152,7 @@ def diagnose_run(
     progress: bool = True,
     vlm_model: str | None = None,
     stochastic: bool = False,
+    trust_code: bool = False,
 ) -> dict[str, Any]:
     """Record the run's policy on ``seeds`` with its danger signal; write figures and a JSON summary.
 
@@ -103,7 +160,8 @@ def diagnose_run(
         run_dir: a run directory of ``vlmsafe train``.
         seeds: held-out reset seeds (the run's training seeds are refused).
         out: where to write (default ``RUN_DIR/eval/diagnostics``).
-        scorer: "clip", "oracle" or "yesno" (default: the run's own scorer).
+        scorer: "clip", "oracle", "yesno" or a factory "package.module:factory" (default: the run's own
+            scorer; the run's own factory is built with its ``scorer_kwargs``, another one without).
         threshold: the ``vlm_cost`` level that counts as a warning for lead times, in [0, 1] (the
             range of ``vlm_cost``); default the 90th percentile of ``vlm_cost`` on cost-free steps
             (a 10% false-alarm rate).
@@ -113,6 +171,9 @@ def diagnose_run(
         stochastic: sample the policy's actions (``model.predict(obs, deterministic=False)``)
             instead of the deterministic policy; the sampling is seeded per episode with its reset
             seed, so the video replays the same episode. Recorded as ``"stochastic"``.
+        trust_code: import the custom scorer factory that the run's ``config.json`` names; without
+            it, only ``scorer`` set to that same path does (else ``UntrustedCode``: a run
+            directory's config.json is code; see ``vlmsafe_wrappers.runner.trust``).
 
     Returns the summary also written to ``diagnostics.json``: AUCs, lead-time statistics, the
     binned Spearman correlation, the threshold used, and the files written. The gate's keys:
@@ -141,7 +202,7 @@ def diagnose_run(
     run.refuse_training_seeds(seeds)
     if not isinstance(stochastic, (bool, np.bool_)):
         raise TypeError(f"stochastic (--stochastic) must be True or False, got {stochastic!r}")
-    kind, make, run_gate, prior, cfg = _scorer_and_env_factory(run_dir, scorer, vlm_model)
+    kind, make, run_gate, prior, cfg = _scorer_and_env_factory(run_dir, scorer, vlm_model, trust_code)
     model = load_policy(run_dir)
     act = lambda obs: model.predict(obs, deterministic=not stochastic)[0]  # noqa: E731
     out = Path(out) if out is not None else run.eval_dir / "diagnostics"

@@ -210,6 +210,10 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
     trial (``RayClusterError``); a process already connected to Ray (``ray.init`` before the call)
     runs the trials there.
 
+    The scorer factory and the ``module:EnvName`` env ids that ``config`` names are imported here
+    and in every trial: a caller that passes a file trusts it (``vlmsafe sweep`` asks for
+    ``--trust-code`` first, ``vlmsafe_wrappers.runner.trust``), and its trials need no trust of their own.
+
     Example:
         >>> run_sweep("examples/sweeps/carreach_racetrack.yaml", "sweeps/demo")  # doctest: +SKIP
     """
