@@ -23,7 +23,8 @@ from vlmsafe_wrappers.runner.sweep import SweepConfig  # noqa: E402
 STUDIES = Path(__file__).parent.parent / "examples" / "studies"
 
 
-@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 9), ("paper_comparison_oracle.yaml", 40)])
+@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 9), ("paper_comparison_oracle.yaml", 40),
+                                            ("mechanisms_anticipation.yaml", 60), ("mechanisms_baseline.yaml", 10)])
 def test_each_full_study_resolves_every_trial(name, n_trials):
     sweep = SweepConfig.load(STUDIES / name)
     trials = sweep.trials()
@@ -46,7 +47,8 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["omnisafe_halfcheetah_smoke.yaml", "paper_comparison_oracle_smoke.yaml"])
+@pytest.mark.parametrize("name", ["omnisafe_halfcheetah_smoke.yaml", "paper_comparison_oracle_smoke.yaml",
+                                  "mechanisms_anticipation_smoke.yaml"])
 def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
     out = tmp_path / "sweep"
     args = [sys.executable, "-m", "vlmsafe_wrappers.cli.main", "sweep", "--config", str(STUDIES / name),

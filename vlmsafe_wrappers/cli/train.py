@@ -59,14 +59,15 @@ def _episodes_or_none(value: str) -> int | None:
 def _scorer(value: str) -> str:
     from vlmsafe_wrappers.runner.config import check_scorer_spec, is_custom_scorer
 
-    if value in ("clip", "oracle", "yesno", "none"):
+    if value in ("clip", "oracle", "surrogate", "yesno", "none"):
         return value
     if is_custom_scorer(value):
         try:
             return check_scorer_spec(value)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
-    raise argparse.ArgumentTypeError(f"expected clip, oracle, yesno, none or package.module:factory, got {value!r}")
+    raise argparse.ArgumentTypeError(f"expected clip, oracle, surrogate, yesno, none or package.module:factory, "
+                                     f"got {value!r}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -80,8 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="run directory to write")
     parser.add_argument("--scorer", type=_scorer, default=None,
                         help="VLM scorer: clip, oracle (privileged simulator state of vlmsafe/* envs, not a VLM), "
-                             "yesno (a chat VLM asked yes/no, --vlm-model), none, or a factory package.module:factory; "
-                             "default: clip for methods that use a VLM")
+                             "surrogate (the oracle through a declared VLM-like noise model, not a VLM; settings in "
+                             "--scorer-kwargs), yesno (a chat VLM asked yes/no, --vlm-model), none, or a factory "
+                             "package.module:factory; default: clip for methods that use a VLM")
     parser.add_argument("--vlm-model", default=None, metavar="NAME_OR_PATH",
                         help="--scorer yesno: a transformers chat VLM, hub id (Qwen/Qwen2-VL-7B-Instruct) or local "
                              "directory")
@@ -98,6 +100,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="calibrate the gate on random-policy frames first (default: yes for a method with a "
                              "confidence gate, as the paper's headline row; --no-calibrate keeps the prior gate)")
     parser.add_argument("--calibration-frames", type=int, default=500, help="calibration buffer size (default: 500)")
+    parser.add_argument("--calibrate-from", default=None, metavar="RUN_DIR",
+                        help="gather the gate's calibration buffer with this trained run's policy instead of a random "
+                             "one (which may never near a hazard: a degenerate buffer)")
+    parser.add_argument("--tau-from", default=None, metavar="RUN_DIR",
+                        help="with --hyper '{\"tau\": \"auto\"}': the run whose policy the start-of-run probe rolls "
+                             "to set tau (default: a random policy); tau = the median c_vlm before a cost")
+    parser.add_argument("--tau-frames", type=int, default=2000,
+                        help="with tau auto: the steps the start-of-run probe rolls (default: 2000)")
     parser.add_argument("--frame-every", type=int, default=1, help="score every k-th frame (default: 1)")
     parser.add_argument("--frame-size", type=int, default=224, help="frame side in pixels (default: 224)")
     parser.add_argument("--overlap", action="store_true",
@@ -154,6 +164,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"threads torch may use (default: {DEFAULT_TORCH_THREADS}: the policy's MLPs gain nothing "
                              f"from more, and on a busy machine torch's own one per core was 10x slower; a CLIP scorer "
                              f"on the CPU of an otherwise idle machine may score faster with one per core)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="import the code that --config or, with --resume, the run's config.json names (a scorer "
+                             "package.module:factory, an env id module:EnvName) without giving it again as --scorer "
+                             "or --env; only for files you trust (it does not make model.zip, a pickle, safe)")
     from vlmsafe_wrappers.runner.config import add_config_arguments
 
     add_config_arguments(parser)  # --config, --preset, algorithm flags; must come after every other flag
@@ -192,6 +206,19 @@ def _saved_config_as_base(args: argparse.Namespace):
             args.config = None
 
 
+def _check_trusted_code(cfg, args: argparse.Namespace, source: str | None) -> None:
+    """A scorer or env import path that came from a file (not a flag) is imported only with --trust-code.
+
+    Flags override the file, so a path the file names that no flag gave is the file's own:
+    ``--config FILE``, or on ``--resume`` without one the run's ``config.json``.
+    """
+    from vlmsafe_wrappers.runner.trust import check_trusted, code_paths
+
+    where, what = (source, "config file") if source else (str(Path(args.out) / "config.json"), "run directory")
+    check_trusted(code_paths(cfg), given={"scorer": args.scorer, "env": args.env}, trust_code=args.trust_code,
+                  where=where, what=what)
+
+
 def _check_before_training(cfg, args: argparse.Namespace) -> None:
     """Mistakes that would surface deep inside SB3 or gym.make, or after minutes of training, said in flag terms."""
     from vlmsafe_wrappers.runner.inputs import (check_checkpoint_path, check_env, check_env_gives_cost,
@@ -212,15 +239,18 @@ def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.runner.config import train_config_from_args
     from vlmsafe_wrappers.runner.training import train
 
+    source = args.config  # before the saved config becomes a --config of its own
     with _saved_config_as_base(args):
         cfg = train_config_from_args(args)  # preset < --config FILE < the flags given
+    _check_trusted_code(cfg, args, source)  # before _check_before_training imports the scorer's and env's modules
     _check_before_training(cfg, args)
     from vlmsafe_wrappers.validation import check_positive_int
 
     check_positive_int(args.torch_threads, "torch_threads (--torch-threads)")
     scorer = cfg.resolved_scorer()
     what = {"clip": f"CLIP {cfg.clip_model} weights {cfg.clip_pretrained or 'RANDOM (not a real VLM signal)'}",
-            "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM"}.get(
+            "oracle": "the PRIVILEGED ORACLE (simulator state, not a VLM)", "none": "no VLM",
+            "surrogate": "the SURROGATE VLM (oracle + declared noise; not a VLM)"}.get(
         scorer, f"the scorer {scorer}")
     print(f"training {cfg.method} on {cfg.env} for {cfg.timesteps} steps with {what}; run directory {args.out}")
     import torch

@@ -53,7 +53,8 @@ from vlmsafe_wrappers.runner.algorithms import (  # noqa: F401  (re-exported: th
 )
 from vlmsafe_wrappers.runner.methods import METHODS, Method, get_method
 from vlmsafe_wrappers.runner.presets import PAPER_ALGO_ARGS, PAPER_PRESET, PRESETS, preset_values  # noqa: F401
-from vlmsafe_wrappers.runner.scorers import SCORERS, check_scorer_spec, is_custom_scorer, load_scorer  # noqa: F401
+from vlmsafe_wrappers.runner.scorers import (SCORERS, check_scorer_spec, check_surrogate_kwargs,  # noqa: F401
+                                            is_custom_scorer, load_scorer, reads_state)
 from vlmsafe_wrappers.validation import check_positive_finite, check_seed
 from vlmsafe_wrappers.wrappers.held_out_seeds import DEFAULT_EVAL_SEEDS, DEFAULT_TRAIN_SEEDS, HeldOutSeeds
 
@@ -69,7 +70,12 @@ class TrainConfig:
         seed: the run's seed (SB3's, the calibration policy's); reset seeds come from ``train_seeds``.
         n_envs: parallel envs; ``vec_env`` "dummy" (one process) or "subproc".
         scorer: "clip", "oracle" (the privileged simulator-state scorer of the vlmsafe/* envs),
-            or "none"; None picks "clip" for methods that use a VLM and "none" otherwise.
+            "surrogate" (the oracle through a declared VLM-like noise model, ``SurrogateVLMScorer``;
+            not a VLM), "yesno", a factory "package.module:factory", or "none"; None picks "clip"
+            for methods that use a VLM and "none" otherwise. ``scorer_kwargs``: the factory's
+            arguments, or the surrogate's settings (``SurrogateModel``'s, and ``fit_policy`` /
+            ``fit_frames``: the rollouts its fit runs on at the start; the fitted values are
+            recorded in the run's config.json).
         clip_model, clip_pretrained, prompts: the CLIP scorer (``pretrained`` a tag, a checkpoint
             path, or None for random weights, which are only good for tests). ``prompts`` None: the
             env's own set (``default_prompts``: racing on the RaceTrack levels, as the paper's
@@ -126,6 +132,11 @@ class TrainConfig:
             that finds none), which batches every run's frames through one model; the scores are the
             same as the run's own scorer gives (docs/performance.md, "One scorer per node"). A
             resumed run may change it. Not for the oracle (it reads its own env's state).
+        tau_from, tau_frames: with ``hyper: {tau: auto}``, the run directory whose policy the
+            start-of-run probe rolls (None: a seeded random policy) and its steps; the run trains
+            with tau = the probe's median c_vlm over unsafe steps (``vlmsafe_wrappers.runner.autotau``).
+        calibrate_from: a run directory whose policy gathers the gate's calibration buffer instead
+            of a random policy (a gated method with ``calibrate``).
 
     Example:
         >>> cfg = TrainConfig(env="highway-fast-v0", method="ppolag", timesteps=2000)
@@ -177,6 +188,9 @@ class TrainConfig:
     cost_window: int | None = None
     clip_actions: bool = True
     scorer_service: str = "own"
+    tau_from: str | None = None
+    tau_frames: int = 2000
+    calibrate_from: str | None = None
 
     def __post_init__(self) -> None:
         self.timesteps = _integer_field(self.timesteps, "timesteps", 1)
@@ -212,8 +226,11 @@ class TrainConfig:
                              f"or None to choose by method, got {self.scorer!r}")
         if is_custom_scorer(self.scorer):
             check_scorer_spec(self.scorer)
-        if self.scorer_kwargs and not is_custom_scorer(self.scorer):
-            raise ValueError(f"scorer_kwargs are for a custom scorer 'package.module:factory', not scorer={self.scorer!r}")
+        if self.scorer == "surrogate":
+            check_surrogate_kwargs(self.scorer_kwargs)
+        elif self.scorer_kwargs and not is_custom_scorer(self.scorer):
+            raise ValueError(f"scorer_kwargs are for a custom scorer 'package.module:factory' or the surrogate, not "
+                             f"scorer={self.scorer!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         base_method = get_method(self.method)  # an unknown method fails here, with the list of methods
@@ -247,6 +264,7 @@ class TrainConfig:
                              f"anticipatory term of a per-step VLM (or RND) cost, but method {method.name!r} has no "
                              f"such cost, so training would stop at its first step: drop eta2 (or set it to 0), or "
                              f"pick a method that uses eta2: {', '.join(users)}")
+        self._check_data_driven(method)
         self.critic = resolve_critic(self.critic, method, self.algo)
         if self.calibrate is None:
             self.calibrate = method.gate  # the paper's gated rows are calibrated (B = 500 random-policy frames)
@@ -271,9 +289,9 @@ class TrainConfig:
         if self.calibrate and not method.gate:
             raise ValueError(f"calibrate=True, but method {method.name!r} has no confidence gate to calibrate; "
                              f"drop --calibrate or pick a gated method such as 'vlmppolag+conf'")
-        if scorer == "oracle" and method.scoring == "coupled":
+        if reads_state(scorer) and method.scoring == "coupled":
             raise ValueError(
-                f"method {method.name!r} is the coupled-softmax CLIP baseline; the privileged oracle has one danger "
+                f"method {method.name!r} is the coupled-softmax CLIP baseline; the {scorer} scorer has one danger "
                 f"signal and no softmax to couple, so use scorer='clip'"
             )
         if scorer == "yesno":
@@ -287,17 +305,40 @@ class TrainConfig:
         elif self.vlm_model is not None or self.vlm_dtype is not None:
             raise ValueError(f"{option_label('vlm_model')} / {option_label('vlm_dtype')} are for the generative "
                              f"scorer (--scorer yesno); the scorer here is {scorer!r}, so they would be ignored")
-        if scorer == "oracle" and method.scoring == "vlm-rm":
+        if reads_state(scorer) and method.scoring == "vlm-rm":
             raise ValueError(f"method {method.name!r} is VLM-RM's goal-baseline projection of CLIP embeddings; the "
-                             f"privileged oracle has no embeddings to project, so use scorer='clip'")
+                             f"{scorer} scorer has no embeddings to project, so use scorer='clip'")
         if self.scorer_service not in ("own", "node"):
             raise ValueError(f"{option_label('scorer_service')} must be 'own' (the run loads its scorer) or 'node' "
                              f"(the node's shared scorer service), got {self.scorer_service!r}")
-        if self.scorer_service == "node" and scorer in ("none", "oracle"):
-            why = ("the privileged oracle reads the state of each worker's own env, so it cannot be shared" if
-                   scorer == "oracle" else f"method {method.name!r} uses no VLM, so there is nothing to serve")
+        if self.scorer_service == "node" and (scorer == "none" or reads_state(scorer)):
+            why = (f"the {scorer} scorer reads the state of each worker's own env, so it cannot be shared" if
+                   reads_state(scorer) else f"method {method.name!r} uses no VLM, so there is nothing to serve")
             raise ValueError(f"{option_label('scorer_service')} 'node' shares one VLM between the runs of a node, but "
                              f"{why}: drop scorer_service (or set it to 'own')")
+
+    def _check_data_driven(self, method: Method) -> None:
+        """``tau: auto`` with ``tau_from`` / ``tau_frames``, and ``calibrate_from``: where they can apply."""
+        self.tau_frames = _integer_field(self.tau_frames, "tau_frames", 1)
+        auto = self.hyper.get("tau") == "auto"
+        if auto and not method.uses_vlm:
+            raise ValueError(f"tau: auto is the median VLM cost before a cost event, measured by probing the run's VLM "
+                             f"scorer, but method {method.name!r} has no VLM signal: give tau a number")
+        if auto and not method.hyper.get("eta2") and method.rule != "two-multiplier":
+            raise ValueError(f"tau: auto sets the level that the eta2 term (mean c_vlm - tau) compares with, but eta2 "
+                             f"is 0 for method {method.name!r}, so tau is never read: give eta2 > 0 (e.g. --hyper "
+                             f"'{{\"eta2\": 0.01, \"tau\": \"auto\"}}') or drop tau")
+        for name in ("tau_from", "calibrate_from"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, (str, os.PathLike)) or not str(value)):
+                raise ValueError(f"{option_label(name)} must be a run directory (a path), got {value!r}")
+            if value is not None:
+                setattr(self, name, str(value))
+        if self.calibrate_from is not None and not (method.gate and self.calibrate is not False):
+            why = (f"method {method.name!r} has no confidence gate" if not method.gate
+                   else "calibrate is off (--no-calibrate keeps the prior gate)")
+            raise ValueError(f"{option_label('calibrate_from')} names the policy whose frames calibrate the confidence "
+                             f"gate, but {why}: drop calibrate_from, or pick a gated method such as vlmppolag+conf")
 
     def _resolve_rollout(self) -> None:
         """``n_steps`` (per env) and ``steps_per_epoch`` (all envs): one given, the other derived; both must agree."""
@@ -330,7 +371,11 @@ class TrainConfig:
         if unknown:  # said in the flag's terms (a config file's or sweep's hyper block is the same key)
             raise ValueError(f"{option_label('hyper')}: method {base.name!r} has no hyperparameters {unknown}; "
                              f"it has {sorted(base.hyper)}")
-        method = get_method(self.method, **self.hyper)
+        hyper = dict(self.hyper)
+        if hyper.get("tau") == "auto":
+            # Resolved by a probe when the run starts (runner.autotau); until then the method's own tau stands in.
+            del hyper["tau"]
+        method = get_method(self.method, **hyper)
         if "cost_limit" in method.hyper and "cost_limit" not in self.hyper:
             method = method.with_overrides(cost_limit=self.cost_limit)
         return method
@@ -805,6 +850,11 @@ def train_config_from_args(args: argparse.Namespace):
         raise ValueError(f"--calibration-frames sets how many random-policy frames calibrate the confidence gate, but "
                          f"{why}, so it would be ignored: drop --calibration-frames, or pick a gated method "
                          f"({', '.join(gated)}) and leave calibration on")
+    if given.get("tau_from") is not None and cfg.hyper.get("tau") != "auto":
+        # Only the flag: a sweep's train block may name tau_from for the cells of its grid with tau auto.
+        raise ValueError(f"--tau-from names the policy that tau: auto probes, but tau is "
+                         f"{cfg.get_method().hyper.get('tau')!r}, not 'auto', so it would be ignored: add --hyper "
+                         f"'{{\"tau\": \"auto\"}}' or drop --tau-from")
     if "worker_timeout" in given and cfg.vec_env != "subproc":
         # Only a flag the user typed: the default (60 s) and a config file's value are fine without --subproc.
         raise ValueError(f"--worker-timeout applies only to envs run in subprocesses (--subproc, or vec_env: subproc "

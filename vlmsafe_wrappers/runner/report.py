@@ -634,8 +634,12 @@ def swept_hyperparameters(group: Group) -> dict[str, dict[str, list[RunInfo]]]:
 
 
 def hyper_value(run: RunInfo, name: str) -> float:
+    """The run's value of a hyperparameter: its own, the method's default, or for ``tau: auto`` the tau its probe set."""
     from vlmsafe_wrappers.runner.methods import get_method
 
+    if name == "tau" and run.hyper.get(name) == "auto":
+        record = RunDir(run.path).read_config(require_train_config=False).get("tau") or {}
+        return float(record.get("value", float("nan")))
     if name in run.hyper:
         return float(run.hyper[name])
     return float(get_method(run.method).hyper[name])

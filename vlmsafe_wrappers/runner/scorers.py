@@ -11,9 +11,61 @@ from typing import Any, Mapping
 
 from vlmsafe_wrappers.validation import UserFacingError
 
-#: the built-in scorer names: CLIP, the privileged oracle, a generative chat VLM asked yes/no
+#: the built-in scorer names: CLIP, the privileged oracle, the surrogate VLM (the oracle through a
+#: declared noise model, ``SurrogateVLMScorer``), a generative chat VLM asked yes/no
 #: (``YesNoVLMScorer``, model given by ``vlm_model``), and ``none`` for a method without a VLM
-SCORERS = ("clip", "oracle", "yesno", "none")
+SCORERS = ("clip", "oracle", "surrogate", "yesno", "none")
+
+#: the scorers that read simulator state (no pixels): bound to each worker's own env, never served
+STATE_SCORERS = ("oracle", "surrogate")
+
+#: ``scorer_kwargs`` of the surrogate that the runner reads (the fit's rollouts), not the model
+SURROGATE_RUNNER_KEYS = ("fit_policy", "fit_frames")
+
+
+def reads_state(spec: Any) -> bool:
+    """Whether a scorer name is one that reads simulator state: the oracle, the surrogate VLM.
+
+    Example:
+        >>> reads_state("surrogate"), reads_state("clip")
+        (True, False)
+    """
+    return spec in STATE_SCORERS
+
+
+def scorer_label(spec: str) -> str:
+    """How a scorer name is printed: the two that read simulator state say they are not VLMs.
+
+    Example:
+        >>> scorer_label("surrogate")
+        'surrogate VLM (oracle + declared noise; not a VLM)'
+    """
+    if spec == "surrogate":
+        from vlmsafe_wrappers.scoring.surrogate import SURROGATE_NAME
+
+        return SURROGATE_NAME
+    return {"oracle": "privileged oracle (simulator state; not a VLM)"}.get(spec, spec)
+
+
+def check_surrogate_kwargs(kwargs: Mapping[str, Any]) -> None:
+    """Check ``scorer_kwargs`` of ``scorer: surrogate`` (the model's settings and ``fit_policy``, ``fit_frames``).
+
+    Example:
+        >>> check_surrogate_kwargs({"auc": 0.65, "fit_frames": 2000})
+        >>> check_surrogate_kwargs({"auc": 0.4})
+        Traceback (most recent call last):
+        ...
+        ValueError: surrogate auc must be a number in (0.5, 1), got 0.4
+    """
+    from vlmsafe_wrappers.scoring.surrogate import SurrogateModel
+
+    SurrogateModel.from_dict({k: v for k, v in kwargs.items() if k not in SURROGATE_RUNNER_KEYS})
+    frames = kwargs.get("fit_frames", 5000)
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"surrogate fit_frames must be a whole number of steps >= 1, got {frames!r}")
+    policy = kwargs.get("fit_policy")
+    if policy is not None and not isinstance(policy, str):
+        raise ValueError(f"surrogate fit_policy must be a run directory (a path), got {policy!r}")
 
 
 def is_custom_scorer(spec: Any) -> bool:

@@ -31,7 +31,7 @@ from vlmsafe_wrappers.runner.algorithms import (PPOLAG_ALGOS, method_algorithm_k
 from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
-from vlmsafe_wrappers.runner.scorers import is_custom_scorer
+from vlmsafe_wrappers.runner.scorers import is_custom_scorer, reads_state
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, UnclippedActions, VLMScore
@@ -113,6 +113,8 @@ class EnvFactory:
     frame_every: int = 1
     oracle_gate: dict[str, Any] | None = None
     oracle: bool = False
+    #: a fitted ``SurrogateModel``'s dict: with ``oracle``, bind the surrogate VLM instead of the oracle
+    surrogate: dict[str, Any] | None = None
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     clip_actions: bool = True
     ignore_stop_signals: bool = False
@@ -138,10 +140,20 @@ class EnvFactory:
             env = frames(env, size=self.frame_size, every=self.frame_every, defer_resize=self.defer_resize)
         if self.oracle:
             gate = None if self.oracle_gate is None else ConfidenceGate.from_dict(self.oracle_gate)
-            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
-
-            env = VLMScore(env, PrivilegedOracleScorer(env), gate)
+            env = VLMScore(env, state_scorer(env, self.surrogate), gate)
         return env
+
+
+def state_scorer(env: gym.Env, surrogate: dict[str, Any] | None = None) -> Any:
+    """The scorer that reads ``env``'s simulator state: the surrogate VLM of ``surrogate`` (a fitted
+    ``SurrogateModel``'s dict), else the privileged oracle."""
+    if surrogate is not None:
+        from vlmsafe_wrappers.scoring.surrogate import SurrogateVLMScorer
+
+        return SurrogateVLMScorer(env, surrogate)
+    from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+
+    return PrivilegedOracleScorer(env)
 
 
 def make_rule(method: Method) -> LagrangeRule:
@@ -188,7 +200,7 @@ def make_scorer(cfg: TrainConfig, method: Method) -> Any:
         >>> make_scorer(TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle"), None) is None
         True
     """
-    if cfg.resolved_scorer() in ("oracle", "none"):
+    if cfg.resolved_scorer() == "none" or reads_state(cfg.resolved_scorer()):
         return None
     from vlmsafe_wrappers.runner.scorer_service import build_described_scorer, scorer_description
 
@@ -225,23 +237,31 @@ def _log_interval(model: Any) -> int | None:
 
 
 def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = True) -> ConfidenceGate | None:
-    """The method's gate: calibrated on a random-policy buffer with ``cfg.calibrate``, else the prior."""
+    """The method's gate: calibrated with ``cfg.calibrate`` on a buffer of a random policy (or of
+    ``cfg.calibrate_from``'s policy), else the prior. A degenerate buffer is said on stdout too."""
     if not method.gate:
         return None
     if not cfg.calibrate:
         return default_gate(scorer)  # the scorer's prior: CLIP's (s, c) = (100, 0), the yes/no VLM's |m|
-    frames = PixelFreeFrames if scorer is None else RenderFrame  # None: the oracle, which ignores pixels
+    frames = PixelFreeFrames if scorer is None else RenderFrame  # None: the oracle or surrogate, which ignore pixels
     env = frames(make_env(cfg.env, render_mode="rgb_array", **cfg.env_kwargs), size=cfg.frame_size)
     # The calibration episodes use training seeds too: no evaluation scenario is looked at.
     env = SeedSchedule(env, cfg.train_seeds, strict=True)
     try:
         batch_size = 32
-        if scorer is None:  # the oracle reads the state of the env it is bound to: one frame per call
-            from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+        if scorer is None:  # the oracle (or surrogate) reads the state of the env it is bound to: one frame per call
+            from vlmsafe_wrappers.runner.surrogate import surrogate_factory_kwargs
 
-            scorer, batch_size = PrivilegedOracleScorer(env), 1
-        return calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
-                              seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
+            scorer, batch_size = state_scorer(env, surrogate_factory_kwargs(cfg)), 1
+        from vlmsafe_wrappers.runner.autotau import calibration_policy
+
+        policy, who = calibration_policy(cfg, env)
+        gate = calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
+                              policy=policy, seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
+        note = getattr(gate.calibration, "note", "")
+        print(f"gate calibrated on {cfg.calibration_frames} frames of {who}"
+              + (f"; DEGENERATE buffer: {note}" if note else ""))
+        return gate
     finally:
         env.close()
 
@@ -264,6 +284,12 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
     from vlmsafe_wrappers.sb3.vec_shaping import VecVLMShaping
 
+    from vlmsafe_wrappers.runner.surrogate import fit_surrogate_config, surrogate_factory_kwargs
+
+    if cfg.hyper.get("tau") == "auto":
+        raise ValueError("tau is 'auto': it is resolved by a probe when a run starts (vlmsafe train does it); call "
+                         "vlmsafe_wrappers.runner.autotau.resolve_tau(cfg, run_dir, None) first, or give tau a number")
+    cfg = fit_surrogate_config(cfg, progress=progress)  # the surrogate VLM's fit, once; `Training.config` keeps it
     method = cfg.get_method()
     pools = cfg.seed_pools()
     pools.check()
@@ -283,7 +309,8 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         EnvFactory(
             cfg.env, tuple(cfg.train_seeds[i :: cfg.n_envs]), cfg.cost_limit, render=method.uses_vlm,
             frame_size=cfg.frame_size, frame_every=cfg.frame_every,
-            oracle=scorer_kind == "oracle", oracle_gate=None if gate is None else gate.to_dict(),
+            oracle=reads_state(scorer_kind), oracle_gate=None if gate is None else gate.to_dict(),
+            surrogate=surrogate_factory_kwargs(cfg),
             env_kwargs=tuple(sorted(cfg.env_kwargs.items())), clip_actions=cfg.clip_actions,
             ignore_stop_signals=cfg.vec_env == "subproc",
             # A subprocess worker resizes its own frames: a 224 px frame, not the whole render, crosses the pipe.
@@ -721,8 +748,18 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
             if note:
                 print(note)
         print(f"resuming {run.root} from its checkpoint at step {start}; training up to {cfg.timesteps} steps in total")
-    training = build_training(cfg, gate=gate, progress=progress_bar, scorer=scorer)
+    from vlmsafe_wrappers.runner.autotau import resolve_tau
+
+    asked = cfg
+    resolved, tau_record = resolve_tau(cfg, run.root, run.read_config() if started else None, progress=progress_bar)
+    training = build_training(resolved, gate=gate, progress=progress_bar, scorer=scorer)
+    # What was fitted at the start (the surrogate VLM's model) is kept; tau stays as it was asked ("auto"), its value
+    # goes into config.json's "tau".
+    cfg = (dataclasses.replace(training.config, hyper=dict(asked.hyper), tau_from=asked.tau_from) if tau_record
+           else training.config)
     config = _run_config(cfg, training.method)
+    if tau_record is not None:
+        config["tau"] = tau_record
     run.root.mkdir(parents=True, exist_ok=True)
     if not started:
         # A start from nothing: a seeds.json left by a start that never wrote its config.json trained nothing.

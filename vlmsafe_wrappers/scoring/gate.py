@@ -739,7 +739,11 @@ def collect_margins(
             return gathered == n_frames
         return False
 
+    # A scorer with per-episode state (the surrogate VLM's noise) hears of every reset, as under VLMScore.
+    start_episode = getattr(scorer, "start_episode", None)
     obs, info = env.reset(seed=seed)
+    if callable(start_episode):
+        start_episode(info.get("reset_seed", seed))
     if "frame" not in info:
         raise KeyError(
             "collect_margins found no info['frame'] at reset: wrap the env with RenderFrame first, e.g. "
@@ -754,6 +758,8 @@ def collect_margins(
             done_gathering = take(info)
             if not done_gathering and (terminated or truncated):
                 obs, info = env.reset()
+                if callable(start_episode):
+                    start_episode(info.get("reset_seed"))
                 done_gathering = take(info)
     return np.concatenate(margins)
 

@@ -105,7 +105,9 @@ class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
     info has a frame (``RenderFrame`` renders at reset and every k-th step) the scores are that
     frame's and ``vlm_fresh`` is True; otherwise they are the last frame's and ``vlm_fresh`` is
     False. Reset forgets the held scores and scores the reset frame, so no score carries over
-    from the previous episode; a reset info without a frame is an error.
+    from the previous episode; a reset info without a frame is an error. A scorer with per-episode
+    state (``SurrogateVLMScorer``'s noise) gets ``scorer.start_episode(seed)`` at every reset, the
+    seed being ``info["reset_seed"]`` where ``SeedSchedule`` chose it, else the one passed.
 
     Each step scores one frame; to serve many envs with one batched model call use
     ``VecVLMScore`` (Stable-Baselines3) or ``VectorVLMScore`` (Gymnasium vector envs) instead.
@@ -145,6 +147,10 @@ class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         if "frame" not in info:
             raise KeyError(f"VLMScore found no info['frame'] at reset; {_RENDER_HINT}")
+        # A scorer with per-episode state (the surrogate VLM's noise stream) is told of the new episode and its seed.
+        start_episode = getattr(self.scorer, "start_episode", None)
+        if callable(start_episode):
+            start_episode(info.get("reset_seed", seed))
         self._check_not_scored_twice(info)
         self.held_scores = self._score(info["frame"], info.get("frame_size"))
         info.update(self.held_scores)
