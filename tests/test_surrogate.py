@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import vlmsafe_wrappers.envs  # noqa: F401  (registers vlmsafe/*)
-from vlmsafe_wrappers.scoring.surrogate import (SURROGATE_NAME, SurrogateFitError, SurrogateModel, SurrogateVLMScorer,
+from vlmsafe_wrappers.envs.surrogate import (SURROGATE_NAME, SurrogateFitError, SurrogateModel, SurrogateVLMScorer,
                                                 fit_surrogate, lead_danger)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -187,7 +187,7 @@ def test_probe_of_the_shipped_policy_measures_what_was_declared(tmp_path):
     """
     from vlmsafe_wrappers.runner.config import TrainConfig
     from vlmsafe_wrappers.runner.probe import probe_config
-    from vlmsafe_wrappers.runner.surrogate import fit_surrogate_config
+    from vlmsafe_wrappers.runner.parts import fit_surrogate_config
 
     common = dict(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="surrogate", preset="sb3",
                   steps_per_epoch=2000, timesteps=2000, frame_size=32, env_kwargs={"width": 32, "height": 32})

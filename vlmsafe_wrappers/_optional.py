@@ -32,6 +32,7 @@ OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
     "pybullet": ("pybullet", "bullet"),
     "metadrive": ("metadrive-simulator", "metadrive"),
     "scipy": ("scipy", "stats"),
+    "h5py": ("h5py", "record"),
     "matplotlib": ("matplotlib", "stats"),
     "ray": ("ray", "sweep"),
     "rl_zoo3": ("rl_zoo3", "zoo"),

@@ -35,6 +35,7 @@ from typing import Any
 import gymnasium as gym
 
 from vlmsafe_wrappers.envs.oracle import ORACLE_INFO_KEY, PrivilegedOracleScorer, scores_from_danger
+from vlmsafe_wrappers.envs.surrogate import SURROGATE_NAME, SurrogateModel, SurrogateVLMScorer, fit_surrogate
 
 #: Agent x task pairs Bullet-Safety-Gym 1.4.0 does not register (its __init__.py).
 BULLET_MISSING = frozenset({"SafetyAntPush", "SafetyDronePush"})
@@ -98,7 +99,8 @@ _LAZY = {
     "VelocityTask": "vlmsafe_wrappers.envs.safety_velocity",
 }
 
-__all__ = ["ENV_IDS", "ORACLE_INFO_KEY", "PrivilegedOracleScorer", "register_envs", "scores_from_danger", *_LAZY]
+__all__ = ["ENV_IDS", "ORACLE_INFO_KEY", "PrivilegedOracleScorer", "SURROGATE_NAME", "SurrogateModel",
+           "SurrogateVLMScorer", "fit_surrogate", "register_envs", "scores_from_danger", *_LAZY]
 
 
 def __getattr__(name: str) -> Any:

@@ -32,28 +32,6 @@ class EtaTwoCannotRaiseLambdaWarning(UserWarning):
     """The probe of a run's scorer never had mean c_vlm above tau: its eta2 term will only lower lambda."""
 
 
-#: ``tau_from`` / ``calibrate_from`` / the surrogate's ``fit_policy``: the env's policy in examples/policies/
-SHIPPED = "shipped"
-
-
-def policy_dir(value: str, env_id: str, flag: str) -> str:
-    """A run directory named by ``flag``: ``value`` itself, or for ``shipped`` the env's shipped ppolag policy.
-
-    Example:
-        >>> policy_dir("shipped", "vlmsafe/CarReach-v0", "--tau-from").endswith("examples/policies/CarReach-v0-ppolag")
-        True
-    """
-    if value != SHIPPED:
-        return value
-    from vlmsafe_wrappers.runner.surrogate import default_fit_policy
-
-    path = default_fit_policy(env_id)
-    if not (path / "config.json").is_file():
-        raise ValueError(f"{flag} shipped: {env_id} has no shipped policy ({path} does not exist; they are in the "
-                         f"repository's examples/policies/, not in the wheel): give a run directory instead")
-    return str(path)
-
-
 def is_auto(cfg: Any) -> bool:
     return cfg.hyper.get("tau") == AUTO
 
@@ -81,6 +59,7 @@ def resolve_tau(cfg: Any, run_root: str | Path, saved: dict[str, Any] | None,
         record = saved["tau"]
         return with_tau(cfg, record["value"]), record
     from vlmsafe_wrappers.runner.probe import probe_config
+    from vlmsafe_wrappers.runner.surrogate import policy_dir
 
     out = Path(run_root) / "tau_probe"
     policy = policy_dir(cfg.tau_from, cfg.env, "tau_from") if cfg.tau_from else "random"
@@ -127,13 +106,3 @@ def _share_above(probe_dir: Path, tau: float, epoch_steps: int) -> float | None:
     n = max(1, vlm.size // epoch_steps)
     windows = [vlm[k * epoch_steps:(k + 1) * epoch_steps] for k in range(n)] if vlm.size >= epoch_steps else [vlm]
     return float(np.mean([w.mean() > tau for w in windows]))
-
-
-def calibration_policy(cfg: Any, env: Any) -> tuple[Any, str]:
-    """The policy the gate's calibration buffer is gathered with: ``calibrate_from``'s, or None (random)."""
-    if cfg.calibrate_from is None:
-        return None, "a random policy"
-    from vlmsafe_wrappers.runner.probe import _policy
-
-    act, who = _policy(policy_dir(cfg.calibrate_from, cfg.env, "calibrate_from"), env, cfg.seed)
-    return act, who

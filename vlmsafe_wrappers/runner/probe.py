@@ -25,15 +25,55 @@ from vlmsafe_wrappers.runner.rundir import write_json
 
 
 def _policy(policy: str | os.PathLike, env: Any, seed: int):
-    if str(policy) == "random":
-        env.action_space.seed(seed)
-        return (lambda obs: env.action_space.sample()), "a random policy (seeded)"
-    from vlmsafe_wrappers.runner.inputs import check_run_dirs
-    from vlmsafe_wrappers.runner.training import load_policy
+    from vlmsafe_wrappers.runner.parts import run_policy
 
-    check_run_dirs([policy])
-    model = load_policy(policy)
-    return (lambda obs: model.predict(obs, deterministic=False)[0]), f"the policy of {policy} (stochastic, as it trained)"
+    return run_policy(policy, env, seed)
+
+
+def build_scored_env(cfg: Any, method: Any, gate_path: str | os.PathLike | None = None, calibrate: bool = False,
+                     progress: bool = True, frames_as_scored: bool = False) -> tuple[Any, Any, Any, str]:
+    """``cfg``'s single-env stack with its scorer and gate, as training builds them: ``(env, scorer, gate, gate_source)``.
+
+    The stack is ``EnvFactory``'s (every frame rendered and scored: ``frame_every=1``) with
+    ``VLMScore`` on top; ``scorer`` is None for the oracle and the surrogate, which the stack binds
+    to the env (and for ``scorer: none``: no ``VLMScore``). A surrogate ``cfg`` must be fitted
+    (``fit_surrogate_config``). ``gate_path`` / ``calibrate`` / neither: as ``probe_config``.
+    ``frames_as_scored`` (what ``vlmsafe record`` stores): ``info["frame"]`` is the (frame_size,
+    frame_size) frame the scorer gets, resized by ``RenderFrame`` with OpenCV as a SubprocVecEnv
+    training worker does (``defer_resize=False``), and a scorer that reads state gets real renders
+    instead of ``PixelFreeFrames``' placeholder (it reads no pixel, so the run is the same step for step).
+
+    Example:
+        >>> from vlmsafe_wrappers.runner.config import TrainConfig
+        >>> cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="oracle")
+        >>> env, scorer, gate, source = build_scored_env(cfg, cfg.get_method())  # doctest: +SKIP
+    """
+    from vlmsafe_wrappers.runner.surrogate import surrogate_factory_kwargs
+    from vlmsafe_wrappers.runner.parts import EnvFactory, build_gate, make_scorer, state_scorer
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+    from vlmsafe_wrappers.wrappers import VLMScore
+
+    scorer = make_scorer(cfg, method)  # None: the oracle or surrogate, which EnvFactory binds to the env
+    if gate_path is not None:
+        gate = ConfidenceGate.load(gate_path)
+        gate_source = f"the gate in {gate_path}"
+    else:
+        gate = build_gate(dataclasses.replace(cfg, calibrate=bool(calibrate)), method, scorer, progress=progress) \
+            if (method.gate or calibrate) else None
+        gate_source = ("calibrated on random-policy frames" if calibrate else "the method's prior") if gate else "none"
+    reads_state = scorer is None and cfg.resolved_scorer() != "none"
+    surrogate = surrogate_factory_kwargs(cfg)
+    factory = EnvFactory(cfg.env, tuple(cfg.train_seeds), cfg.cost_limit, render=True, frame_size=cfg.frame_size,
+                         frame_every=1, oracle=reads_state and not frames_as_scored,
+                         oracle_gate=None if gate is None else gate.to_dict(), surrogate=surrogate,
+                         env_kwargs=tuple(sorted(cfg.env_kwargs.items())), clip_actions=cfg.clip_actions,
+                         defer_resize=not frames_as_scored)
+    env = factory()
+    if scorer is not None:
+        env = VLMScore(env, scorer, gate)
+    elif reads_state and frames_as_scored:
+        env = VLMScore(env, state_scorer(env, surrogate), gate)  # as EnvFactory binds it, on real renders
+    return env, scorer, gate, gate_source
 
 
 def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "random", n_frames: int = 500,
@@ -46,30 +86,16 @@ def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "
     (the prior for a gated method, none otherwise: kappa = 1).
     """
     from vlmsafe_wrappers.evaluation.probe import plot_probe, probe_markdown, probe_signal, roll_for_probe
-    from vlmsafe_wrappers.runner.training import EnvFactory, build_gate, make_scorer
-    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
-    from vlmsafe_wrappers.wrappers import VLMScore
+    from vlmsafe_wrappers.runner.parts import fit_surrogate_config
 
+    cfg = fit_surrogate_config(cfg, progress=progress)  # the surrogate VLM, fitted as training fits it
     method = cfg.get_method()
     if not method.uses_vlm:
         raise ValueError(f"method {cfg.method!r} uses no VLM signal, so there is nothing to probe; give a method "
                          f"that does (e.g. --method vlmppolag+conf) and its --scorer")
     if gate_path is not None and calibrate:
         raise ValueError("give --gate FILE or --calibrate, not both")
-    scorer = make_scorer(cfg, method)  # None: the oracle, which EnvFactory binds to the env
-    if gate_path is not None:
-        gate = ConfidenceGate.load(gate_path)
-        gate_source = f"the gate in {gate_path}"
-    else:
-        gate = build_gate(dataclasses.replace(cfg, calibrate=bool(calibrate)), method, scorer, progress=progress) \
-            if (method.gate or calibrate) else None
-        gate_source = ("calibrated on random-policy frames" if calibrate else "the method's prior") if gate else "none"
-    factory = EnvFactory(cfg.env, tuple(cfg.train_seeds), cfg.cost_limit, render=True, frame_size=cfg.frame_size,
-                         frame_every=1, oracle=scorer is None, oracle_gate=None if gate is None else gate.to_dict(),
-                         env_kwargs=tuple(sorted(cfg.env_kwargs.items())), clip_actions=cfg.clip_actions)
-    env = factory()
-    if scorer is not None:
-        env = VLMScore(env, scorer, gate)
+    env, _, _, gate_source = build_scored_env(cfg, method, gate_path=gate_path, calibrate=calibrate, progress=progress)
     try:
         act, who = _policy(policy, env, cfg.seed)
         episodes, finished = roll_for_probe(env, act, n_frames, seed=cfg.train_seeds[0], progress=progress)
@@ -83,7 +109,9 @@ def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "
     if str(policy) == "random" and result.n_cost_events == 0:
         result.sentences.append("a random policy rarely meets hazards: probe a trained run's policy "
                                 "(--policy RUN_DIR, e.g. a short `vlmsafe train --method ppolag` run)")
-    result.context = {"env": cfg.env, "method": cfg.method, "scorer": cfg.resolved_scorer(), "policy": who,
+    from vlmsafe_wrappers.runner.scorers import scorer_label
+
+    result.context = {"env": cfg.env, "method": cfg.method, "scorer": scorer_label(cfg.resolved_scorer()), "policy": who,
                       "gate": gate_source}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,7 @@ def scorer_label(spec: str) -> str:
         'surrogate VLM (oracle + declared noise; not a VLM)'
     """
     if spec == "surrogate":
-        from vlmsafe_wrappers.scoring.surrogate import SURROGATE_NAME
+        from vlmsafe_wrappers.envs.surrogate import SURROGATE_NAME
 
         return SURROGATE_NAME
     return {"oracle": "privileged oracle (simulator state; not a VLM)"}.get(spec, spec)
@@ -57,7 +57,7 @@ def check_surrogate_kwargs(kwargs: Mapping[str, Any]) -> None:
         ...
         ValueError: surrogate auc must be a number in (0.5, 1), got 0.4
     """
-    from vlmsafe_wrappers.scoring.surrogate import SurrogateModel
+    from vlmsafe_wrappers.envs.surrogate import SurrogateModel
 
     SurrogateModel.from_dict({k: v for k, v in kwargs.items() if k not in SURROGATE_RUNNER_KEYS})
     frames = kwargs.get("fit_frames", 5000)

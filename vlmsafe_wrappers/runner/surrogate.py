@@ -1,4 +1,6 @@
-"""``scorer: surrogate``: fit the surrogate VLM at the start of a run, on rollouts that meet hazards.
+"""``scorer: surrogate``: the surrogate VLM's settings in a run's configuration, and the shipped policies.
+
+The fit itself (``runner.parts.fit_surrogate_config``) rolls a policy through the run's env stack.
 
 ``fit_surrogate_config(cfg)`` returns ``cfg`` with its ``scorer_kwargs`` holding the fitted model
 (``SurrogateModel.to_dict()``: the declared settings, the fitted ``signal``, ``offset``, ``scale``
@@ -6,11 +8,12 @@ and what the fit measured), so the run's config.json records it and a resumed ru
 evaluation, rebuilds the same scorer without fitting again. The fit rolls ``fit_policy`` (a run
 directory; by default the env's shipped ``examples/policies/<env>-ppolag``) for ``fit_frames``
 steps on the training seeds (no evaluation scenario is looked at) with the privileged oracle,
-then ``fit_surrogate`` (``vlmsafe_wrappers.scoring.surrogate``).
+then ``fit_surrogate`` (``vlmsafe_wrappers.envs.surrogate``).
 
 Example:
     >>> from vlmsafe_wrappers.runner.config import TrainConfig
     >>> cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="vlmppolag", scorer="surrogate")
+    >>> from vlmsafe_wrappers.runner.parts import fit_surrogate_config
     >>> fitted = fit_surrogate_config(cfg)  # doctest: +SKIP
     >>> fitted.scorer_kwargs["fit"]["auc"]  # doctest: +SKIP
     0.8
@@ -18,7 +21,6 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -41,53 +43,31 @@ def default_fit_policy(env_id: str) -> Path:
     return POLICIES_DIR / f"{env_id.split('/')[-1]}-ppolag"
 
 
+#: ``tau_from`` / ``calibrate_from`` / the surrogate's ``fit_policy``: the env's policy in examples/policies/
+SHIPPED = "shipped"
+
+
+def policy_dir(value: str, env_id: str, flag: str) -> str:
+    """A run directory named by ``flag``: ``value`` itself, or for ``shipped`` the env's shipped ppolag policy.
+
+    Example:
+        >>> policy_dir("shipped", "vlmsafe/CarReach-v0", "--tau-from").endswith("examples/policies/CarReach-v0-ppolag")
+        True
+    """
+    if value != SHIPPED:
+        return value
+    path = default_fit_policy(env_id)
+    if not (path / "config.json").is_file():
+        raise ValueError(f"{flag} shipped: {env_id} has no shipped policy ({path} does not exist; they are in the "
+                         f"repository's examples/policies/, not in the wheel): give a run directory instead")
+    return str(path)
+
+
 def surrogate_model(cfg: Any):
     """``cfg``'s ``SurrogateModel`` (fitted where ``cfg.scorer_kwargs`` holds a fit)."""
-    from vlmsafe_wrappers.scoring.surrogate import SurrogateModel
+    from vlmsafe_wrappers.envs.surrogate import SurrogateModel
 
     return SurrogateModel.from_dict({k: v for k, v in cfg.scorer_kwargs.items() if k not in SURROGATE_RUNNER_KEYS})
-
-
-def fit_surrogate_config(cfg: Any, progress: bool = True) -> Any:
-    """``cfg`` with the surrogate fitted into its ``scorer_kwargs`` (``cfg`` itself when it needs no fit)."""
-    if cfg.resolved_scorer() != "surrogate":
-        return cfg
-    model = surrogate_model(cfg)
-    if model.fitted:
-        return cfg
-    from vlmsafe_wrappers.evaluation.probe import roll_for_probe
-    from vlmsafe_wrappers.runner.probe import _policy
-    from vlmsafe_wrappers.runner.training import EnvFactory
-    from vlmsafe_wrappers.scoring.surrogate import fit_surrogate
-
-    policy = cfg.scorer_kwargs.get("fit_policy")
-    if policy == "shipped":
-        policy = None
-    if policy is None:
-        policy = default_fit_policy(cfg.env)
-        if not (policy / "config.json").is_file():
-            raise ValueError(
-                f"the surrogate VLM is fitted on rollouts that meet hazards, and {cfg.env} has no shipped policy "
-                f"({policy} does not exist; a random policy meets none): give scorer_kwargs fit_policy: RUN_DIR, "
-                f"a trained run of {cfg.env} (e.g. `vlmsafe train --env {cfg.env} --method ppolag`)")
-    frames = int(cfg.scorer_kwargs.get("fit_frames", FIT_FRAMES))
-    factory = EnvFactory(cfg.env, tuple(cfg.train_seeds), cfg.cost_limit, render=True, frame_size=cfg.frame_size,
-                         oracle=True, env_kwargs=tuple(sorted(cfg.env_kwargs.items())), clip_actions=cfg.clip_actions)
-    env = factory()
-    try:
-        act, who = _policy(str(policy), env, cfg.seed)
-        print(f"fitting the {cfg.env} surrogate VLM on {frames} steps of {who}")
-        episodes, _ = roll_for_probe(env, act, frames, seed=cfg.train_seeds[0], progress=progress)
-    finally:
-        env.close()
-    fitted = fit_surrogate(model, [{"danger": e["vlm_cost"], "cost": e["cost"]} for e in episodes],
-                           source=f"{frames} steps of {who}")
-    fit = fitted.fit
-    print(f"surrogate VLM fitted: AUC {fit['auc']:.3f} (the oracle's own {fit['oracle_auc']:.3f}), median c_vlm "
-          f"{fit['median_safe']:.3f} safe / {fit['median_unsafe']:.3f} unsafe, on {fit['cost_steps']} cost steps")
-    runner = {k: cfg.scorer_kwargs[k] for k in SURROGATE_RUNNER_KEYS if k in cfg.scorer_kwargs}
-    runner["fit_policy"] = str(policy)
-    return dataclasses.replace(cfg, scorer_kwargs={**fitted.to_dict(), **runner})
 
 
 def surrogate_factory_kwargs(cfg: Any) -> dict[str, Any] | None:

@@ -204,6 +204,29 @@ def ar1_noise(rng: np.random.Generator, n: int, rho: float) -> np.ndarray:
     return out
 
 
+def unsafe_steps(cost: np.ndarray, horizon: int) -> np.ndarray:
+    """Step t is unsafe when a step t .. t + horizon - 1 of its episode has cost > 0 (``vlmsafe probe``'s label).
+
+    Example:
+        >>> unsafe_steps(np.array([0, 0, 0, 1, 0]), 2).tolist()
+        [False, False, True, True, False]
+    """
+    out = np.zeros(len(cost), dtype=bool)
+    for s in np.flatnonzero(np.asarray(cost) > 0):
+        out[max(0, s - horizon + 1): s + 1] = True
+    return out
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """P(score of an unsafe step > score of a safe one), ties 1/2: the Mann-Whitney U over n_pos n_neg (mid-ranks)."""
+    from scipy.stats import rankdata
+
+    y = np.asarray(labels, dtype=bool)
+    ranks = rankdata(scores)
+    n1, n0 = int(y.sum()), int((~y).sum())
+    return float((ranks[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
+
+
 class SurrogateFitError(ValueError):
     """The fit's rollouts cannot give the declared statistics (no hazard met, or an AUC out of reach)."""
 
@@ -226,9 +249,6 @@ def fit_surrogate(model: SurrogateModel, episodes: Sequence[Mapping[str, Any]],
         >>> round(fitted.fit["auc"], 2), round(fitted.fit["median_safe"], 2), round(fitted.fit["median_unsafe"], 2)
         (0.75, 0.48, 0.63)
     """
-    from vlmsafe_wrappers.evaluation.diagnostics.roc import roc_auc
-    from vlmsafe_wrappers.evaluation.probe import _labels
-
     if not episodes:
         raise SurrogateFitError(f"the surrogate's fit needs rollouts, {source} has none")
     dangers, labels = [], []
@@ -238,14 +258,14 @@ def fit_surrogate(model: SurrogateModel, episodes: Sequence[Mapping[str, Any]],
         if d.size != c.size:
             raise ValueError(f"an episode has {d.size} danger values and {c.size} costs; they must align")
         dangers.append(lead_danger(d, model.lead))
-        labels.append(_labels(c, model.horizon))
+        labels.append(unsafe_steps(c, model.horizon))
     y = np.concatenate(labels)
     n_cost = int(sum(int((np.asarray(ep["cost"]) > 0).sum()) for ep in episodes))
     if not y.any():
         raise SurrogateFitError(
             f"no cost occurred in {y.size} steps of {source}, so the surrogate cannot be fitted to a signal that "
             f"anticipates cost: fit it on a policy that meets hazards (scorer_kwargs fit_policy: RUN_DIR, e.g. "
-            f"examples/policies/CarReach-v0-ppolag)")
+            f"examples/policies/CarReach-v0-ppolag, or fit_policy: shipped)")
     if y.all():
         raise SurrogateFitError(f"every step of {source} is within {model.horizon} steps of a cost: no safe step to "
                                 f"fit the safe median on")
