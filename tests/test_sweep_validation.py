@@ -18,6 +18,7 @@ from vlmsafe_wrappers.runner.lock import LOCK_FILE
 from vlmsafe_wrappers.runner.sweep import (
     FINISHED_FILE,
     RayClusterError,
+    SweepConfig,
     SweepConfigError,
     check_cluster_fits,
     run_sweep,
@@ -284,3 +285,34 @@ def test_with_address_a_trial_no_node_can_hold_is_refused_and_one_that_fits_runs
     assert "Connecting to existing Ray cluster" in output
     assert (tmp_path / "small" / TRIAL / FINISHED_FILE).is_file()
     assert "Started a local Ray instance" not in output
+
+
+def test_a_grid_over_scorer_settings_varies_the_vlm_methods_and_the_margin_only_the_gated_ones():
+    sweep = SweepConfig.from_dict({
+        "envs": ["vlmsafe/CarReach-v0"], "methods": ["ppolag", "vlmppolag", "vlmppolag+conf"], "seeds": [0],
+        "scorer": "surrogate", "timesteps": 4000,
+        "train": {"steps_per_epoch": 2000, "scorer_kwargs": {"fit_policy": "shipped"}, "calibrate_from": "shipped"},
+        "grid": {"scorer_kwargs.auc": [0.65, 0.8], "scorer_kwargs.margin_informativeness": [0.0, 1.0]}})
+    by_name = {t.name: t for t in sweep.trials()}
+    assert sorted(by_name) == sorted(
+        ["vlmsafe-CarReach-v0__ppolag__seed0"]
+        + [f"vlmsafe-CarReach-v0__vlmppolag__auc={a}__seed0" for a in ("0.65", "0.8")]
+        + [f"vlmsafe-CarReach-v0__vlmppolag+conf__auc={a}__margin_informativeness={m}__seed0"
+           for a in ("0.65", "0.8") for m in ("0", "1")])
+    gated = by_name["vlmsafe-CarReach-v0__vlmppolag+conf__auc=0.65__margin_informativeness=1__seed0"].train_config
+    assert gated["scorer_kwargs"] == {"fit_policy": "shipped", "auc": 0.65, "margin_informativeness": 1.0}
+    assert gated["calibrate_from"] == "shipped"
+    plain = by_name["vlmsafe-CarReach-v0__vlmppolag__auc=0.8__seed0"].train_config
+    assert plain["scorer_kwargs"] == {"fit_policy": "shipped", "auc": 0.8} and plain["calibrate_from"] is None
+    assert by_name["vlmsafe-CarReach-v0__ppolag__seed0"].train_config["scorer_kwargs"] == {}
+
+
+@pytest.mark.parametrize("grid, train, message", [
+    ({"scorer_kwargs.": [1]}, {}, "name one setting of the scorer after 'scorer_kwargs.'"),
+    ({"scorer_kwargs.auc": [0.7]}, {"scorer_kwargs": {"auc": 0.8}}, "both in grid and in train.scorer_kwargs"),
+    ({"scorer_kwargs.auc": [1.5]}, {}, "surrogate auc must be a number in \\(0.5, 1\\)"),
+])
+def test_bad_scorer_setting_grids_are_refused(grid, train, message):
+    with pytest.raises(SweepConfigError, match=message):
+        SweepConfig.from_dict({"envs": ["vlmsafe/CarReach-v0"], "methods": ["vlmppolag"], "scorer": "surrogate",
+                               "timesteps": 4000, "train": {"steps_per_epoch": 2000, **train}, "grid": grid})

@@ -60,6 +60,9 @@ from vlmsafe_wrappers.scoring.base import Scores, validate_frames
 #: how the surrogate is named wherever it is printed: it must never pass for a VLM
 SURROGATE_NAME = "surrogate VLM (oracle + declared noise; not a VLM)"
 
+#: the settings a user declares (the others are fitted, or the seed)
+DECLARED = ("auc", "safe_median", "unsafe_median", "noise_corr", "lead", "margin_informativeness", "horizon")
+
 #: noise draws the fit averages the AUC over (common random numbers across the bisection)
 FIT_DRAWS = 8
 

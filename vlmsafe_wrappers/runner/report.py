@@ -160,13 +160,29 @@ def _algo_overrides(train_config: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _declared_settings(scorer: str | None, scorer_kwargs: Mapping[str, Any] | None) -> str:
+    """The surrogate VLM's declared settings that differ from its defaults (" auc=0.65"), for its runs' variant.
+
+    Example:
+        >>> _declared_settings("surrogate", {"auc": 0.65, "signal": 2.1, "seed": 0})
+        ' auc=0.65'
+    """
+    if scorer != "surrogate" or not scorer_kwargs:
+        return ""
+    from vlmsafe_wrappers.envs.surrogate import DECLARED, SurrogateModel
+
+    default = SurrogateModel()
+    return "".join(f" {k}={scorer_kwargs[k]:g}" for k in DECLARED
+                   if k in scorer_kwargs and scorer_kwargs[k] != getattr(default, k))
+
+
 def _variant(method: str, scorer: str | None, hyper: Mapping[str, Any], calibrate: bool | None, algo: str = "ppo",
-             preset: str | None = None) -> str:
+             preset: str | None = None, scorer_kwargs: Mapping[str, Any] | None = None) -> str:
     label = method
     if algo not in ("ppo", "cpo", "focops", "cup", "p3o"):  # the method names these algorithms already
         label += f" [{algo}]"
     if scorer not in (None, "none", "clip"):
-        label += f" ({scorer})"
+        label += f" ({scorer}{_declared_settings(scorer, scorer_kwargs)})"
     try:
         gated = get_method(method).gate
     except ValueError:
@@ -197,7 +213,8 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         cost_limit=float(config.get("cost_limit", train_config.get("cost_limit", float("nan")))),
         method=method,
         variant=_variant(method, config.get("scorer"), hyper, train_config.get("calibrate"),
-                         str(train_config.get("algo") or "ppo"), train_config.get("preset")),
+                         str(train_config.get("algo") or "ppo"), train_config.get("preset"),
+                         train_config.get("scorer_kwargs")),
         hyper=hyper,
         training={**{k: train_config.get(k, added.get(k)) for k in CONFIG_KEYS
                      if k in train_config or (train_config and k in added)},

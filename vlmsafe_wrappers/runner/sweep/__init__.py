@@ -8,7 +8,8 @@ A sweep file (YAML; every key optional but ``envs`` and ``methods``)::
     timesteps: 1000000
     scorer: oracle            # clip | oracle | none | "package.module:factory" (for the methods that use a VLM)
     train: {n_envs: 4, steps_per_epoch: 2000, cost_limit: 25, preset: paper}   # a train block (vlmsafe_wrappers.runner.config)
-    grid: {eta2: [0.0, 0.01, 0.05], tau: [0.3, 0.5]}        # crossed with the rest
+    grid: {eta2: [0.0, 0.01, 0.05], tau: [0.3, 0.5]}        # crossed with the rest; scorer_kwargs.auc: [...] varies
+                                                            # a scorer setting (the surrogate VLM's)
     eval: {seeds: "10000:10020"}                            # held-out evaluation in each trial
     resources: {cpu: 1, gpu: 0}                             # per trial
     max_failures: 2           # retries of a failed trial (each resumes from its last checkpoint)
@@ -27,6 +28,9 @@ checkpoint; ``resume=True`` continues an interrupted sweep, skipping the finishe
 methods that use a VLM; the others run with ``scorer: none``.
 A grid key that is a hyperparameter of only some methods varies only those; the VLM terms
 (``eta2``, ``tau``, ``lambda_r``, ``lambda_c``, ``kappa_star``) never vary a method without a VLM.
+A grid key ``scorer_kwargs.NAME`` varies one scorer setting, merged into ``train.scorer_kwargs``, in the
+methods that use a VLM (``scorer_kwargs.margin_informativeness``: only the gated ones, the margin's only
+reader); ``train.calibrate_from`` applies to the gated methods only.
 
 Example:
     >>> from vlmsafe_wrappers.runner.sweep import SweepConfig

@@ -18,6 +18,12 @@ SWEEP_KEYS = ("envs", "methods", "seeds", "timesteps", "scorer", "train", "grid"
               "max_failures", "report")
 VLM_ONLY_HYPER = frozenset({"eta2", "tau", "lambda_r", "lambda_c", "kappa_star"})
 
+#: a grid key ``scorer_kwargs.NAME`` varies one of the scorer's settings (the surrogate VLM's ``auc``, ...)
+SCORER_GRID_PREFIX = "scorer_kwargs."
+
+#: scorer settings only a confidence gate reads: they vary only the gated methods
+GATE_ONLY_SCORER_KWARGS = frozenset({"margin_informativeness"})
+
 
 class SweepConfigError(ValueError):
     """A sweep file (or a ``run_sweep`` argument) that cannot run; the message names the key and the trial.
@@ -143,7 +149,7 @@ def _check_baseline(baseline: str, trials: Sequence[Trial]) -> None:
         hyper = {k: v for k, v in (cfg.get("hyper") or {}).items() if k != "cost_limit"}
         scorer = cfg.get("scorer") or "none"
         variants[_variant(t.method, scorer, hyper, cfg.get("calibrate"), str(cfg.get("algo") or "ppo"),
-                          cfg.get("preset"))] = None
+                          cfg.get("preset"), cfg.get("scorer_kwargs"))] = None
     if _resolve_baseline(baseline, variants) is None:
         several = [v for v in variants if v.split(" ")[0] == baseline]
         why = (f"method {baseline!r} has {len(several)} variants in this sweep; name one of them" if several
@@ -237,6 +243,13 @@ class SweepConfig:
                 raise SweepConfigError(f"sweep config: grid.{k} is an empty list")
             if any(a == b for i, a in enumerate(v) for b in v[i + 1:]):
                 raise SweepConfigError(f"sweep config: grid.{k} repeats a value: {v}")
+            if k.startswith(SCORER_GRID_PREFIX) and not k[len(SCORER_GRID_PREFIX):].isidentifier():
+                raise SweepConfigError(f"sweep config: grid.{k}: name one setting of the scorer after "
+                                       f"{SCORER_GRID_PREFIX!r}, e.g. grid: {{scorer_kwargs.auc: [0.65, 0.8]}}")
+            if k.startswith(SCORER_GRID_PREFIX) and k[len(SCORER_GRID_PREFIX):] in ((data.get("train") or {}).get(
+                    "scorer_kwargs") or {}):
+                raise SweepConfigError(f"sweep config: {k} is both in grid and in train.scorer_kwargs; the grid's "
+                                       f"values would replace the train block's, so give it once")
             reserved = {"env", "method", "seed", "timesteps", "scorer"}
             if k in reserved:
                 raise SweepConfigError(f"sweep config: grid.{k}: sweep {k!r} with the top-level key instead")
@@ -351,6 +364,11 @@ class SweepConfig:
         all_hyper = {k for m in self.methods for k in get_method(m).hyper}
         keys = []
         for key in self.grid:
+            if key.startswith(SCORER_GRID_PREFIX):
+                # The scorer's settings vary the methods that use a VLM; the margin's only those a gate reads it in.
+                if method.uses_vlm and (key[len(SCORER_GRID_PREFIX):] not in GATE_ONLY_SCORER_KWARGS or method.gate):
+                    keys.append(key)
+                continue
             if key in method.hyper:
                 if method.uses_vlm or key not in VLM_ONLY_HYPER:
                     keys.append(key)
@@ -383,14 +401,22 @@ class SweepConfig:
             for values in itertools.product(*(self.grid[k] for k in keys)):
                 combo = dict(zip(keys, values))
                 for seed in self.seeds:
-                    name = "__".join([_slug(env), _slug(method), *(f"{_slug(k)}={_slug(v)}" for k, v in combo.items()),
+                    name = "__".join([_slug(env), _slug(method),
+                                      *(f"{_slug(k.removeprefix(SCORER_GRID_PREFIX))}={_slug(v)}" for k, v in combo.items()),
                                       f"seed{seed}"])
                     uses_vlm = get_method(method).uses_vlm
+                    plain = {k: v for k, v in combo.items() if not k.startswith(SCORER_GRID_PREFIX)}
                     overrides: dict[str, Any] = {"env": env, "method": method, "seed": seed, "eval_seeds": eval_seeds,
-                                                 "scorer": (self.scorer or "clip") if uses_vlm else "none", **combo}
+                                                 "scorer": (self.scorer or "clip") if uses_vlm else "none", **plain}
                     if self.timesteps is not None:
                         overrides["timesteps"] = self.timesteps
                     train = dict(self.train)
+                    scorer_grid = {k[len(SCORER_GRID_PREFIX):]: v for k, v in combo.items()
+                                   if k.startswith(SCORER_GRID_PREFIX)}
+                    if scorer_grid:
+                        train["scorer_kwargs"] = {**(train.get("scorer_kwargs") or {}), **scorer_grid}
+                    if not get_method(method).gate:
+                        train.pop("calibrate_from", None)  # the gated methods' calibration buffer
                     if not uses_vlm:
                         train.pop("scorer_kwargs", None)  # like the scorer, its arguments are the VLM methods'
                         train.pop("scorer_service", None)  # and so is where the scorer runs

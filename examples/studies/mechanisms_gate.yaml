@@ -1,0 +1,34 @@
+# Study 3 (issue 31), part 2: does the confidence gate help when the signal is weak, and only when its
+# margin is informative? vlmppolag against vlmppolag+conf on the surrogate VLM (NOT a VLM) at surrogate AUC
+# 0.65, 0.8 and 0.85, and (for the gated method, the only one that reads the margin) margin_informativeness
+# 0 and 1. The gate is calibrated on 500 frames of the env's shipped ppolag policy (--calibrate-from): a
+# random policy meets no hazard, which leaves the buffer degenerate (docs/probe.md).
+#
+#   vlmsafe sweep --config examples/studies/mechanisms_gate.yaml --out studies/mechanisms-gate [--resume]
+#
+# Cut: the issue's AUC 0.95 cell. The oracle's own danger reaches AUC 0.879 on CarReach and 0.861 on
+# RaceTrack-L2 against "a cost within 10 steps" on the shipped policies, so no noise level gives 0.95
+# (the fit refuses it); 0.85 is the highest AUC both reach. Sized like mechanisms_anticipation.yaml
+# (~11 min per 300k-step run on one core): 2 envs x (3 + 6) cells x 5 seeds = 90 runs, ~17 h on one core.
+envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
+methods: [vlmppolag, vlmppolag+conf]
+seeds: [0, 1, 2, 3, 4]
+timesteps: 300000
+scorer: surrogate
+train:
+  preset: sb3
+  steps_per_epoch: 2000
+  cost_limit: 25
+  frame_size: 32
+  env_kwargs: {width: 32, height: 32}
+  checkpoint_every: 50000
+  scorer_kwargs: {fit_policy: shipped, fit_frames: 20000}
+  calibrate_from: shipped      # read by the gated method only
+grid:
+  scorer_kwargs.auc: [0.65, 0.8, 0.85]
+  scorer_kwargs.margin_informativeness: [0.0, 1.0]
+eval: {seeds: "10000:10020"}
+resources: {cpu: 1, gpu: 0}
+max_failures: 2
+# No report baseline: each gated cell is compared with the plain vlmppolag at the same AUC (three baselines),
+# which one baseline for the whole report cannot say; the study's tables pair them (docs/results.md, section 3).
