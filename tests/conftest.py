@@ -18,7 +18,10 @@ Two rules below keep the parallel run correct and short:
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 
@@ -26,6 +29,11 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Read by torch (and OpenBLAS / MKL) when it is first imported, so before any test imports it.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# SB3's learn() without a logger folder makes a new /tmp/SB3-<date> for each run (1,714 of them after one
+# day of test runs); the tests' and their subprocesses' runs share one folder, removed at the end.
+if "SB3_LOGDIR" not in os.environ:
+    os.environ["SB3_LOGDIR"] = tempfile.mkdtemp(prefix="vlmsafe-tests-sb3-")
+    atexit.register(shutil.rmtree, os.environ["SB3_LOGDIR"], True)
 
 
 def _shares_a_module_fixture(item: pytest.Item) -> bool:

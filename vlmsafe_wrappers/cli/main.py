@@ -15,11 +15,11 @@ import tempfile
 from typing import Sequence
 
 from vlmsafe_wrappers._version import __version__
-from vlmsafe_wrappers.cli import calibrate, demo, evaluate, probe, record, report, rescore, sweep, train
+from vlmsafe_wrappers.cli import calibrate, demo, evaluate, export, probe, record, report, rescore, sweep, train
 from vlmsafe_wrappers.cli.errors import debug_requested, run_command, use_json_value_types
 
 COMMANDS = {"demo": demo, "train": train, "eval": evaluate, "calibrate": calibrate, "probe": probe,
-            "record": record, "rescore": rescore, "report": report, "sweep": sweep}
+            "record": record, "rescore": rescore, "report": report, "sweep": sweep, "export": export}
 
 
 _DEBUG_HELP = "on an error, also print its Python traceback (as does VLMSAFE_DEBUG=1)"
