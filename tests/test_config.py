@@ -240,6 +240,34 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     assert "kl_stop" not in c  # CPO's KL is its trust region (OmniSafe's CPO.yaml: kl_early_stop False)
 
 
+@pytest.mark.parametrize("method, row", [
+    # omnisafe/configs/on-policy/{FOCOPS,CUP,P3O}.yaml @ 15603dd7, section defaults: algo_cfgs update_iters,
+    # batch_size, target_kl, entropy_coef, max_grad_norm, clip; model_cfgs actor lr 0.0003 and hidden_sizes
+    # [64, 64] tanh; FOCOPS focops_lam 1.5, focops_eta 0.02; P3O kappa 20.0; FOCOPS and CUP lagrange_cfgs
+    # lagrangian_upper_bound 2.0, lambda_optimizer Adam, lambda_lr 0.035, init 0.001; obs_normalize True.
+    ("focops", {"n_epochs": 40, "batch_size": 64, "target_kl": 0.02, "focops_lam": 1.5, "focops_eta": 0.02}),
+    ("cup", {"n_epochs": 40, "batch_size": 64, "target_kl": 0.01}),
+    ("p3o", {"n_epochs": 10, "batch_size": 64, "target_kl": 0.02, "p3o_kappa": 20.0}),
+])
+def test_omnisafe_preset_runs_focops_cup_and_p3o_with_omnisafes_configs(method, row):
+    cfg = resolve_train_config({"preset": "omnisafe", "env": "vlmsafe/SafetyHalfCheetahVelocity-v1",
+                                "method": method})
+    a, h = cfg.algo_kwargs, cfg.get_method().hyper
+    assert cfg.algo == method and cfg.steps_per_epoch == 20000 and cfg.obs_normalize and cfg.obs_clip == 5.0
+    assert (a["learning_rate"], a["clip_range"], a["max_grad_norm"], a["ent_coef"], a["gamma"], a["gae_lambda"]) == (
+        3e-4, 0.2, 40.0, 0.0, 0.99, 0.95)
+    assert cfg.policy_kwargs == {"activation": "tanh", "net_arch": [64, 64]}
+    for key, value in row.items():
+        assert (a[key] if key in a else h[key]) == value, key
+    if method == "p3o":
+        assert cfg.cost_window is None  # P3O's J_C is the rollout's own (no Metrics/EpCost window)
+    else:
+        assert cfg.cost_window == 50
+        assert (h["lambda_optimizer"], h["eta1"], h["lambda_init"], h["lambda_upper"]) == ("adam", 0.035, 0.001, 2.0)
+    if method == "focops":
+        assert a["focops_loss"] == "per-sample"  # the FOCOPS paper's; focops_loss: omnisafe is OmniSafe's computation
+
+
 def test_omnisafe_preset_trains_ppo_as_ppolag_and_refuses_a_penalized_critic():
     env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
     ppo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppo"})

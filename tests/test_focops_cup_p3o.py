@@ -101,6 +101,45 @@ def test_focops_loss_drops_states_beyond_the_kl_bound_from_the_gradient():
     np.testing.assert_allclose(kl.grad.numpy(), [1 / 3, 0.0, 1 / 3], rtol=1e-6)
 
 
+def _omnisafe_loss_pi(distribution, p_dist, logp_, logp, adv, focops_lam, focops_eta):
+    """OmniSafe's FOCOPS._loss_pi (omnisafe @ 15603dd7, first_order/focops.py), transcribed line by line."""
+    ratio = th.exp(logp_ - logp)
+    kl = th.distributions.kl_divergence(distribution, p_dist).sum(-1, keepdim=True)
+    loss = (kl - (1 / focops_lam) * ratio * adv) * (kl.detach() <= focops_eta).type(th.float32)
+    return loss.mean()
+
+
+def test_focops_loss_omnisafe_is_omnisafes_broadcast_computation():
+    th.manual_seed(0)
+    n, dims = 15, 3
+    mean_old, mean = th.randn(n, dims), th.randn(n, dims) * 0.1
+    mean.requires_grad_(True)
+    std = th.full((n, dims), 0.5)
+    old = th.distributions.Normal(mean_old + 0.0, std)
+    new = th.distributions.Normal(mean_old + mean, std)
+    act = old.sample()
+    logp, logp_ = old.log_prob(act).sum(-1), new.log_prob(act).sum(-1)
+    adv = th.randn(n)
+    reference = _omnisafe_loss_pi(new, old, logp_, logp, adv, 1.5, 0.02)
+    ratio = th.exp(logp_ - logp)
+    kl = th.distributions.kl_divergence(new, old).sum(-1)
+    ours = focops_loss(ratio, kl, adv, 1.5, 0.02, variant="omnisafe")
+    assert float(ours) == pytest.approx(float(reference), abs=1e-7)
+    per_sample = focops_loss(ratio, kl, adv, 1.5, 0.02)
+    assert abs(float(per_sample) - float(ours)) > 1e-4  # the two computations are not the same loss
+    outside = (kl.detach() > 0.02)
+    assert outside.any()
+    # OmniSafe's keeps the advantage gradient of the states outside the KL bound; the per-sample loss drops it.
+    g_omni = th.autograd.grad(ours, mean, retain_graph=True)[0]
+    g_sample = th.autograd.grad(per_sample, mean)[0]
+    assert (g_omni[outside].abs().sum(-1) > 0).all() and (g_sample[outside].abs().sum(-1) == 0).all()
+
+
+def test_focops_loss_refuses_an_unknown_variant():
+    with pytest.raises(ValueError, match="focops_loss must be one of"):
+        focops_loss(th.ones(2), th.zeros(2), th.ones(2), 1.5, 0.02, variant="paper")
+
+
 def test_cup_projection_loss_and_coefficient():
     assert cup_cost_coefficient(0.99, 0.95) == pytest.approx((1 - 0.99 * 0.95) / (1 - 0.99))
     ratio, kl = th.tensor([1.0, 0.8]), th.tensor([0.0, 0.02])

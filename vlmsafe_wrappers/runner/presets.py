@@ -80,6 +80,17 @@ OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
     "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 128, "n_critic_updates": 10,
             "target_kl": 0.01, "cg_max_steps": 15, "cg_damping": 0.1, "line_search_max_iter": 20,
             "line_search_shrinking_factor": 0.8, "cost_normalization": "none"},
+    # omnisafe/configs/on-policy/{FOCOPS,CUP,P3O}.yaml @ 15603dd7, section defaults: update_iters, batch_size,
+    # target_kl (FOCOPS 0.02, CUP 0.01, P3O 0.02), actor and critic lr 3e-4, clip 0.2, max_grad_norm 40, no
+    # entropy; FOCOPS's focops_lam 1.5 / focops_eta 0.02 and P3O's kappa 20 are the algorithms' own defaults.
+    # Their KL stop is after each whole pass already (algos/first_order.py).
+    "focops": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.02,
+               "max_grad_norm": 40.0, "ent_coef": 0.0},
+    "cup": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.01,
+            "max_grad_norm": 40.0, "ent_coef": 0.0},
+    # P3O estimates J_C from each rollout's own episodes: no cost window (build_training refuses one).
+    "p3o": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 10, "clip_range": 0.2, "target_kl": 0.02,
+            "max_grad_norm": 40.0, "ent_coef": 0.0, "cost_window": None},
 }
 
 #: Multiplier settings of a preset, applied to the methods that have the hyperparameter (a method
