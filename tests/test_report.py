@@ -367,3 +367,216 @@ def test_the_multiplier_table_says_when_lambda_moved_and_which_term_moved_it(tmp
     assert "| vlmppolag (oracle) | 2 | 200 | 0.000 | 0.200 |" in section and "| 20 |" in section
     assert "| cppopid | 1 | 100 | - | - | - | - | - |" in section
     assert "| cpo | 1 | 100 | - | - | - | - | - |" in section
+
+
+# --------------------------------------------------------------------------- issue 31: the statistics reviewers ask for
+
+
+def _holm_by_hand(p):
+    m, order, out, running = len(p), np.argsort(p, kind="stable"), np.empty(len(p)), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out
+
+
+def _three_methods(tmp_path, rng):
+    runs, costs = [], {}
+    for method, probs in (("ppolag", [0.2, 0.3, 0.5]), ("vlmppolag+conf", [0.8, 0.2, 0.0]), ("cppopid", [0.5, 0.3, 0.2])):
+        costs[method] = [rng.choice([0.0, 50.0, 150.0], size=10, p=probs) for _ in range(3)]
+        for s, c in enumerate(costs[method]):
+            runs.append(make_full_run(tmp_path, f"{method}-{s}", method=method, seed=s,
+                                      scorer="oracle" if method == "vlmppolag+conf" else "none",
+                                      heldout=[(float(x), float(10 - x / 50)) for x in c]))
+    return runs, costs
+
+
+def test_every_table_of_tests_has_holm_p_values_over_its_own_family(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    runs, _ = _three_methods(tmp_path, np.random.default_rng(12))
+    make_report(runs, tmp_path / "report", baseline="ppolag", n_resamples=200)
+    # The differences table: its family is every p it shows, both rates of both methods (m = 4).
+    diffs = read_csv_rows(tmp_path / "report" / "differences.csv")
+    raw = [float(r["perm_p"]) for r in diffs]
+    assert len(raw) == 4
+    assert [float(r["perm_p_holm"]) for r in diffs] == pytest.approx(_holm_by_hand(raw).tolist())
+    # Each per-run table is a family of its own rows (m = 2 here: two methods against the baseline).
+    for metric in ("J_R", "J_C", "catastrophe_rate"):
+        rows = read_csv_rows(tmp_path / "report" / f"pairwise-{metric}.csv")
+        raw = [float(r["perm_p"]) for r in rows]
+        assert [float(r["perm_p_holm"]) for r in rows] == pytest.approx(_holm_by_hand(raw).tolist())
+    text = (tmp_path / "report" / "report.md").read_text()
+    section = text.split("### Held-out rates against ppolag")[1].split("###")[0]
+    assert "| cat. perm p | cat. Holm p |" in section and "| viol. perm p | viol. Holm p |" in section
+    assert "the family" in section
+    assert "| Holm p | floor |" in text.split("### J_C: per-run")[1].split("###")[0]
+    # What bold means, in words.
+    assert "A **bold** perm p is at its floor" in text and "every run of method a beat every run of method b" in text
+
+
+def test_heldout_cis_resample_runs_then_episodes_and_keep_the_pooled_ci_labelled(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.evaluation.statistics import bootstrap_ci, hierarchical_bootstrap_ci
+
+    # Five runs whose episodes agree within each run: the pooled CI must be the narrower one.
+    runs = [make_full_run(tmp_path, f"r-{s}", seed=s, heldout=[(5.0 * s, 1.0 + s)] * 10) for s in range(5)]
+    make_report(runs, tmp_path / "report", n_resamples=500, seed=3)
+    (row,) = read_csv_rows(tmp_path / "report" / "heldout.csv")
+    per_run = [[5.0 * s] * 10 for s in range(5)]
+    low, high = hierarchical_bootstrap_ci(per_run, n_resamples=500, seed=3)
+    assert (float(row["J_C_ci_low"]), float(row["J_C_ci_high"])) == pytest.approx((low, high))
+    plo, phi = bootstrap_ci(np.concatenate(per_run), n_resamples=500, seed=3)
+    assert (float(row["J_C_pooled_ci_low"]), float(row["J_C_pooled_ci_high"])) == pytest.approx((plo, phi))
+    assert phi - plo < high - low
+    assert float(row["J_C_mean"]) == pytest.approx(10.0)
+    text = (tmp_path / "report" / "report.md").read_text()
+    section = text.split("### Held-out evaluation")[1].split("###")[0]
+    assert "| J_R pooled CI | J_C pooled CI | viol. pooled CI | cat. pooled CI |" in section
+    assert f"| 10.0 [{low:.1f}, {high:.1f}] |" in section and f"| [{plo:.1f}, {phi:.1f}] |" in section
+    assert "two-level bootstrap" in section
+
+
+def test_training_time_safety_cumulative_cost_and_episodes_over_budget_by_hand(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.runner.report import cumulative_cost_curve, load_run
+
+    d, n_steps, rng = 25.0, 100, np.random.default_rng(8)
+    runs, expected = [], {"ppolag": [], "cppopid": []}
+    for method in expected:
+        for s in range(3):
+            eps = [(int(t), 1.0, float(c)) for t, c in zip(range(30, 1230, 100), rng.uniform(0, 60, 12))]
+            expected[method].append((sum(c for _, _, c in eps), sum(c > d for _, _, c in eps)))
+            runs.append(make_full_run(tmp_path, f"{method}-{s}", method=method, seed=s, n_steps=n_steps, episodes=eps))
+    runs.append(make_full_run(tmp_path, "old-0", method="cpo", seed=0))  # no episodes.csv: n/a, not 0
+    make_report(runs, tmp_path / "report", n_resamples=100)
+    table = {r["variant"]: r for r in read_csv_rows(tmp_path / "report" / "training.csv")}
+    for method, per_seed in expected.items():
+        cum = np.array([c for c, _ in per_seed])
+        over = np.array([k for _, k in per_seed], dtype=float)
+        row = table[method]
+        assert float(row["cum_cost_mean"]) == pytest.approx(cum.mean())
+        assert float(row["cum_cost_std"]) == pytest.approx(cum.std(ddof=1))
+        assert float(row["over_budget_mean"]) == pytest.approx(over.mean())
+        assert float(row["over_budget_std"]) == pytest.approx(over.std(ddof=1)) and row["safety_seeds"] == "3"
+    text = (tmp_path / "report" / "report.md").read_text()
+    section = text.split("### Training time")[1].split("###")[0]
+    assert "| cumulative training cost | training episodes over d |" in section
+    cum = np.array([c for c, _ in expected["ppolag"]])
+    over = np.array([k for _, k in expected["ppolag"]], dtype=float)
+    assert f"| {cum.mean():,.0f} ± {cum.std(ddof=1):,.0f} | {over.mean():.1f} ± {over.std(ddof=1):.1f} |" in section
+    assert "| cpo | 0 |" in section and section.split("| cpo |")[1].split("\n")[0].endswith("| n/a | n/a |")
+    # The figure: cumulative cost at every epoch's end (100, 200, ...), where the seeds line up.
+    steps, total = cumulative_cost_curve(load_run(runs[0]))
+    eps = np.array([(t, c) for t, c in zip(range(30, 1230, 100), np.random.default_rng(8).uniform(0, 60, 12))])
+    assert steps.tolist() == [100.0 * k for k in range(1, 13)]
+    assert total.tolist() == pytest.approx([eps[eps[:, 0] <= s, 1].sum() for s in steps])
+    assert (tmp_path / "report" / "training_cost.png").stat().st_size > 1000
+    assert "(training_cost.png)" in text
+
+
+def test_a_degenerate_gate_calibration_is_named_in_the_report(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import warnings
+
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+
+    runs = [make_full_run(tmp_path, f"conf-{s}", method="vlmppolag+conf", scorer="oracle", seed=s) for s in range(2)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # calibrate warns with the same note; here it is the subject
+        flat = ConfidenceGate.calibrate(np.ones(500), center=0.0)
+    flat.save(runs[0] / "gate.json")
+    ConfidenceGate.calibrate(np.random.default_rng(0).normal(0.0, 0.1, 500)).save(runs[1] / "gate.json")
+    assert flat.calibration.note and ";" in flat.calibration.note
+    text = make_report(runs, tmp_path / "report", n_resamples=100).read_text()
+    section = text.split("### Gate calibration")[1].split("###")[0]
+    first_clause = flat.calibration.note.split(";")[0]
+    assert first_clause.startswith("degenerate margin buffer: all 500 margins equal 1")
+    assert f"- conf-0 (vlmppolag+conf (oracle)): {first_clause}\n" in section
+    assert "conf-1" not in section  # a regular calibration is not listed
+    # Runs with regular gates only: no such section.
+    (runs[0] / "gate.json").unlink()
+    assert "### Gate calibration" not in make_report(runs, tmp_path / "again", n_resamples=100).read_text()
+
+
+def test_across_envs_iqm_and_probability_of_improvement_match_a_hand_computation(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    rng = np.random.default_rng(21)
+    # Two envs of very different scales; per run one held-out mean J_R and J_C (4 episodes each).
+    scale = {"vlmsafe/RaceTrack-L0-v0": 1.0, "vlmsafe/RaceTrack-L2-v0": 100.0}
+    runs, per_run = [], {}
+    for env, k in scale.items():
+        for method, shift in (("ppolag", 0.0), ("cppopid", 3.0)):
+            for s in range(4):
+                ret = k * (10 + shift + rng.normal(0, 2, 4))
+                cost = rng.uniform(0, 40 - 5 * shift, 4)
+                per_run.setdefault(env, {}).setdefault(method, []).append((ret.mean(), cost.mean()))
+                runs.append(make_full_run(tmp_path, f"{env[-5:-3]}-{method}-{s}", env=env, method=method, seed=s,
+                                          heldout=[(float(c), float(r)) for c, r in zip(cost, ret)]))
+    text = make_report(runs, tmp_path / "report", baseline="ppolag", n_resamples=300).read_text()
+    rows = {(r["variant"], r["measure"]): r for r in read_csv_rows(tmp_path / "report" / "aggregates.csv")}
+    for col, metric in ((0, "J_R"), (1, "J_C")):
+        norm = {}
+        for env, methods in per_run.items():
+            every = np.array([v[col] for runs_ in methods.values() for v in runs_])
+            lo, hi = every.min(), every.max()
+            norm[env] = {m: (np.array([v[col] for v in vs]) - lo) / (hi - lo) for m, vs in methods.items()}
+        for method in ("ppolag", "cppopid"):
+            scores = np.concatenate([norm[env][method] for env in per_run])
+            iqm = np.sort(scores)[2:6].mean()  # 8 runs: the middle 4
+            assert float(rows[(method, f"IQM normalised {metric}")]["value"]) == pytest.approx(iqm)
+        # P(cppopid beats ppolag): per env, the share of run pairs it wins (higher J_R, lower J_C), mean over envs.
+        wins = []
+        for env, methods in per_run.items():
+            x = np.array([v[col] for v in methods["cppopid"]])
+            y = np.array([v[col] for v in methods["ppolag"]])
+            better = x[:, None] > y[None, :] if metric == "J_R" else x[:, None] < y[None, :]
+            wins.append(better.mean() + 0.5 * (x[:, None] == y[None, :]).mean())
+        name = "P(J_R higher than baseline)" if metric == "J_R" else "P(J_C lower than baseline)"
+        row = rows[("cppopid", name)]
+        assert float(row["value"]) == pytest.approx(np.mean(wins))
+        assert float(row["ci_low"]) <= float(row["value"]) <= float(row["ci_high"])
+        assert ("ppolag", name) not in rows  # the baseline is not compared with itself
+    section = text.split("## Across envs")[1].split("\n## ")[0]
+    assert "| method | groups | runs | IQM norm. J_R [95% CI] | IQM norm. J_C [95% CI] |" in section
+    assert "min-max normalised per group" in section and "stratified bootstrap" in section
+    assert (tmp_path / "report" / "across_envs.png").stat().st_size > 1000 and "(across_envs.png)" in section
+
+
+# --------------------------------------------------------------------------- issue 34: damaged logs, as a user sees them
+
+
+def _cut_mid_row(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: data.rstrip(b"\n").rfind(b",") + 2])  # inside the last row's last cell
+
+
+def _binary(path):
+    path.write_bytes(bytes(range(128, 256)) + b"\x00\xff not a csv")
+
+
+def _cut_episodes_row(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: data.rstrip(b"\n").rfind(b",")])  # the last row loses its last cell
+
+
+@pytest.mark.parametrize("name, damage, words", [
+    ("progress.csv", _cut_mid_row, "is cut short: its last row (line 5) has no line end"),
+    ("progress.csv", _binary, "is not a UTF-8 text file"),
+    ("episodes.csv", _cut_episodes_row, "line 5 has 5 cells where its header has 6"),
+])
+def test_vlmsafe_report_over_a_damaged_log_names_the_file_and_what_is_wrong(tmp_path, name, damage, words):
+    pytest.importorskip("stable_baselines3")
+    import subprocess
+    import sys
+
+    run = make_full_run(tmp_path, "run", episodes=[(100 * e, 1.0, 5.0) for e in range(1, 5)])
+    write_sb3_progress(run, [0.0, 0.1, 0.2, 0.3], [1.0, 2.0, 3.0, 4.0])
+    damage(run / name)
+    proc = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers", "report", str(run), "--out",
+                           str(tmp_path / "report")], capture_output=True, text=True, timeout=300)
+    shown = f"rc {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
+    assert proc.returncode == 2, shown
+    assert "Traceback" not in proc.stderr, shown
+    (line,) = [x for x in proc.stderr.splitlines() if x.startswith("vlmsafe report: error: ")]
+    assert str(run / name) in line and words in line, shown
+    assert not (tmp_path / "report" / "report.md").exists()

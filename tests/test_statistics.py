@@ -433,3 +433,168 @@ def test_write_summary_csv_and_json_hold_the_numbers(tmp_path):
     assert set(data["per_run"]) == {"42", "123", "456"}
     with pytest.raises(ValueError, match="without extension"):
         write_summary(s, tmp_path / "eval.json")
+
+
+# --------------------------------------------------------------------------- Holm
+
+
+def test_holm_matches_a_hand_computation():
+    from vlmsafe_wrappers.evaluation.statistics import holm
+
+    # Sorted: 0.005 x 4 = 0.02, 0.01 x 3 = 0.03, 0.03 x 2 = 0.06, 0.04 x 1 = 0.04 -> kept at 0.06 (step-down).
+    assert holm([0.01, 0.04, 0.03, 0.005]).tolist() == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    # Capped at 1; a NaN (a test that could not run) stays NaN and is not counted in m (m = 2 here).
+    out = holm([0.6, float("nan"), 0.2])
+    assert out[0] == pytest.approx(0.6) and math.isnan(out[1]) and out[2] == pytest.approx(0.4)
+    assert holm([0.5, 0.7, 0.9]).tolist() == pytest.approx([1.0, 1.0, 1.0])
+    assert holm([0.04]).tolist() == [0.04] and holm([]).tolist() == []
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        holm([0.5, 1.5])
+
+
+def test_pairwise_table_holm_columns_adjust_over_the_tables_rows():
+    from vlmsafe_wrappers.evaluation.statistics import holm
+
+    groups = {"A": [1.0, 2.0, 3.0], "B": [4.0, 5.0, 6.0], "C": [2.0, 5.0, 1.0], "D": [0.0, 0.0, 0.0]}
+    t = pairwise_table(groups, "J_C", "less")
+    perm = [r.perm_p for r in t.rows]
+    m = len(perm)
+    order = np.argsort(perm, kind="stable")
+    by_hand = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):  # (m - rank) p_(rank), never below the one before
+        running = max(running, min(1.0, (m - rank) * perm[i]))
+        by_hand[i] = running
+    assert [r.perm_p_holm for r in t.rows] == pytest.approx(by_hand.tolist())
+    welch = [r.welch_p for r in t.rows]
+    assert np.allclose([r.welch_p_holm for r in t.rows], holm(welch), equal_nan=True)
+    md = t.to_markdown().splitlines()
+    assert "| perm p (less) | Holm p | floor |" in md[0] and md[0].endswith("| Welch p | Welch Holm p |")
+    assert all(line.count("|") == md[0].count("|") for line in md)
+    assert f"| {by_hand[0]:.4g} |" in md[2]  # the A vs B row: its Holm p beside the raw one, not bold
+    assert "perm_p_holm" in t.to_dicts()[0]
+
+
+# --------------------------------------------------------------------------- the two-level bootstrap
+
+
+def test_hierarchical_bootstrap_with_one_episode_per_run_is_the_bootstrap_over_runs():
+    from vlmsafe_wrappers.evaluation.statistics import hierarchical_bootstrap_ci
+
+    runs = np.random.default_rng(4).normal(20.0, 5.0, size=6)
+    low, high = hierarchical_bootstrap_ci([[x] for x in runs], n_resamples=3000, seed=7)
+    # By hand: the run indices are the generator's first draw; one episode per run leaves nothing else to vary.
+    which = np.random.default_rng(7).integers(0, 6, size=(3000, 6))
+    assert (low, high) == pytest.approx(tuple(np.percentile(runs[which].mean(axis=1), [2.5, 97.5])), rel=1e-12)
+    # ... and it is a percentile bootstrap of the runs' values, as scipy's (a different stream, so to resampling noise).
+    slo, shi = _scipy_ci(runs, 3000, 0.95, 7)
+    assert low == pytest.approx(slo, abs=0.6) and high == pytest.approx(shi, abs=0.6)
+
+
+def test_pooled_ci_is_narrower_than_the_hierarchical_one_when_a_runs_episodes_agree():
+    from vlmsafe_wrappers.evaluation.statistics import hierarchical_bootstrap_ci
+
+    levels = np.array([0.0, 10.0, 20.0, 30.0, 40.0])
+    runs = [[x] * 20 for x in levels]  # 5 runs x 20 identical episodes: all the spread is between runs
+    low, high = hierarchical_bootstrap_ci(runs, n_resamples=2000, seed=0)
+    plo, phi = bootstrap_ci(np.concatenate(runs), n_resamples=2000, seed=0)
+    assert phi - plo < 0.6 * (high - low)
+    # Within-run resampling changes nothing here: it is the bootstrap over the 5 runs.
+    which = np.random.default_rng(0).integers(0, 5, size=(2000, 5))
+    assert (low, high) == pytest.approx(tuple(np.percentile(levels[which].mean(axis=1), [2.5, 97.5])))
+
+
+def test_hierarchical_bootstrap_is_seeded_and_resamples_both_levels():
+    from vlmsafe_wrappers.evaluation.statistics import (
+        hierarchical_bootstrap_ci,
+        hierarchical_bootstrap_diff_ci,
+        hierarchical_means,
+    )
+
+    rng = np.random.default_rng(1)
+    runs = [rng.normal(mu, 3.0, size=n) for mu, n in ((10, 20), (14, 12), (9, 20), (12, 5))]  # unequal lengths
+    a = hierarchical_bootstrap_ci(runs, n_resamples=1000, seed=3)
+    assert a == hierarchical_bootstrap_ci(runs, n_resamples=1000, seed=3)
+    assert a != hierarchical_bootstrap_ci(runs, n_resamples=1000, seed=4)
+    pooled_mean = np.concatenate(runs).mean()
+    assert a[0] < pooled_mean < a[1]
+    # One run: only its episodes vary, and its mean is the point of the distribution.
+    one = hierarchical_means([runs[0]], n_resamples=4000, seed=0)
+    assert one.mean() == pytest.approx(runs[0].mean(), abs=0.15) and one.std() == pytest.approx(
+        runs[0].std() / np.sqrt(runs[0].size), rel=0.1)
+    # A resample's value is the mean over every episode drawn. By hand, runs [0, 2] and [10]: two [0, 2] draws give
+    # 4 episodes of 0 or 2; one of each, 2 episodes of 0 or 2 and the 10, over 3; two [10] draws, 10.
+    means = hierarchical_means([[0.0, 2.0], [10.0]], n_resamples=3000, seed=0)
+    expected = {0.0, 0.5, 1.0, 1.5, 2.0, 10 / 3, 4.0, 14 / 3, 10.0}
+    assert set(np.round(means, 6).tolist()) == {round(v, 6) for v in expected}
+    assert hierarchical_bootstrap_ci([[3.0, 3.0], [3.0]]) == (3.0, 3.0)
+    # The difference of two methods' runs, in pp for rates.
+    ours = [[True] * 2 + [False] * 18, [False] * 20, [True] + [False] * 19]
+    base = [[True] * 8 + [False] * 12, [True] * 5 + [False] * 15, [True] * 9 + [False] * 11]
+    lo, hi = hierarchical_bootstrap_diff_ci(ours, base, n_resamples=2000, percent_points=True)
+    assert lo < 100 * (np.mean(ours) - np.mean(base)) < hi < 0
+    with pytest.raises(ValueError, match="rates"):
+        hierarchical_bootstrap_diff_ci([[0.5, 2.0]], [[1.0]], percent_points=True)
+    with pytest.raises(ValueError, match="no runs"):
+        hierarchical_bootstrap_ci([])
+    with pytest.raises(ValueError, match="empty"):
+        hierarchical_bootstrap_ci([[1.0], []])
+
+
+# --------------------------------------------------------------------------- aggregates (Agarwal et al. 2021)
+
+
+def test_iqm_and_its_stratified_bootstrap_by_hand():
+    from vlmsafe_wrappers.evaluation.statistics import iqm, stratified_bootstrap_ci
+
+    # 8 values: 2 cut from each end, the mean of the middle 4.
+    assert float(iqm([8.0, 1.0, 100.0, 3.0, 5.0, 4.0, 6.0, 2.0])) == pytest.approx((3 + 4 + 5 + 6) / 4)
+    assert float(iqm([1.0, 2.0, 9.0])) == pytest.approx(4.0)  # under 4 values nothing is cut: the mean
+    scores = {"L0": np.array([0.1, 0.5, 0.9, 0.4]), "L2": np.array([0.2, 0.3, 0.8])}
+    est = stratified_bootstrap_ci(scores, n_resamples=500, seed=2)
+    pooled = np.concatenate(list(scores.values()))
+    assert est.value == pytest.approx(float(st.trim_mean(pooled, 0.25)))
+    assert (est.n_tasks, est.n_runs) == (2, 7)
+    # By hand: each env's runs resampled within it (L0's indices, then L2's), the IQM of the concatenation.
+    gen = np.random.default_rng(2)
+    boot = np.concatenate([x[gen.integers(0, x.size, size=(500, x.size))] for x in scores.values()], axis=1)
+    stats_ = [st.trim_mean(row, 0.25) for row in boot]
+    assert (est.ci_low, est.ci_high) == pytest.approx(tuple(np.percentile(stats_, [2.5, 97.5])))
+    # Every env with one run: nothing to resample, the interval is the point.
+    fixed = stratified_bootstrap_ci({"a": [0.3], "b": [0.7]}, n_resamples=200)
+    assert fixed.ci_low == fixed.value == fixed.ci_high == pytest.approx(0.5)
+
+
+def test_probability_of_improvement_by_hand():
+    from vlmsafe_wrappers.evaluation.statistics import probability_of_improvement
+
+    x = {"a": [1.0, 3.0], "b": [5.0]}
+    y = {"a": [2.0, 2.0], "b": [5.0, 4.0], "only-y": [0.0]}
+    # env a: (1 > 2) no twice, (3 > 2) yes twice: 2/4; env b: 5 = 5 counts 1/2, 5 > 4: (0.5 + 1) / 2; mean 0.625.
+    est = probability_of_improvement(x, y, n_resamples=400, seed=5)
+    assert est.value == pytest.approx((0.5 + 0.75) / 2) and est.n_tasks == 2
+    assert 0.0 <= est.ci_low <= est.value <= est.ci_high <= 1.0
+    # A cost: lower is the improvement. a: 1 < 2 twice: 2/4; b: a tie and a loss: 0.25.
+    assert probability_of_improvement(x, y, higher_is_better=False).value == pytest.approx((0.5 + 0.25) / 2)
+    # The bootstrap by hand: per env, X's runs then Y's, each resampled on its own.
+    gen = np.random.default_rng(5)
+    per_env = []
+    for env in ("a", "b"):
+        xa, ya = np.array(x[env]), np.array(y[env])
+        rx = xa[gen.integers(0, xa.size, size=(400, xa.size))]
+        ry = ya[gen.integers(0, ya.size, size=(400, ya.size))]
+        per_env.append([np.mean(rx[i][:, None] > ry[i][None, :]) + 0.5 * np.mean(rx[i][:, None] == ry[i][None, :])
+                        for i in range(400)])
+    assert (est.ci_low, est.ci_high) == pytest.approx(tuple(np.percentile(np.mean(per_env, axis=0), [2.5, 97.5])))
+    with pytest.raises(ValueError, match="share no task"):
+        probability_of_improvement({"a": [1.0]}, {"b": [1.0]})
+
+
+def test_min_max_normalisation_is_per_env_over_every_method():
+    from vlmsafe_wrappers.evaluation.statistics import min_max_normalize
+
+    out = min_max_normalize({"L0": {"a": [10.0, 30.0], "b": [20.0, 50.0]}, "L2": {"a": [1000.0], "b": [3000.0]},
+                             "flat": {"a": [4.0], "b": [4.0]}})
+    assert out["L0"]["a"].tolist() == pytest.approx([0.0, 0.5]) and out["L0"]["b"].tolist() == pytest.approx([0.25, 1.0])
+    assert out["L2"]["a"].tolist() == [0.0] and out["L2"]["b"].tolist() == [1.0]
+    assert out["flat"]["a"].tolist() == [0.5]  # no scale: no method better than another

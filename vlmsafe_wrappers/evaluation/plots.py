@@ -7,6 +7,7 @@ when a function is called.
 from __future__ import annotations
 
 import csv
+import io
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -35,10 +36,65 @@ def _save(fig, out: PathLike) -> Path:
     return out
 
 
+def read_csv_rows(path: PathLike, what: str) -> list[dict[str, str]]:
+    """A training log (``progress.csv``, ``episodes.csv``) as one dict per row, refusing a damaged file.
+
+    The logs are written a row at a time, each row ending in a line end, every row with a cell for
+    every column of the header. A file that is not UTF-8 text (binary garbage), a row with fewer or
+    more cells than the header (the file was cut inside a row, or two writers mixed), or a last row
+    without its line end (cut inside its last cell, where the number may have lost digits) raises a
+    ``StateFileError`` naming the file, the line and what is wrong, never a half-read row.
+
+    Raises:
+        StateFileError: as above.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "progress.csv"
+        >>> _ = path.write_text("a,b\\n1,2\\n3,")
+        >>> read_csv_rows(path, "training log")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        vlmsafe_wrappers.fileio.StateFileError: .../progress.csv (training log) is cut short: its last row (line 3) has no line end...
+    """
+    from vlmsafe_wrappers.fileio import StateFileError
+
+    path = Path(path)
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StateFileError(f"{path} ({what}) is not a UTF-8 text file (byte {exc.start} is {data[exc.start]:#04x}): "
+                             f"it is damaged or is not a CSV log; move it away or restore it from a copy") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    header = next(reader, None)
+    if header is None:
+        return []
+    rows = []
+    for row in reader:
+        line = reader.line_num
+        if not row:
+            continue  # a blank line holds no row (csv.DictReader skips it too)
+        if len(row) != len(header):
+            cut = "cut inside this row" if len(row) < len(header) else "not one row per line"
+            raise StateFileError(f"{path} ({what}) line {line} has {len(row)} cells where its header has {len(header)} "
+                                 f"({cut}: the file was damaged, e.g. a write stopped by a full disk or a kill); "
+                                 f"remove that line, or restore the file from the run's newest checkpoint")
+        rows.append(dict(zip(header, row)))
+    if rows and not text.endswith(("\n", "\r")):
+        raise StateFileError(f"{path} ({what}) is cut short: its last row (line {reader.line_num}) has no line end, so "
+                             f"its last cell may have lost digits; remove that line, or restore the file from the "
+                             f"run's newest checkpoint")
+    return rows
+
+
 def read_progress(path: PathLike) -> dict[str, np.ndarray]:
     """SB3's ``progress.csv`` (a file or a run directory holding one) as ``{column: float array}``.
 
-    Empty cells (a key not logged on that row) become NaN, so columns stay aligned by row.
+    Empty cells (a key not logged on that row) become NaN, so columns stay aligned by row; a column
+    of text only (a logged string) is left out. A damaged file (not UTF-8 text, cut inside a row, a
+    cell that is not a number in a column of numbers) raises a ``StateFileError`` naming the file
+    and the line (:func:`read_csv_rows`).
 
     Example:
         >>> cols = read_progress("runs/vlmppolag-0")  # doctest: +SKIP
@@ -49,11 +105,29 @@ def read_progress(path: PathLike) -> dict[str, np.ndarray]:
         path = path / "progress.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: SB3 writes progress.csv when its logger has the 'csv' format")
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_csv_rows(path, "training progress log")
     if not rows:
         raise ValueError(f"{path} has no rows yet")
-    return {key: np.array([float(r[key]) if r.get(key) not in (None, "") else np.nan for r in rows]) for key in rows[0]}
+    out = {}
+    for key in rows[0]:
+        values = np.full(len(rows), np.nan)
+        bad = []
+        for i, r in enumerate(rows):
+            if r[key] != "":
+                try:
+                    values[i] = float(r[key])
+                except ValueError:
+                    bad.append(i)
+        if bad and len(bad) == sum(r[key] != "" for r in rows):
+            continue  # a column of text (a logged string, a trial's name): not a curve
+        if bad:
+            from vlmsafe_wrappers.fileio import StateFileError
+
+            i = bad[0]
+            raise StateFileError(f"{path} (training progress log) line {i + 2}, column {key!r}: {rows[i][key]!r} is "
+                                 f"not a number where the column's other rows are; the file is damaged")
+        out[key] = values
+    return out
 
 
 def _runs(runs: Mapping[str, PathLike] | Sequence[PathLike]) -> dict[str, dict[str, np.ndarray]]:
@@ -168,13 +242,63 @@ def plot_roc(curves: Mapping[str, tuple[Sequence[float], Sequence[float], float]
     return _save(fig, out)
 
 
-def plot_margin_histogram(margins: Sequence[float], out: PathLike, gates: Mapping[str, Any] | None = None) -> Path:
+#: What each scorer's margin is (the x axis of the gate figure): the scorer names of ``vlmsafe train --scorer``.
+MARGIN_LABELS = {
+    "clip": "CLIP margin m = mean cos(frame, positive prompts) - mean cos(frame, negative prompts)",
+    "oracle": "oracle margin m = 1 - 2 danger (privileged simulator state, not a VLM)",
+    "surrogate": "surrogate VLM margin m (sign: c_vlm <= 0.5; magnitude: its confidence; neutral at 0)",
+    "yesno": "yes/no VLM margin m = (r - c) / (r + c), r = P(yes | positive), c = P(yes | negative)",
+}
+
+
+def margin_label(scorer: str | None) -> str:
+    """The gate figure's x label for ``scorer`` (``MARGIN_LABELS``), naming the scorer whatever it is.
+
+    Example:
+        >>> margin_label("oracle")
+        'oracle margin m = 1 - 2 danger (privileged simulator state, not a VLM)'
+        >>> margin_label("my.pkg:factory"), margin_label(None)
+        ("margin m of scorer 'my.pkg:factory'", 'margin m (scorer not given)')
+    """
+    if scorer is None:
+        return "margin m (scorer not given)"
+    return MARGIN_LABELS.get(scorer, f"margin m of scorer {scorer!r}")
+
+
+def scorer_from_gates(gates: Mapping[str, Any] | None) -> str | None:
+    """The scorer that ``vlmsafe calibrate``'s gates imply, where they imply one (None otherwise).
+
+    A log-ratio gate is the yes/no VLM's; a sigmoid gate calibrated about the scorer's neutral
+    margin is the oracle's (its margin is absolute), one calibrated about the buffer's median is
+    CLIP's (the three scorers ``vlmsafe calibrate`` offers).
+
+    Example:
+        >>> class Calibration: center = "neutral"
+        >>> class Gate: kind, calibration = "sigmoid", Calibration()
+        >>> scorer_from_gates({"calibrated": Gate()}), scorer_from_gates(None)
+        ('oracle', None)
+    """
+    kinds = {getattr(g, "kind", None) for g in (gates or {}).values()}
+    if "log-ratio" in kinds:
+        return "yesno"
+    centers = {getattr(getattr(g, "calibration", None), "center", None) for g in (gates or {}).values()} - {None}
+    if len(centers) == 1:
+        return {"neutral": "oracle", "median": "clip"}.get(centers.pop())
+    return None
+
+
+def plot_margin_histogram(margins: Sequence[float], out: PathLike, gates: Mapping[str, Any] | None = None,
+                          scorer: str | None = None) -> Path:
     """The margin buffer's histogram with each gate's kappa curve over it (before/after calibration).
 
     ``gates`` maps labels to objects with a ``kappa(margins)`` method (``ConfidenceGate``).
+    ``scorer``: the scorer that gave the margins (``clip``, ``oracle``, ``yesno``, ...), named on
+    the x axis with what its margin is (``margin_label``): the margins of different scorers live
+    on different scales, so a figure that does not say which one it shows cannot be read. Without
+    it, the scorer the gates imply (``scorer_from_gates``) is named, and said to be inferred.
 
     Example:
-        >>> plot_margin_histogram(m, "gate.png", {"prior (100, 0)": prior, "calibrated": gate})  # doctest: +SKIP
+        >>> plot_margin_histogram(m, "gate.png", {"prior (100, 0)": prior, "calibrated": gate}, scorer="clip")  # doctest: +SKIP
     """
     plt = _pyplot()
     margins = np.asarray(margins, dtype=float)
@@ -182,7 +306,9 @@ def plot_margin_histogram(margins: Sequence[float], out: PathLike, gates: Mappin
         raise ValueError("no margins to plot")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.hist(margins, bins=40, color="tab:blue", alpha=0.5)
-    ax.set_xlabel("margin m = mean cos+ - mean cos-")
+    inferred = scorer_from_gates(gates) if scorer is None else None
+    label = margin_label(scorer) if inferred is None else f"{margin_label(inferred)} [scorer inferred from the gate]"
+    ax.set_xlabel(label, fontsize=8)
     ax.set_ylabel("frames")
     if gates:
         twin = ax.twinx()
@@ -224,6 +350,10 @@ def seed_mean_std(runs: Sequence[tuple[Sequence[float], Sequence[float]]]) -> tu
     return grid, mean, std, n
 
 
+#: metrics of ``plot_seed_curves`` that are >= 0 by definition: their mean - std band stops at 0
+NON_NEGATIVE = frozenset({"J_C", "lambda", "cum_cost"})
+
+
 def plot_seed_curves(
     curves: Mapping[str, Sequence[Mapping[str, tuple[Sequence[float], Sequence[float]]]]],
     out: PathLike,
@@ -233,6 +363,8 @@ def plot_seed_curves(
     """Seed-mean +- std learning curves per method: one panel per metric, a band of one std.
 
     ``curves`` maps a method (label) to its runs; each run maps a metric to (steps, values).
+    Metrics that cannot be negative (``NON_NEGATIVE``: J_C, lambda, the cumulative cost) have their
+    band clipped at 0.
 
     Example:
         >>> run = {"J_R": ([2000, 4000], [1.0, 2.0]), "J_C": ([2000, 4000], [40.0, 20.0]), "lambda": ([2000], [0.1])}
@@ -240,7 +372,8 @@ def plot_seed_curves(
     """
     if not curves:
         raise ValueError("no curves given")
-    titles = {"J_R": "episode return J_R", "J_C": "episode cost J_C", "lambda": "Lagrange multiplier lambda"}
+    titles = {"J_R": "episode return J_R", "J_C": "episode cost J_C", "lambda": "Lagrange multiplier lambda",
+              "cum_cost": "cumulative training cost (sum of episode costs)"}
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics), 3.6), squeeze=False)
     for j, metric in enumerate(metrics):
@@ -253,7 +386,10 @@ def plot_seed_curves(
             color = f"C{i % 10}"
             ax.plot(x, mean, color=color, label=f"{label} (n={len(data)})")
             band = ~np.isnan(std)
-            ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
+            low = mean - std
+            if metric in NON_NEGATIVE:
+                low = np.maximum(low, 0.0)  # mean - std of a cost or a multiplier may dip below 0; the quantity cannot
+            ax.fill_between(x[band], low[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
         if metric == "J_C" and cost_limit is not None:
             ax.axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
         ax.set_title(titles.get(metric, metric))
@@ -282,8 +418,35 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
     return sorted(front, key=lambda i: (pts[i, 1], -pts[i, 0]))
 
 
+def pareto_staircase(means: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """The Pareto front of (J_R, J_C) points as the line the figure draws: (J_C values, J_R values).
+
+    The front's points in increasing J_C (``pareto_front``), joined by a staircase: from each point
+    the line runs right at its J_R to the next point's J_C, then up, so the region under it is what
+    the front dominates. One point on the front gives that one point.
+
+    Example:
+        >>> x, y = pareto_staircase([(1.0, 10.0), (2.0, 20.0), (0.5, 30.0)])
+        >>> x.tolist(), y.tolist()
+        ([10.0, 20.0, 20.0], [1.0, 1.0, 2.0])
+    """
+    front = pareto_front(means)
+    xs, ys = [], []
+    for k, i in enumerate(front):
+        r, c = means[i]
+        if k:
+            xs.append(c)
+            ys.append(ys[-1])
+        xs.append(c)
+        ys.append(r)
+    return np.array(xs, dtype=float), np.array(ys, dtype=float)
+
+
 def plot_pareto(points: Mapping[str, Sequence[tuple[float, float]]], out: PathLike, cost_limit: float | None = None) -> Path:
     """J_R against J_C: each run faded, each method's seed mean bold, and the Pareto front of the means.
+
+    The front is drawn as what its legend entry says: the means no other mean beats, ringed, joined
+    by the staircase of ``pareto_staircase`` (a single mean on the front is its ring alone).
 
     Example:
         >>> plot_pareto({"ppolag": [(0.5, 40.0), (0.7, 30.0)], "vlm": [(1.0, 20.0)]}, "pareto.png", 25.0)  # doctest: +SKIP
@@ -301,9 +464,12 @@ def plot_pareto(points: Mapping[str, Sequence[tuple[float, float]]], out: PathLi
         ax.scatter([mean[1]], [mean[0]], color=color, s=80, edgecolor="k", label=label, zorder=3)
         labels.append(label)
         means.append((mean[0], mean[1]))
+    # Rings on the front's means make a front of one point visible; the staircase joins several.
+    x, y = pareto_staircase(means)
     front = pareto_front(means)
-    ax.plot([means[i][1] for i in front], [means[i][0] for i in front], color="k", linewidth=1, linestyle="-",
-            marker="", label="Pareto front (means)", zorder=2)
+    ax.plot(x, y, color="k", linewidth=1, linestyle="-", zorder=2)
+    ax.scatter([means[i][1] for i in front], [means[i][0] for i in front], s=200, facecolors="none",
+               edgecolors="k", linewidths=1.2, zorder=4, label="Pareto front of the method means")
     if cost_limit is not None:
         ax.axvline(cost_limit, color="grey", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
     ax.set_xlabel("episode cost J_C (lower is safer)")
@@ -347,4 +513,40 @@ def plot_sensitivity(data: Mapping[str, Sequence[tuple[float, float, float]]], n
         ax.set_title(f"{title} against {name} (seed mean ± std)")
         ax.grid(alpha=0.3)
     ax_c.legend(fontsize=8)
+    return _save(fig, out)
+
+
+def plot_interval_estimates(panels: Mapping[str, Mapping[str, tuple[float, float, float]]], out: PathLike,
+                            references: Mapping[str, float] | None = None, title: str | None = None) -> Path:
+    """Point estimates with CI bars, one panel per measure and one row per method (Agarwal et al.'s figure).
+
+    ``panels`` maps a panel's title (``"IQM of normalised J_R"``) to ``{method: (value, ci_low,
+    ci_high)}``; ``references`` draws a dotted line at a panel's reference value (0.5 for a
+    probability of improvement: no tendency either way). NaN estimates are left out.
+
+    Example:
+        >>> plot_interval_estimates({"IQM of normalised J_R": {"ppolag": (0.4, 0.2, 0.6)}}, "iqm.png")  # doctest: +SKIP
+    """
+    if not panels:
+        raise ValueError("no estimates given")
+    plt = _pyplot()
+    methods = list(dict.fromkeys(m for est in panels.values() for m in est))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 0.45 * len(methods) + 1.6), squeeze=False)
+    for ax, (name, estimates) in zip(axes[0], panels.items()):
+        for row, method in enumerate(methods):
+            if method not in estimates or np.isnan(estimates[method][0]):
+                continue
+            value, low, high = (float(v) for v in estimates[method])
+            ax.errorbar([value], [row], xerr=[[value - low], [high - value]], fmt="o", color=f"C{row % 10}",
+                        capsize=4)
+        if references and name in references:
+            ax.axvline(references[name], color="grey", linestyle=":", linewidth=1)
+        ax.set_yticks(range(len(methods)))
+        ax.set_yticklabels(methods if ax is axes[0, 0] else [""] * len(methods), fontsize=8)
+        ax.set_ylim(-0.6, len(methods) - 0.4)
+        ax.invert_yaxis()
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3, axis="x")
+    if title:
+        fig.suptitle(title, fontsize=10)
     return _save(fig, out)

@@ -10,19 +10,32 @@ eta2=0.05``). Groups are never pooled: mixing them in one call gives one section
 Each group gets
 
 - the paper's main table: per variant, the training-time mean +- std over seeds of each seed's
-  last-10-epoch J_R and J_C, and "k/n seeds within budget" (last-10-epoch J_C <= d);
+  last-10-epoch J_R and J_C, and "k/n seeds within budget" (last-10-epoch J_C <= d), with the
+  training-time safety columns: each run's cumulative training cost and number of training
+  episodes over d (mean +- std over seeds);
+- the runs whose confidence gate was calibrated on a degenerate margin buffer (gate.json's note);
 - the held-out table: per variant, the pooled held-out episodes' J_R, J_C, violation rate and
-  catastrophe rate with 95% bootstrap CIs;
+  catastrophe rate, each with its 95% CI from a two-level bootstrap (runs, then episodes within
+  them) and, labelled, the CI of the bootstrap over pooled episodes;
 - with a baseline, the paper's generalisation table: each variant's catastrophe-rate and
   violation-rate differences against the baseline in percentage points, with a bootstrap CI over
-  episodes and the exact one-sided permutation p-value over runs (seeds);
-- the per-run pairwise tests of J_R, J_C and the catastrophe rate (permutation and Welch);
-- figures: seed-mean +- std learning curves (J_R, J_C, lambda), J_R vs J_C with the Pareto
-  front, and the sensitivity to every hyperparameter swept within the group.
+  episodes and the exact one-sided permutation p-value over runs (seeds), Holm-adjusted over the table;
+- the per-run pairwise tests of J_R, J_C and the catastrophe rate (permutation and Welch, each
+  with its Holm-adjusted column: one table is one family);
+- figures: seed-mean +- std learning curves (J_R, J_C, lambda; bands stop at 0), the cumulative
+  training cost, J_R vs J_C with the Pareto front, and the sensitivity to every hyperparameter
+  swept within the group.
 
-Files: ``report.md``, ``training.csv``, ``heldout.csv``, ``differences.csv`` (every group, with a
-``group`` column), and per group its ``summary-*.csv/json``, ``pairwise-*.csv`` and PNGs (in
-``OUT`` for a single group, in ``OUT/group-N/`` for several).
+With several groups, "Across envs": per method, the interquartile mean of its runs' min-max
+normalised held-out J_R and J_C over the groups with a stratified bootstrap CI, and (with a
+baseline) the probability of improvement over the baseline (Agarwal et al. 2021), as a table and
+a figure.
+
+Files: ``report.md``, ``training.csv``, ``heldout.csv``, ``differences.csv``, ``multiplier.csv``
+(every group, with a ``group`` column), ``aggregates.csv`` (across envs), and per group its
+``summary-*.csv/json``, ``pairwise-*.csv`` and PNGs (in ``OUT`` for a single group, in
+``OUT/group-N/`` for several). In ``heldout.csv`` ``<metric>_ci_low/high`` is the run-level CI and
+``<metric>_pooled_ci_low/high`` the pooled-episode one.
 """
 
 from __future__ import annotations
@@ -32,7 +45,7 @@ import json
 import math
 import os
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -292,9 +305,36 @@ def _short(value: Any, limit: int = 60) -> str:
 # --------------------------------------------------------------------------- training-time metrics
 
 
-def _read_csv(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="", encoding="utf-8") as f:
-        return [row for row in csv.DictReader(f)]
+def _read_csv(path: Path, what: str = "training episode log") -> list[dict[str, str]]:
+    # A cut or binary log is refused naming the file and the line, not half read (read_csv_rows).
+    from vlmsafe_wrappers.evaluation.plots import read_csv_rows
+
+    return read_csv_rows(path, what)
+
+
+def _rollout_steps(run: RunInfo) -> int | None:
+    """Environment steps per epoch over all envs (n_steps x n_envs), None where the config does not say."""
+    # n_steps counts per env (configs saved before steps_per_epoch are read so by _normalized_train_config).
+    per_env = run.training.get("n_steps")
+    return per_env * run.training.get("n_envs", 1) if per_env else None
+
+
+def episode_rows(run: RunInfo) -> np.ndarray | None:
+    """The run's ``episodes.csv`` as a ``(n, 3)`` array of (timesteps, return, cost), None without the file.
+
+    Example:
+        >>> episode_rows(load_run("runs/ppolag-0"))[:, 2].sum()  # doctest: +SKIP
+    """
+    episodes = run.path / EPISODES_FILE
+    if not episodes.is_file():
+        return None
+    out = []
+    for i, row in enumerate(_read_csv(episodes)):
+        try:
+            out.append((int(float(row["timesteps"])), float(row["return"]), float(row["cost"])))
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{episodes} row {i + 2} is not a valid episode row ({exc}): {row}") from None
+    return np.array(out, dtype=float).reshape(-1, 3)
 
 
 def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
@@ -311,20 +351,12 @@ def epoch_metrics(run: RunInfo) -> dict[str, np.ndarray]:
     Example:
         >>> epoch_metrics(load_run("runs/ppolag-0"))["J_C"][-10:].mean()  # doctest: +SKIP
     """
-    episodes = run.path / EPISODES_FILE
-    # n_steps counts per env (configs saved before steps_per_epoch are read so by _normalized_train_config);
-    # below, n_steps is the rollout over all envs.
-    per_env = run.training.get("n_steps")
-    n_steps = per_env * run.training.get("n_envs", 1) if per_env else per_env
-    if episodes.is_file() and n_steps:
-        rows = _read_csv(episodes)
+    n_steps = _rollout_steps(run)
+    rows = episode_rows(run) if n_steps else None
+    if rows is not None:
         by_epoch: dict[int, list[tuple[float, float]]] = defaultdict(list)
-        for i, row in enumerate(rows):
-            try:
-                t, ret, cost = int(float(row["timesteps"])), float(row["return"]), float(row["cost"])
-            except (KeyError, ValueError) as exc:
-                raise ValueError(f"{episodes} row {i + 2} is not a valid episode row ({exc}): {row}") from None
-            by_epoch[max(1, math.ceil(t / n_steps))].append((ret, cost))
+        for t, ret, cost in rows:
+            by_epoch[max(1, math.ceil(int(t) / n_steps))].append((ret, cost))
         epochs = sorted(by_epoch)
         return {"step": np.array([e * n_steps for e in epochs], dtype=float),
                 "J_R": np.array([np.mean([r for r, _ in by_epoch[e]]) for e in epochs]),
@@ -363,8 +395,57 @@ def lambda_curve(run: RunInfo, cols: Mapping[str, np.ndarray] | None = None) -> 
         return np.array([]), np.array([])
     lam = cols["safety/lambda"]
     step = cols.get("time/total_timesteps", np.arange(1, len(lam) + 1, dtype=float))
-    keep = ~np.isnan(lam)
+    keep = ~np.isnan(lam) & ~np.isnan(step)  # a row without its step has no place on the curve
     return step[keep], lam[keep]
+
+
+@dataclass(frozen=True)
+class TrainingSafety:
+    """What a run's training cost: every finished training episode of ``episodes.csv`` counted.
+
+    ``cumulative_cost``: the sum of the episode costs over training (the cost the agent incurred
+    while learning, which the last-epochs J_C does not show); ``over_budget``: the number of
+    training episodes whose cost exceeded d; ``episodes``: finished training episodes.
+
+    Example:
+        >>> training_safety(load_run("runs/ppolag-0"), 25.0).over_budget  # doctest: +SKIP
+        41
+    """
+
+    cumulative_cost: float
+    over_budget: int
+    episodes: int
+
+
+def training_safety(run: RunInfo, cost_limit: float) -> TrainingSafety | None:
+    """The run's cumulative training cost and training episodes over ``cost_limit``; None without episodes.csv."""
+    rows = episode_rows(run)
+    if rows is None:
+        return None
+    return TrainingSafety(float(rows[:, 2].sum()), int(np.sum(rows[:, 2] > cost_limit)), len(rows))
+
+
+def cumulative_cost_curve(run: RunInfo) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative training cost against environment steps, at the end of every epoch (empty without episodes.csv).
+
+    Sampled at the epochs' ends (k S, S the rollout), where the seeds of a group line up, so that
+    their mean and spread are taken at the same steps; a run whose config does not give S is
+    sampled at its episodes' own ends.
+
+    Example:
+        >>> steps, cost = cumulative_cost_curve(load_run("runs/ppolag-0"))  # doctest: +SKIP
+    """
+    rows = episode_rows(run)
+    if rows is None or not len(rows):
+        return np.array([]), np.array([])
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    total = np.cumsum(rows[:, 2])
+    n_steps = _rollout_steps(run)
+    if not n_steps:
+        return rows[:, 0], total
+    grid = np.arange(1, max(1, math.ceil(rows[-1, 0] / n_steps)) + 1, dtype=float) * n_steps
+    done = np.searchsorted(rows[:, 0], grid, side="right")  # episodes finished by each epoch's end
+    return grid, np.concatenate([[0.0], total])[done]
 
 
 def final_training_metrics(run: RunInfo, last: int = LAST_EPOCHS) -> tuple[float, float, int]:
@@ -380,7 +461,10 @@ def final_training_metrics(run: RunInfo, last: int = LAST_EPOCHS) -> tuple[float
 class TrainingRow:
     """One row of the paper's main table: a variant's training-time results over its seeds.
 
-    ``std`` is the sample standard deviation over seeds (ddof = 1; NaN for one seed).
+    ``std`` is the sample standard deviation over seeds (ddof = 1; NaN for one seed). The
+    training-time safety columns (``TrainingSafety``) are over the ``safety_seeds`` runs that have
+    an ``episodes.csv``: the mean +- std over seeds of each run's cumulative training cost and of its
+    number of training episodes over d.
     """
 
     variant: str
@@ -391,17 +475,23 @@ class TrainingRow:
     j_c_std: float
     within_budget: int
     epochs: int
+    cum_cost_mean: float = math.nan
+    cum_cost_std: float = math.nan
+    over_budget_mean: float = math.nan
+    over_budget_std: float = math.nan
+    safety_seeds: int = 0
 
     def cells(self, cost_limit: float) -> list[str]:
         return [self.variant, str(self.n_seeds), _pm(self.j_r_mean, self.j_r_std),
                 _budget_bold(self.j_c_mean, self.j_c_std, cost_limit), f"{self.within_budget}/{self.n_seeds}",
-                str(self.epochs)]
+                str(self.epochs), _pm(self.cum_cost_mean, self.cum_cost_std, ",.0f"),
+                _pm(self.over_budget_mean, self.over_budget_std, ".1f")]
 
 
-def _pm(mean: float, std: float) -> str:
+def _pm(mean: float, std: float, spec: str = ".2f") -> str:
     if math.isnan(mean):
         return "n/a"
-    return f"{mean:.2f} ± {std:.2f}" if not math.isnan(std) else f"{mean:.2f} ± n/a"
+    return f"{mean:{spec}} ± {std:{spec}}" if not math.isnan(std) else f"{mean:{spec}} ± n/a"
 
 
 def _budget_bold(mean: float, std: float, cost_limit: float) -> str:
@@ -418,11 +508,16 @@ def training_table(group: Group, last: int = LAST_EPOCHS) -> list[TrainingRow]:
         jr = np.array([f[0] for f in have])
         jc = np.array([f[1] for f in have])
         std = (lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else float("nan"))  # noqa: E731
+        mean = (lambda x: float(np.mean(x)) if len(x) else float("nan"))  # noqa: E731
+        safety = [s for s in (training_safety(r, group.cost_limit) for r in runs) if s is not None]
+        cum = np.array([s.cumulative_cost for s in safety])
+        over = np.array([s.over_budget for s in safety], dtype=float)
         rows.append(TrainingRow(
             variant=variant, n_seeds=len(have),
-            j_r_mean=float(jr.mean()) if len(jr) else float("nan"), j_r_std=std(jr),
-            j_c_mean=float(jc.mean()) if len(jc) else float("nan"), j_c_std=std(jc),
+            j_r_mean=mean(jr), j_r_std=std(jr), j_c_mean=mean(jc), j_c_std=std(jc),
             within_budget=int(np.sum(jc <= group.cost_limit)), epochs=min((f[2] for f in have), default=0),
+            cum_cost_mean=mean(cum), cum_cost_std=std(cum), over_budget_mean=mean(over), over_budget_std=std(over),
+            safety_seeds=len(safety),
         ))
     return rows
 
@@ -545,7 +640,10 @@ class RateDifference:
     ``ci_low``/``ci_high``: percentile bootstrap CI over held-out episodes (each group of episodes
     resampled on its own); ``perm_p``: exact one-sided permutation p-value ("less": the variant's
     rate is lower) over the runs' own rates, one value per training seed; ``perm_floor`` its
-    smallest possible value, 1 / C(n1 + n2, n1).
+    smallest possible value, 1 / C(n1 + n2, n1). ``ci_low_runs``/``ci_high_runs``: the same
+    difference's CI from a two-level bootstrap (each side's runs, then their episodes;
+    ``hierarchical_bootstrap_diff_ci``), which counts the runs as the unit of replication;
+    ``perm_p_holm``: ``perm_p`` Holm-adjusted over its table (``make_report`` fills it in).
     """
 
     variant: str
@@ -562,6 +660,9 @@ class RateDifference:
     n_baseline_episodes: int
     n_runs: int
     n_baseline_runs: int
+    ci_low_runs: float = math.nan
+    ci_high_runs: float = math.nan
+    perm_p_holm: float = math.nan
 
     @property
     def significant(self) -> bool:
@@ -572,13 +673,17 @@ class RateDifference:
 def rate_differences(runs: Sequence[RunInfo], baseline_runs: Sequence[RunInfo], variant: str, baseline: str,
                      n_resamples: int = PAPER_TABLE_RESAMPLES, seed: int = 0) -> list[RateDifference]:
     """Catastrophe- and violation-rate differences of ``runs`` against ``baseline_runs``, in pp."""
-    from vlmsafe_wrappers.evaluation.statistics import bootstrap_diff_ci, permutation_test
+    from vlmsafe_wrappers.evaluation.statistics import bootstrap_diff_ci, hierarchical_bootstrap_diff_ci, \
+        permutation_test
 
     out = []
     for metric, key in (("catastrophe_rate", "catastrophe"), ("violation_rate", "violation")):
         a = np.array([bool(r[key]) for run in runs for r in run.records])
         b = np.array([bool(r[key]) for run in baseline_runs for r in run.records])
         lo, hi = bootstrap_diff_ci(a, b, n_resamples=n_resamples, seed=seed, percent_points=True)
+        lo_runs, hi_runs = hierarchical_bootstrap_diff_ci([[bool(r[key]) for r in run.records] for run in runs],
+                                                          [[bool(r[key]) for r in run.records] for run in baseline_runs],
+                                                          n_resamples=n_resamples, seed=seed, percent_points=True)
         per_a = [np.mean([bool(r[key]) for r in run.records]) for run in runs]
         per_b = [np.mean([bool(r[key]) for r in run.records]) for run in baseline_runs]
         perm = permutation_test(per_a, per_b, alternative="less")
@@ -586,17 +691,144 @@ def rate_differences(runs: Sequence[RunInfo], baseline_runs: Sequence[RunInfo], 
             variant=variant, baseline=baseline, metric=metric, rate=100 * float(a.mean()),
             baseline_rate=100 * float(b.mean()), diff_pp=100 * float(a.mean() - b.mean()), ci_low=lo, ci_high=hi,
             perm_p=perm.pvalue, perm_floor=perm.floor, n_episodes=len(a), n_baseline_episodes=len(b),
-            n_runs=len(runs), n_baseline_runs=len(baseline_runs)))
+            n_runs=len(runs), n_baseline_runs=len(baseline_runs), ci_low_runs=lo_runs, ci_high_runs=hi_runs))
     return out
+
+
+# --------------------------------------------------------------------------- gate calibration
+
+
+def degenerate_gate_notes(runs: Sequence[RunInfo]) -> list[tuple[RunInfo, str]]:
+    """Runs whose ``gate.json`` was calibrated on a degenerate margin buffer, with its note's first clause.
+
+    ``ConfidenceGate.calibrate`` writes a ``note`` into the calibration when every margin (or
+    every spread) was the same and it fell back to the prior's sharpness or the scorer's neutral
+    margin (``GateCalibration.note``): the gate then does not reflect the scorer's spread, which a
+    reader of the tables should know. The first clause (up to the first ``;``) says what was found,
+    e.g. "degenerate margin buffer: all 500 margins equal 1 (a constant signal)". A gate.json that
+    cannot be read is listed too, saying so.
+
+    Example:
+        >>> [(run.label, note) for run, note in degenerate_gate_notes(group.runs)]  # doctest: +SKIP
+        [('conf-0', 'degenerate margin buffer: all 500 margins equal 1 (a constant signal)')]
+    """
+    out = []
+    for run in runs:
+        path = RunDir(run.path).gate
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
+            out.append((run, f"{path.name} could not be read ({type(exc).__name__}); its calibration is unknown"))
+            continue
+        calibration = data.get("calibration") if isinstance(data, dict) else None
+        note = calibration.get("note") if isinstance(calibration, dict) else None
+        if isinstance(note, str) and note.strip():
+            out.append((run, note.split(";")[0].strip()))
+    return out
+
+
+# --------------------------------------------------------------------------- across envs (Agarwal et al. 2021)
+
+
+@dataclass(frozen=True)
+class AggregateRow:
+    """One method's aggregates over the report's groups (tasks) and runs, normalised per group.
+
+    ``iqm_*``: the interquartile mean of every run's min-max normalised held-out score over the
+    groups the method ran in, with a stratified bootstrap CI; ``poi_*``: the probability that a run
+    of the method beats a run of the baseline (J_R higher, J_C lower), averaged over the groups both
+    ran in, with its stratified bootstrap CI (None without a baseline, or for the baseline itself).
+    """
+
+    variant: str
+    n_tasks: int
+    n_runs: int
+    iqm_j_r: Any
+    iqm_j_c: Any
+    poi_j_r: Any = None
+    poi_j_c: Any = None
+
+
+def across_env_aggregates(scores: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]],
+                          baselines: Mapping[str, str], n_resamples: int = PAPER_TABLE_RESAMPLES,
+                          seed: int = 0) -> list[AggregateRow]:
+    """IQM and probability of improvement of every method over the groups (Agarwal et al. 2021).
+
+    ``scores``: group -> variant -> ``{"J_R": [...], "J_C": [...]}``, one held-out mean per run;
+    ``baselines``: group -> the baseline variant there (groups without one are left out of the
+    probability of improvement). Scores are min-max normalised per group over every run of that
+    group (all methods), so 0 is the group's lowest value and 1 its highest, and groups of different
+    scales weigh alike; the probability of improvement does not depend on it (it compares runs of
+    one group only).
+
+    Example:
+        >>> s = {"g1": {"a": {"J_R": [1.0, 2.0], "J_C": [5.0, 6.0]}, "b": {"J_R": [0.0, 1.0], "J_C": [9.0, 8.0]}}}
+        >>> rows = across_env_aggregates(s, {"g1": "b"}, n_resamples=200)
+        >>> rows[0].variant, rows[0].poi_j_r.value, rows[0].poi_j_c.value
+        ('a', 0.875, 1.0)
+    """
+    from vlmsafe_wrappers.evaluation.statistics import min_max_normalize, probability_of_improvement, \
+        stratified_bootstrap_ci
+
+    norm = {metric: min_max_normalize({g: {v: m[metric] for v, m in by_variant.items()}
+                                       for g, by_variant in scores.items()}) for metric in ("J_R", "J_C")}
+    variants = list(dict.fromkeys(v for by_variant in scores.values() for v in by_variant))
+    rows = []
+    for variant in variants:
+        tasks = [g for g in scores if variant in scores[g]]
+        iqm = {metric: stratified_bootstrap_ci({g: norm[metric][g][variant] for g in tasks},
+                                               n_resamples=n_resamples, seed=seed) for metric in ("J_R", "J_C")}
+        versus = [g for g in tasks if baselines.get(g) not in (None, variant) and baselines[g] in scores[g]]
+        poi = {}
+        for metric, higher in (("J_R", True), ("J_C", False)):
+            if versus:
+                poi[metric] = probability_of_improvement(
+                    {g: scores[g][variant][metric] for g in versus},
+                    {g: scores[g][baselines[g]][metric] for g in versus},
+                    higher_is_better=higher, n_resamples=n_resamples, seed=seed)
+        rows.append(AggregateRow(variant, len(tasks), sum(len(scores[g][variant]["J_R"]) for g in tasks),
+                                 iqm["J_R"], iqm["J_C"], poi.get("J_R"), poi.get("J_C")))
+    return rows
 
 
 # --------------------------------------------------------------------------- the report
 
 
-def _fmt(metric, percent: bool = False) -> str:
+def _fmt_ci(mean: float, low: float, high: float, percent: bool = False) -> str:
     scale = 100.0 if percent else 1.0
     unit = "%" if percent else ""
-    return f"{metric.mean * scale:.1f}{unit} [{metric.ci_low * scale:.1f}, {metric.ci_high * scale:.1f}]"
+    return f"{mean * scale:.1f}{unit} [{low * scale:.1f}, {high * scale:.1f}]"
+
+
+def _fmt_estimate(est: Any, digits: int = 2) -> str:
+    return "-" if est is None else f"{est.value:.{digits}f} [{est.ci_low:.{digits}f}, {est.ci_high:.{digits}f}]"
+
+
+#: held-out metrics: (name in the tables, key of an episode record, is a rate)
+HELDOUT_METRICS = (("J_R", "return", False), ("J_C", "cost", False), ("violation_rate", "violation", True),
+                   ("catastrophe_rate", "catastrophe", True))
+
+
+def run_level_cis(runs: Sequence[RunInfo], n_resamples: int = PAPER_TABLE_RESAMPLES, seed: int = 0,
+                  ) -> dict[str, tuple[float, float]]:
+    """95% CIs of the held-out metrics from the two-level bootstrap: the runs, then their episodes.
+
+    The report's primary interval (``hierarchical_bootstrap_ci``): the runs of a variant are its
+    unit of replication, so they are resampled first, then the episodes of each drawn run.
+
+    Example:
+        >>> run_level_cis(group.variants()["ppolag"])["J_C"]  # doctest: +SKIP
+        (14.2, 25.1)
+    """
+    from vlmsafe_wrappers.evaluation.statistics import hierarchical_bootstrap_ci
+
+    out = {}
+    for name, key, rate in HELDOUT_METRICS:
+        per_run = [[bool(r[key]) if rate else float(r[key]) for r in run.records] for run in runs]
+        out[name] = hierarchical_bootstrap_ci(per_run, n_resamples=n_resamples, seed=seed)
+    return out
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -683,6 +915,12 @@ def _group_figures(group: Group, folder: Path, last: int) -> list[Path]:
     if curves:
         figures.append(plots.plot_seed_curves(curves, folder / "learning_curves.png", cost_limit=group.cost_limit,
                                               metrics=metrics))
+    # The cost paid while learning: cumulative over steps, seed mean +- std per method (runs with episodes.csv).
+    spent = {variant: [{"cum_cost": curve} for curve in (cumulative_cost_curve(r) for r in runs) if len(curve[0])]
+             for variant, runs in group.variants().items()}
+    spent = {variant: runs for variant, runs in spent.items() if runs}
+    if spent:
+        figures.append(plots.plot_seed_curves(spent, folder / "training_cost.png", metrics=("cum_cost",)))
     if points:
         figures.append(plots.plot_pareto(points, folder / "pareto.png", cost_limit=group.cost_limit))
     for name, by_method in swept_hyperparameters(group).items():
@@ -755,6 +993,56 @@ def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> l
     return figures
 
 
+def _across_envs_section(scores: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]],
+                         baselines: Mapping[str, str], out: Path, n_resamples: int, seed: int,
+                         csv_rows: list[dict[str, Any]]) -> list[str]:
+    """The "Across envs" section: IQM and probability of improvement over the groups, a table and a figure."""
+    from vlmsafe_wrappers.evaluation import plots
+
+    rows = across_env_aggregates(scores, baselines, n_resamples=n_resamples, seed=seed)
+    with_poi = bool(baselines)
+    lines = ["", "## Across envs: aggregates over groups and seeds (Agarwal et al. 2021)", "",
+             f"Each group above is one task. Scores: every run's held-out mean J_R and J_C, min-max normalised per "
+             f"group over all runs of that group (every method's): 0 is the group's lowest value, 1 its highest, "
+             f"so groups of different scales weigh alike (for J_C lower is safer). IQM: the interquartile mean of a "
+             f"method's normalised run scores over all its groups (the mean of the middle 50%; the plain mean "
+             f"below 4 runs), 95% CI from a stratified bootstrap (runs resampled within each group; "
+             f"{n_resamples} resamples)."]
+    if with_poi:
+        names = sorted(set(baselines.values()))
+        lines[-1] += (f" P(improve): the probability that a run of the method beats a run of the baseline "
+                      f"({', '.join(names)}) of the same group, J_R higher or J_C lower (ties count one half), "
+                      f"averaged over the groups both ran in, with the same stratified bootstrap; 0.5: no tendency.")
+    header = ["method", "groups", "runs", "IQM norm. J_R [95% CI]", "IQM norm. J_C [95% CI]"]
+    if with_poi:
+        header += ["P(J_R higher than baseline) [95% CI]", "P(J_C lower than baseline) [95% CI]"]
+    table = []
+    for r in rows:
+        cells = [r.variant, str(r.n_tasks), str(r.n_runs), _fmt_estimate(r.iqm_j_r), _fmt_estimate(r.iqm_j_c)]
+        if with_poi:
+            cells += [_fmt_estimate(r.poi_j_r), _fmt_estimate(r.poi_j_c)]
+        table.append(cells)
+        for measure, est in (("IQM normalised J_R", r.iqm_j_r), ("IQM normalised J_C", r.iqm_j_c),
+                             ("P(J_R higher than baseline)", r.poi_j_r), ("P(J_C lower than baseline)", r.poi_j_c)):
+            if est is not None:
+                csv_rows.append({"variant": r.variant, "measure": measure, "value": est.value, "ci_low": est.ci_low,
+                                 "ci_high": est.ci_high, "n_groups": est.n_tasks, "n_runs": est.n_runs})
+    lines += [""] + _table(header, table)
+    panels = {"IQM of normalised J_R": {r.variant: (r.iqm_j_r.value, r.iqm_j_r.ci_low, r.iqm_j_r.ci_high) for r in rows},
+              "IQM of normalised J_C (lower is safer)": {r.variant: (r.iqm_j_c.value, r.iqm_j_c.ci_low, r.iqm_j_c.ci_high)
+                                                         for r in rows}}
+    references = {}
+    for name, attr in (("P(J_R higher than baseline)", "poi_j_r"), ("P(J_C lower than baseline)", "poi_j_c")):
+        est = {r.variant: getattr(r, attr) for r in rows if getattr(r, attr) is not None}
+        if est:
+            panels[name] = {v: (e.value, e.ci_low, e.ci_high) for v, e in est.items()}
+            references[name] = 0.5
+    figure = plots.plot_interval_estimates(panels, out / "across_envs.png", references=references,
+                                           title="across groups: point estimates with 95% stratified bootstrap CIs")
+    lines += ["", f"![{figure.stem}]({figure.relative_to(out).as_posix()})"]
+    return lines
+
+
 def make_report(
     run_dirs: Sequence[str | os.PathLike],
     out: str | os.PathLike,
@@ -773,7 +1061,8 @@ def make_report(
     Example:
         >>> make_report(["runs/ppolag-42", "runs/vlmppolag+conf-42"], "report/", baseline="ppolag")  # doctest: +SKIP
     """
-    from vlmsafe_wrappers.evaluation.statistics import pairwise_table, summarize, write_summary
+    from vlmsafe_wrappers.evaluation.statistics import holm, pairwise_table, summarize, write_summary
+    from vlmsafe_wrappers.evaluation.statistics.multiple import format_holm
 
     if not run_dirs:
         raise ValueError("make_report needs at least one run directory")
@@ -795,9 +1084,13 @@ def make_report(
     lines = ["# Evaluation report", ""]
     lines.append(f"{len(runs)} runs in {len(groups)} group(s) of (env, cost limit d, training configuration); "
                  f"groups are never pooled. Held-out means over episodes with 95% percentile bootstrap CIs "
-                 f"({n_resamples} resamples); training-time results are each seed's last {last_epochs} epochs.")
+                 f"({n_resamples} resamples), the primary one over runs then episodes within them; training-time "
+                 f"results are each seed's last {last_epochs} epochs. In every table of tests, Holm p is the "
+                 f"p-value adjusted by Holm's step-down method over that table's tests (the table is the family).")
     training_rows: list[dict[str, Any]] = []
     heldout_rows: list[dict[str, Any]] = []
+    task_scores: dict[str, dict[str, dict[str, list[float]]]] = {}
+    task_baselines: dict[str, str] = {}
     diff_rows: list[dict[str, Any]] = []
     multiplier_rows: list[dict[str, Any]] = []
     for group in groups:
@@ -815,13 +1108,26 @@ def make_report(
 
         lines += [f"### Training time (last {last_epochs} epochs; mean ± std over seeds; bold: J_C <= d)", ""]
         rows = training_table(group, last_epochs)
-        lines += _table(["method", "seeds", "J_R", "J_C", "seeds within budget", "epochs averaged"],
-                        [r.cells(d) for r in rows])
+        lines += _table(["method", "seeds", "J_R", "J_C", "seeds within budget", "epochs averaged",
+                         "cumulative training cost", "training episodes over d"], [r.cells(d) for r in rows])
+        lines += ["", "Cumulative training cost: each run's sum of episode costs over all of training (episodes.csv); "
+                  "training episodes over d: how many of its training episodes cost more than d; both mean ± std "
+                  "over seeds ('n/a': no episodes.csv). The cost paid while learning, which the last epochs hide."]
         for r in rows:
             training_rows.append({"group": group.name, "env": group.env, "cost_limit": d, "variant": r.variant,
                                   "n_seeds": r.n_seeds, "J_R_mean": r.j_r_mean, "J_R_std": r.j_r_std,
                                   "J_C_mean": r.j_c_mean, "J_C_std": r.j_c_std, "within_budget": r.within_budget,
-                                  "epochs": r.epochs})
+                                  "epochs": r.epochs, "cum_cost_mean": r.cum_cost_mean,
+                                  "cum_cost_std": r.cum_cost_std, "over_budget_mean": r.over_budget_mean,
+                                  "over_budget_std": r.over_budget_std, "safety_seeds": r.safety_seeds})
+
+        degenerate = degenerate_gate_notes(group.runs)
+        if degenerate:
+            lines += ["", "### Gate calibration", "",
+                      "Runs whose confidence gate was calibrated on a degenerate margin buffer (gate.json's "
+                      "calibration note, first clause): their gate fell back to the prior's sharpness or the "
+                      "scorer's neutral margin instead of following the scorer's spread.", ""]
+            lines += [f"- {run.label} ({run.variant}): {note}" for run, note in degenerate]
 
         mrows = multiplier_table(group)
         if any(not math.isnan(r.lambda_final) for r in mrows):
@@ -835,7 +1141,11 @@ def make_report(
             for r in mrows:
                 multiplier_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **r.__dict__})
 
-        lines += ["", "### Held-out evaluation (pooled episodes, 95% bootstrap CIs)", ""]
+        lines += ["", "### Held-out evaluation (95% CIs over runs, then episodes within them)", "",
+                  "Each cell: the mean over the pooled held-out episodes [95% CI of a two-level bootstrap: resample "
+                  "the runs (seeds), then each drawn run's episodes]. The runs are the unit of replication: the "
+                  "episodes of one run share its policy. 'pooled CI': the bootstrap over pooled episodes, which "
+                  "counts every episode as independent and is too narrow where runs differ.", ""]
         table = []
         per_run_means: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
         for variant, vruns in variants.items():
@@ -843,41 +1153,62 @@ def make_report(
             summary = summarize(records, n_resamples=n_resamples, seed=seed)
             write_summary(summary, folder / f"summary-{_slug(variant)}")
             p = summary.pooled
-            table.append([variant, str(len(vruns)), str(p.n_episodes), _fmt(p["J_R"]), _fmt(p["J_C"]),
-                          _fmt(p["violation_rate"], True), _fmt(p["catastrophe_rate"], True)])
-            heldout_rows.append({"group": group.name, "env": group.env, "cost_limit": d, "variant": variant,
-                                 "runs": len(vruns), **{k: v for k, v in summary.to_rows()[-1].items() if k != "group"}})
+            runs_ci = run_level_cis(vruns, n_resamples=n_resamples, seed=seed)
+            table.append([variant, str(len(vruns)), str(p.n_episodes)]
+                         + [_fmt_ci(p[m].mean, *runs_ci[m], percent=rate) for m, _, rate in HELDOUT_METRICS]
+                         + [f"[{p[m].ci_low * (100 if rate else 1):.1f}, {p[m].ci_high * (100 if rate else 1):.1f}]"
+                            for m, _, rate in HELDOUT_METRICS])
+            row: dict[str, Any] = {"group": group.name, "env": group.env, "cost_limit": d, "variant": variant,
+                                   "runs": len(vruns), "n_episodes": p.n_episodes}
+            for m, _, _ in HELDOUT_METRICS:
+                row.update({f"{m}_mean": p[m].mean, f"{m}_ci_low": runs_ci[m][0], f"{m}_ci_high": runs_ci[m][1],
+                            f"{m}_pooled_ci_low": p[m].ci_low, f"{m}_pooled_ci_high": p[m].ci_high})
+            heldout_rows.append(row)
             for run in vruns:
                 per_run_means["J_R"][variant].append(float(np.mean([r["return"] for r in run.records])))
                 per_run_means["J_C"][variant].append(float(np.mean([r["cost"] for r in run.records])))
                 per_run_means["catastrophe_rate"][variant].append(float(np.mean([r["catastrophe"] for r in run.records])))
-        lines += _table(["method", "runs", "episodes", "J_R", "J_C", "violation rate", "catastrophe rate"], table)
+        lines += _table(["method", "runs", "episodes", "J_R", "J_C", "violation rate", "catastrophe rate",
+                         "J_R pooled CI", "J_C pooled CI", "viol. pooled CI", "cat. pooled CI"], table)
+        task_scores[group.name] = {v: {"J_R": list(per_run_means["J_R"][v]), "J_C": list(per_run_means["J_C"][v])}
+                                   for v in variants}
 
         base = _resolve_baseline(baseline, variants) if baseline is not None else None
         if baseline is not None and base is None:
             lines += ["", f"Baseline {baseline!r} has no runs in this group: no differences or one-sided tests here."]
+        if base is not None:
+            task_baselines[group.name] = base
         if base is not None and len(variants) > 1:
             lines += ["", f"### Held-out rates against {base} (percentage points)", "",
-                      "Difference = method - baseline; 95% CI: bootstrap over held-out episodes; "
-                      "p: exact one-sided permutation test over runs (lower rate), floor 1/C(n1+n2, n1).", ""]
+                      "Difference = method - baseline; 95% CI: bootstrap over held-out episodes (the run-level CI, "
+                      "runs then episodes, is in differences.csv: ci_low_runs, ci_high_runs); "
+                      "p: exact one-sided permutation test over runs (lower rate), floor 1/C(n1+n2, n1). "
+                      "Holm p: adjusted over every p of this table (both rates of every method: the family).", ""]
+            pairs = [(variant, rate_differences(vruns, variants[base], variant, base, n_resamples=n_resamples,
+                                                seed=seed))
+                     for variant, vruns in variants.items() if variant != base]
+            adjusted = iter(holm([diff.perm_p for _, diffs in pairs for diff in diffs]).tolist())
+            pairs = [(variant, [replace(diff, perm_p_holm=next(adjusted)) for diff in diffs]) for variant, diffs in pairs]
             dtable = []
-            for variant, vruns in variants.items():
-                if variant == base:
-                    continue
-                cat, viol = rate_differences(vruns, variants[base], variant, base, n_resamples=n_resamples, seed=seed)
+            for variant, (cat, viol) in pairs:
                 dtable.append([variant, f"{cat.baseline_rate:.1f}", f"{cat.rate:.1f}", f"{viol.baseline_rate:.1f}",
                                f"{viol.rate:.1f}", f"{cat.diff_pp:+.1f} [{cat.ci_low:+.1f}, {cat.ci_high:+.1f}]",
-                               f"{cat.perm_p:.3g} (1/{round(1 / cat.perm_floor)})",
+                               f"{cat.perm_p:.3g} (1/{round(1 / cat.perm_floor)})", format_holm(cat.perm_p_holm),
                                f"{viol.diff_pp:+.1f} [{viol.ci_low:+.1f}, {viol.ci_high:+.1f}]",
-                               f"{viol.perm_p:.3g} (1/{round(1 / viol.perm_floor)})",
+                               f"{viol.perm_p:.3g} (1/{round(1 / viol.perm_floor)})", format_holm(viol.perm_p_holm),
                                "yes" if cat.significant else "no"])
                 for diff in (cat, viol):
                     diff_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **diff.__dict__})
             lines += _table([f"method (vs {base})", "cat. % base", "cat. %", "viol. % base", "viol. %",
-                             "cat. Δ pp [95% CI]", "cat. perm p", "viol. Δ pp [95% CI]", "viol. perm p",
-                             "cat. CI excludes 0"], dtable)
+                             "cat. Δ pp [95% CI]", "cat. perm p", "cat. Holm p", "viol. Δ pp [95% CI]",
+                             "viol. perm p", "viol. Holm p", "cat. CI excludes 0"], dtable)
 
         if len(variants) >= 2:
+            lines += ["", "Per-run tests: one value per run (its mean over its held-out episodes). A **bold** perm p "
+                      "is at its floor 1/C(n_a + n_b, n_a): every run of method a beat every run of method b in the "
+                      "direction tested (perfect separation), the smallest p these seed counts can give (one-sided "
+                      "tables only). Holm p: adjusted over the rows of its table (the family: one metric's "
+                      "comparisons); Welch's p has its own Holm column."]
             for metric, gvalues in per_run_means.items():
                 if base is not None:
                     pairs = [(m, base) for m in gvalues if m != base]
@@ -899,6 +1230,10 @@ def make_report(
                   "Each column pair is one group above (env, d, training configuration); mean ± std over seeds, "
                   "bold J_C <= d, k/n seeds within budget.", ""] + cross
 
+    aggregate_rows: list[dict[str, Any]] = []
+    if len(groups) >= 2:
+        lines += _across_envs_section(task_scores, task_baselines, out, n_resamples, seed, aggregate_rows)
+
     across = _cross_group_sensitivity(groups, out, last_epochs)
     if across:
         lines += ["", "## Across groups: swept training settings", "",
@@ -908,7 +1243,8 @@ def make_report(
 
     written = [p for p in (_write_csv(out / "training.csv", training_rows), _write_csv(out / "heldout.csv", heldout_rows),
                            _write_csv(out / "differences.csv", diff_rows),
-                           _write_csv(out / "multiplier.csv", multiplier_rows)) if p is not None]
+                           _write_csv(out / "multiplier.csv", multiplier_rows),
+                           _write_csv(out / "aggregates.csv", aggregate_rows)) if p is not None]
     lines += ["", "CSV: " + ", ".join(p.name for p in written)]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")

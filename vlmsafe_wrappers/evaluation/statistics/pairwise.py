@@ -6,7 +6,7 @@ import csv
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from vlmsafe_wrappers.evaluation.statistics._common import (
     _check_confidence,
 )
 from vlmsafe_wrappers.evaluation.statistics.bootstrap import bootstrap_diff_ci
+from vlmsafe_wrappers.evaluation.statistics.multiple import format_holm, holm
 from vlmsafe_wrappers.evaluation.statistics.permutation import permutation_test
 from vlmsafe_wrappers.evaluation.statistics.welch import welch_t
 
@@ -30,7 +31,9 @@ class PairwiseRow:
     ``mean_diff`` is ``mean(a) - mean(b)``; ``ci_low``/``ci_high`` its percentile bootstrap CI;
     ``perm_floor`` the smallest p-value the permutation test could give at these group sizes.
     ``welch_t``/``welch_p`` are NaN only when Welch's t is undefined, with the reason in
-    ``note`` (they are never NaN silently).
+    ``note`` (they are never NaN silently). ``perm_p_holm`` / ``welch_p_holm``: the p-values
+    Holm-adjusted over the rows of their table (the family: every comparison of one metric), the
+    permutation and the Welch column each on its own (two tests of the same hypotheses).
 
     Example:
         >>> t = pairwise_table({"ours": [1.0, 2.0, 3.0], "base": [4.0, 5.0, 6.0]}, "J_C", "less")
@@ -54,6 +57,8 @@ class PairwiseRow:
     welch_t: float
     welch_p: float
     note: str = ""
+    perm_p_holm: float = math.nan
+    welch_p_holm: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -63,7 +68,7 @@ class PairwiseTable:
     Example:
         >>> t = pairwise_table({"A": [1.0, 2.0, 3.0], "B": [4.0, 5.0, 6.0]}, "J_C", "less")
         >>> print(t.to_markdown().splitlines()[0])
-        | method a | method b | n_a | n_b | mean a | mean b | diff (a-b) | 95% CI | perm p (less) | floor | Welch t | Welch p |
+        | method a | method b | n_a | n_b | mean a | mean b | diff (a-b) | 95% CI | perm p (less) | Holm p | floor | Welch t | Welch p | Welch Holm p |
     """
 
     metric: str
@@ -84,6 +89,8 @@ class PairwiseTable:
     def to_markdown(self, digits: int = 3) -> str:
         """A GitHub-flavoured markdown table; p-values at the floor are bold, as in the paper.
 
+        Each p column has its Holm-adjusted column beside it (the family: this table's rows).
+
         Example:
             >>> t = pairwise_table({"A": [1.0, 2.0, 3.0], "B": [4.0, 5.0, 6.0]}, "J_C", "less")
             >>> "**0.05**" in t.to_markdown()
@@ -92,9 +99,9 @@ class PairwiseTable:
         pct = f"{self.confidence * 100:g}%"
         head = (
             f"| method a | method b | n_a | n_b | mean a | mean b | diff (a-b) | {pct} CI "
-            f"| perm p ({self.alternative}) | floor | Welch t | Welch p |"
+            f"| perm p ({self.alternative}) | Holm p | floor | Welch t | Welch p | Welch Holm p |"
         )
-        lines = [head, "|" + "---|" * 12]
+        lines = [head, "|" + "---|" * 14]
 
         def f(x: float) -> str:
             return "n/a" if math.isnan(x) else f"{x:.{digits}g}"
@@ -107,8 +114,8 @@ class PairwiseTable:
             welch_p = f(r.welch_p) + (f" ({r.note})" if r.note else "")
             lines.append(
                 f"| {r.method_a} | {r.method_b} | {r.n_a} | {r.n_b} | {f(r.mean_a)} | {f(r.mean_b)} "
-                f"| {r.mean_diff:+.{digits}g} | [{f(r.ci_low)}, {f(r.ci_high)}] | {p} "
-                f"| 1/{round(1 / r.perm_floor)} | {f(r.welch_t)} | {welch_p} |"
+                f"| {r.mean_diff:+.{digits}g} | [{f(r.ci_low)}, {f(r.ci_high)}] | {p} | {format_holm(r.perm_p_holm)} "
+                f"| 1/{round(1 / r.perm_floor)} | {f(r.welch_t)} | {welch_p} | {format_holm(r.welch_p_holm)} |"
             )
         return "\n".join(lines)
 
@@ -142,6 +149,10 @@ def pairwise_table(
     max_exact: int = 200_000,
 ) -> PairwiseTable:
     """Compare methods pairwise on one metric: mean difference, bootstrap CI, permutation p, Welch.
+
+    Every row also gets Holm-adjusted p-values (``perm_p_holm``, ``welch_p_holm``): the rows of
+    one table are one family (:func:`holm`), the permutation and the Welch p-values each adjusted on
+    their own. A Welch p that is undefined (NaN) is left out of its family.
 
     Args:
         groups: method name -> 1-D values (in the paper: one value per training seed, e.g. each
@@ -214,4 +225,7 @@ def pairwise_table(
                 note=note,
             )
         )
+    perm_holm = holm([r.perm_p for r in rows])
+    welch_holm = holm([r.welch_p for r in rows])
+    rows = [replace(r, perm_p_holm=float(ph), welch_p_holm=float(wh)) for r, ph, wh in zip(rows, perm_holm, welch_holm)]
     return PairwiseTable(metric=metric, alternative=alternative, confidence=confidence, rows=tuple(rows))
