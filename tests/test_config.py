@@ -67,6 +67,56 @@ def test_paper_preset_is_the_papers_table():
         resolve_train_config({"preset": "paper", "env": "Pendulum-v1", "method": "ppolag", "algo": "sac"})
 
 
+@pytest.mark.parametrize("preset", ["paper", "paper-sb3"])
+def test_paper_and_paper_sb3_are_the_same_table(preset):
+    cfg = resolve_train_config({"preset": preset, "env": "CartPole-v1", "method": "vlmppolag+conf", "scorer": "oracle"})
+    for name, (value, get) in PAPER_TABLE.items():
+        assert get(cfg) == value, name
+
+
+def test_paper_preset_runs_the_table_on_omnisafes_internals():
+    """Each value the paper's table leaves open, from OmniSafe's code the paper ran (omnisafe @ 15603dd7)."""
+    env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
+    paper = resolve_train_config({"preset": "paper", "env": env, "method": "ppolag"})
+    old = resolve_train_config({"preset": "paper-sb3", "env": env, "method": "ppolag"})
+    a, b = paper.algo_kwargs, old.algo_kwargs
+    # configs/on-policy/PPOLag.yaml algo_cfgs obs_normalize True; envs/wrapper.py ObsNormalize clips at 5.
+    assert (paper.obs_normalize, paper.obs_clip) == (True, 5.0) and old.obs_normalize is False
+    # OmniSafe passes the Gaussian's sample unclipped (onpolicy_adapter.py), but the paper's own envs
+    # (CarReach, RaceTrack) refuse an action outside their bounds: paper clips, as paper-sb3.
+    assert paper.clip_actions is True and old.clip_actions is True
+    # policy_gradient.py _init_log: Metrics/EpCost over a window of 50 episodes (the benchmark's code).
+    assert paper.cost_window == 50 and old.cost_window is None
+    # PPOLag.yaml: kl_early_stop True after each whole pass (policy_gradient.py _update), target_kl 0.02,
+    # max_grad_norm 40, entropy_coef 0.
+    assert (a["kl_stop"], a["target_kl"], a["max_grad_norm"], a["ent_coef"]) == ("omnisafe", 0.02, 40.0, 0.0)
+    assert (b["kl_stop"], b["target_kl"], b["max_grad_norm"]) == ("sb3", None, 0.5)
+    # torch.optim.Adam's default eps (OmniSafe builds its optimizers without one); SB3's policies use 1e-5.
+    assert paper.policy_kwargs["optimizer_kwargs"] == {"eps": 1e-8} and "optimizer_kwargs" not in old.policy_kwargs
+    # The table itself is the paper's in both: 40 epochs of minibatch 64, lr 3e-4 / critic 1e-3, 2 x 256.
+    assert (a["n_epochs"], a["batch_size"], a["learning_rate"], paper.critic_lr) == (40, 64, 3e-4, 1e-3)
+    assert paper.policy_kwargs["net_arch"] == [256, 256] and paper.steps_per_epoch == 2000
+    cpo = resolve_train_config({"preset": "paper", "env": env, "method": "cpo"}).algo_kwargs
+    # CPO.yaml: target_kl 0.01, cg_iters 15, cg_damping 0.1; cpo.py _cpo_search_step: 20 steps, decay 0.8,
+    # J_C - d unscaled. The table's critic rows stay: 40 updates of minibatch 64 at 1e-3.
+    assert (cpo["target_kl"], cpo["cg_max_steps"], cpo["cg_damping"], cpo["line_search_max_iter"],
+            cpo["line_search_shrinking_factor"], cpo["cost_normalization"]) == (0.01, 15, 0.1, 20, 0.8, "none")
+    assert (cpo["n_critic_updates"], cpo["batch_size"], cpo["cost_learning_rate"]) == (40, 64, 1e-3)
+    p3o = resolve_train_config({"preset": "paper", "env": env, "method": "p3o"})
+    assert p3o.cost_window is None  # P3O's J_C is its rollout's own
+
+
+def test_a_run_saved_with_the_old_paper_preset_reads_as_paper_sb3():
+    from vlmsafe_wrappers.runner.methods import PRESET_REVISION, upgrade_run_config
+
+    old = {"method_config": {"name": "ppolag", "hyper": {"lambda_optimizer": "adam"}},
+           "train_config": {"method": "ppolag", "hyper": {}, "preset": "paper"}}
+    assert upgrade_run_config(old)["train_config"]["preset"] == "paper-sb3"
+    assert "paper-sb3" in upgrade_run_config(old)["upgraded"]
+    new = {**old, "preset_revision": PRESET_REVISION}
+    assert upgrade_run_config(new)["train_config"]["preset"] == "paper"
+
+
 def test_sb3_preset_is_sb3s_own_defaults():
     from stable_baselines3 import PPO
 

@@ -207,7 +207,9 @@ def test_a_run_saved_before_the_move_loads_and_resumes(tmp_path, run):
     # Algorithm arguments added since are written out at their defaults (PPOLag's kl_stop: SB3's stop, as it ran).
     added = {k: v for k, v in resumed["algo_kwargs"].items() if k not in saved["algo_kwargs"]}
     assert added == ({"kl_stop": "sb3"} if run == "ppolag_run" else {})
-    assert {k: resumed[k] for k in saved} == {**saved, "timesteps": 256,  # fields 0.2 added may be new
+    # The paper preset now runs on OmniSafe's internals; what this run trained is paper-sb3's, and it says so.
+    preset = "paper-sb3" if saved["preset"] == "paper" else saved["preset"]
+    assert {k: resumed[k] for k in saved} == {**saved, "timesteps": 256, "preset": preset,  # fields 0.2 added may be new
                                               "hyper": {**saved["hyper"], **pinned},
                                               "algo_kwargs": {**saved["algo_kwargs"], **added}}
     assert (out / "checkpoints" / "step-000000000256" / "manifest.json").is_file()

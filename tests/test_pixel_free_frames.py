@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import vlmsafe_wrappers.envs  # noqa: E402,F401  (registers vlmsafe/*)
-import vlmsafe_wrappers.runner.training as training  # noqa: E402
+import vlmsafe_wrappers.runner.parts as parts  # noqa: E402  (EnvFactory's home: where its names are looked up)
 from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
 from vlmsafe_wrappers.runner.training import EnvFactory, PixelFreeFrames, train  # noqa: E402
 from vlmsafe_wrappers.wrappers import RenderFrame  # noqa: E402
@@ -77,7 +77,7 @@ def _rows(path):
 @pytest.mark.parametrize("method", ["vlmppolag", "vlmppolag+conf"])
 def test_an_oracle_run_trains_as_the_run_that_renders(tmp_path, monkeypatch, method):
     train(TrainConfig(method=method, **ORACLE_RUN), tmp_path / "free", progress_bar=False)
-    monkeypatch.setattr(training, "PixelFreeFrames", RenderFrame)  # the stack that renders every frame
+    monkeypatch.setattr(parts, "PixelFreeFrames", RenderFrame)  # the stack that renders every frame
     calls = _count_renders(monkeypatch)
     train(TrainConfig(method=method, **ORACLE_RUN), tmp_path / "rendered", progress_bar=False)
     assert calls[0] > 600  # the comparison run really rendered (reset frames and every step)

@@ -65,7 +65,8 @@ def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
     assert (out / "report" / "report.md").is_file()
     if name.startswith("omnisafe"):
         _the_logs_continue_a_study_and_draw_its_figure(out, tmp_path, name)
-    else:  # the budget run's table and figure (plot_budget_curve.py), here from the smoke's ppolag run
+    elif name.startswith("paper_comparison"):  # the budget run's table and figure (plot_budget_curve.py), from
+        # the smoke's ppolag run
         run = next(p for p in runs if "__ppolag__" in p.name)
         budget = subprocess.run([sys.executable, str(STUDIES / "plot_budget_curve.py"), str(run), "--every", "100",
                                  "--out", str(tmp_path / "budget.png")], capture_output=True, text=True, timeout=300)

@@ -226,3 +226,25 @@ def test_vlmsafe_train_fits_once_records_the_fit_and_resumes_with_it(tmp_path):
     assert again == saved
     rows = (run / "progress.csv").read_text().splitlines()
     assert len(rows) == 1 + 4  # 1024 steps / 256 per rollout
+
+
+@pytest.mark.slow
+def test_a_resume_with_the_request_alone_goes_on_with_the_fitted_surrogate(tmp_path):
+    """A sweep's trial (or the same flags again) holds the request, the run its fit: the same run, no refit."""
+    run = tmp_path / "run"
+    kwargs = json.dumps({"fit_policy": "shipped", "fit_frames": 3000})
+    base = [sys.executable, "-m", "vlmsafe_wrappers", "train", "--env", "vlmsafe/CarReach-v0", "--method", "vlmppolag",
+            "--scorer", "surrogate", "--scorer-kwargs", kwargs, "--preset", "sb3", "--n-steps", "256", "--frame-size",
+            "16", "--env-kwargs", '{"width": 16, "height": 16}', "--checkpoint-every", "256", "--no-progress",
+            "--out", str(run)]
+    first = subprocess.run(base + ["--timesteps", "256"], capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    fitted = json.loads((run / "config.json").read_text())["train_config"]["scorer_kwargs"]
+    again = subprocess.run(base + ["--timesteps", "512", "--resume"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "fitting" not in again.stdout
+    assert json.loads((run / "config.json").read_text())["train_config"]["scorer_kwargs"] == fitted
+    other = subprocess.run(base[:-2] + ["--out", str(run), "--timesteps", "768", "--resume", "--scorer-kwargs",
+                                        json.dumps({"fit_policy": "shipped", "fit_frames": 3000, "auc": 0.7})],
+                           capture_output=True, text=True, timeout=600)
+    assert other.returncode == 2 and "scorer_kwargs" in other.stderr  # another request is another run

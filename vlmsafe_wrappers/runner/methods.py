@@ -269,6 +269,11 @@ _CHANGED_IN_0_2: dict[str, tuple[Any, str, dict[str, Any]]] = {
 }
 
 
+#: Written into every run's config.json (``preset_revision``): 2 since the ``paper`` preset runs the
+#: paper's table on OmniSafe's internals; a run without it trained ``paper`` as ``paper-sb3`` has it.
+PRESET_REVISION = 2
+
+
 def upgrade_run_config(config: dict[str, Any]) -> dict[str, Any]:
     """A run's ``config.json`` with its ``train_config`` naming, in 0.2's terms, what the run trained.
 
@@ -306,6 +311,12 @@ def upgrade_run_config(config: dict[str, Any]) -> dict[str, Any]:
         # 0.2's paper preset steps lambda with Adam, as OmniSafe (which the paper ran) does.
         notes.append("preset 'paper' as saved before 0.2: lambda_optimizer sgd")
         hyper["lambda_optimizer"] = "sgd"
+    preset = train_config.get("preset")
+    if preset == "paper" and config.get("preset_revision", 1) < PRESET_REVISION:
+        # The paper preset moved onto OmniSafe's internals; what such a run trained is paper-sb3's.
+        notes.append("preset 'paper' as saved before it ran on OmniSafe's internals: paper-sb3")
+        preset = "paper-sb3"
     if not notes:
         return config
-    return {**config, "train_config": {**train_config, "method": name, "hyper": hyper}, "upgraded": "; ".join(notes)}
+    return {**config, "train_config": {**train_config, "method": name, "hyper": hyper, "preset": preset},
+            "upgraded": "; ".join(notes)}

@@ -1,4 +1,5 @@
-"""Named starting points for a training configuration: ``sb3`` (SB3's own defaults) and ``paper``.
+"""Named starting points for a training configuration: ``sb3`` (SB3's own defaults), ``paper`` (the
+paper's table on OmniSafe's internals), ``paper-sb3`` (the table on SB3's) and ``omnisafe``.
 
 A preset gives the first values of a train block; the block's keys override them, and
 command-line flags override the block (``vlmsafe_wrappers.runner.config.resolve_train_config``).
@@ -93,16 +94,42 @@ OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
             "max_grad_norm": 40.0, "ent_coef": 0.0, "cost_window": None},
 }
 
+#: The ``paper`` preset: the paper's table (``PAPER_PRESET``, ``PAPER_ALGO_ARGS``) on the internals of
+#: OmniSafe, which the paper ran (a fork of it; its appendix: "all baselines use the OmniSafe
+#: implementations"): ``OMNISAFE_PRESET``'s observation normalization (clip 5) and 50-episode J_C
+#: window (actions stay clipped: the paper's envs refuse out-of-bounds ones), and of ``OMNISAFE_ALGO_ARGS`` the rows' internals the paper's table does not
+#: set: PPO's whole-pass KL stop at target_kl 0.02, max_grad_norm 40 and no entropy bonus; CPO's
+#: target_kl 0.01, 15 CG steps (damping 0.1), a 20-step line search shrinking by 0.8 and J_C - d as it
+#: is; FOCOPS/CUP/P3O their KL bounds and max_grad_norm. Adam's eps is torch's 1e-8, as OmniSafe's
+#: optimizers (SB3's policies use 1e-5). ``paper-sb3`` is the table on SB3's internals (this
+#: toolkit's ``paper`` before 0.3): docs/methods.md lists each difference.
+_OMNISAFE_INTERNALS = ("target_kl", "kl_stop", "max_grad_norm", "ent_coef", "cg_max_steps", "cg_damping",
+                       "line_search_max_iter", "line_search_shrinking_factor", "cost_normalization", "cost_window")
+PAPER_OMNISAFE_PRESET: dict[str, Any] = {
+    **PAPER_PRESET,
+    # Not OmniSafe's unclipped actions: the paper's own envs (vlmsafe/CarReach-v0, the RaceTrack levels) refuse an
+    # action outside their bounds, so the paper's runs there cannot have passed one; --no-clip-actions gives
+    # OmniSafe's rule where an env clamps (the MuJoCo velocity tasks).
+    **{k: OMNISAFE_PRESET[k] for k in ("obs_normalize", "obs_clip", "cost_window")},
+    "optimizer_kwargs": {"eps": 1e-8},
+}
+PAPER_OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
+    algo: {**row, **{k: v for k, v in OMNISAFE_ALGO_ARGS[algo].items() if k in _OMNISAFE_INTERNALS}}
+    for algo, row in PAPER_ALGO_ARGS.items()
+}
+
 #: Multiplier settings of a preset, applied to the methods that have the hyperparameter (a method
 #: without a multiplier optimizer, such as cppopid or cpo, has nothing for them to set). Both the
 #: paper (which ran OmniSafe) and OmniSafe step lambda with Adam, lr eta1 = 0.035.
 PRESET_METHOD_HYPER: dict[str, dict[str, Any]] = {"paper": {"lambda_optimizer": "adam"},
+                                                  "paper-sb3": {"lambda_optimizer": "adam"},
                                                   "omnisafe": {"lambda_optimizer": "adam"}}
 
 #: Named starting points for a train block. ``sb3`` is empty: every value is SB3's own default.
-PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_PRESET, "omnisafe": OMNISAFE_PRESET}
+PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_OMNISAFE_PRESET, "paper-sb3": PAPER_PRESET,
+                                      "omnisafe": OMNISAFE_PRESET}
 
-_PRESET_ALGO_ARGS = {"paper": PAPER_ALGO_ARGS, "omnisafe": OMNISAFE_ALGO_ARGS}
+_PRESET_ALGO_ARGS = {"paper": PAPER_OMNISAFE_ALGO_ARGS, "paper-sb3": PAPER_ALGO_ARGS, "omnisafe": OMNISAFE_ALGO_ARGS}
 
 
 def preset_values(name: str, algo: str = "ppo", method_hyper: Any = ()) -> dict[str, Any]:

@@ -79,3 +79,27 @@ def surrogate_factory_kwargs(cfg: Any) -> dict[str, Any] | None:
         raise ValueError("the surrogate VLM is not fitted yet: build the run with build_training (it fits it) or call "
                          "vlmsafe_wrappers.runner.surrogate.fit_surrogate_config(cfg) first")
     return model.to_dict()
+
+
+def requested_settings(kwargs: Any, env_id: str) -> dict[str, Any]:
+    """What a user asked of the surrogate: its declared settings (defaults filled in), seed, and the fit's
+    rollouts (``shipped``/None resolved to the path), without what the fit found.
+
+    A run's config.json holds the fitted model; the configuration that asked for it (a sweep's
+    trial, the same flags again) holds only the request. The two are the same run when these agree.
+
+    Example:
+        >>> env = "vlmsafe/CarReach-v0"
+        >>> requested_settings({"auc": 0.7, "signal": 2.0, "offset": 0.1, "scale": 0.3, "fit": {},
+        ...                     "fit_policy": str(default_fit_policy(env))}, env) == requested_settings({"auc": 0.7}, env)
+        True
+    """
+    from vlmsafe_wrappers.envs.surrogate import DECLARED, SurrogateModel
+
+    kwargs = dict(kwargs or {})
+    default = SurrogateModel()
+    out: dict[str, Any] = {k: kwargs.get(k, getattr(default, k)) for k in (*DECLARED, "seed")}
+    out["fit_frames"] = kwargs.get("fit_frames", FIT_FRAMES)
+    policy = kwargs.get("fit_policy")
+    out["fit_policy"] = str(default_fit_policy(env_id)) if policy in (None, SHIPPED) else str(policy)
+    return out
