@@ -9,34 +9,23 @@ re-exports every name here.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import platform
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from vlmsafe_wrappers.fileio import StateFileError, atomic_write_bytes, read_json
-from vlmsafe_wrappers.lagrange import (
-    AnticipatoryLagrange,
-    LagrangeRule,
-    PIDLagrange,
-    TwoMultiplierLagrange,
-    VLGLagrange,
-)
-from vlmsafe_wrappers.runner.algorithms import (PPOLAG_ALGOS, method_algorithm_kwargs, model_class, option_label,
-                                               sb3_model_arguments)
+from vlmsafe_wrappers.fileio import StateFileError
+from vlmsafe_wrappers.runner.algorithms import model_class, option_label
 from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import Method
-from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
-from vlmsafe_wrappers.runner.scorers import is_custom_scorer, reads_state
+from vlmsafe_wrappers.runner.rundir import RunDir
+from vlmsafe_wrappers.runner.scorers import reads_state
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
 from vlmsafe_wrappers.stack import make_env
 from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, UnclippedActions, VLMScore
-from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
 from vlmsafe_wrappers.wrappers.render_frame import as_rendered_frame
 
 
