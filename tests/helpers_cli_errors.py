@@ -21,6 +21,10 @@ import runpy
 import signal
 import sys
 import tempfile
+import time
+
+import gymnasium as gym
+import numpy as np
 
 #: seconds one forked command may run before it is killed (a case must fail fast; none comes close)
 CASE_TIMEOUT_S = 240
@@ -29,6 +33,57 @@ CASE_TIMEOUT_S = 240
 def scorer_with_a_bug(**kwargs):
     """A custom scorer factory (``--scorer helpers_cli_errors:scorer_with_a_bug``) whose code has a bug."""
     return 1 / 0
+
+
+class _AllDanger:
+    """A scorer class (what a factory should return an instance of)."""
+
+    def score(self, frames):
+        import numpy as np
+
+        from vlmsafe_wrappers.scoring.base import Scores
+
+        n = len(frames)
+        return Scores(reward=np.zeros(n), cost=np.ones(n), margin=-np.ones(n))
+
+
+def scorer_returning_a_class(**kwargs):
+    """A custom scorer factory (``--scorer helpers_cli_errors:scorer_returning_a_class``) that forgot the ``()``."""
+    return _AllDanger
+
+
+class HangingEnv(gym.Env):
+    """An env whose step number ``hang_at`` (or reset number ``hang_at``, with ``hang_in="reset"``) never returns.
+
+    ``--env helpers_cli_errors:HangingEnv-v0`` (this module on PYTHONPATH). Episodes last 4 steps;
+    every step costs 0.1 (``info["cost"]``).
+    """
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, hang_at: int = 10, hang_in: str = "step") -> None:
+        self.hang_at, self.hang_in = hang_at, hang_in
+        self.steps = self.resets = self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.resets += 1
+        if self.hang_in == "reset" and self.resets == self.hang_at:
+            time.sleep(10**6)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.steps += 1
+        if self.hang_in == "step" and self.steps == self.hang_at:
+            time.sleep(10**6)
+        self.t += 1
+        return np.zeros(2, np.float32), 1.0, False, self.t >= 4, {"cost": 0.1}
+
+
+if "HangingEnv-v0" not in gym.registry:  # run as the fork server and imported by a child: registered once
+    gym.register("HangingEnv-v0", entry_point=HangingEnv)
 
 
 def _child(argv: list[str], env: dict[str, str], out: int, err: int) -> None:

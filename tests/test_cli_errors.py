@@ -154,6 +154,49 @@ CASES = [
       names=["--calibration-frames", "--no-calibrate"], heavy=True),
     T("train-unknown-prompt-set", "train", "--env", CARREACH, "--scorer", "oracle", "--prompts", "nosuchset",
       "--out", "{W}/o", names=["--prompts", "'nosuchset'", "driving"], heavy=True),
+    # ---- issue 34: a good message that used to come with a traceback and exit 1
+    T("train-vlm-model-offline", "train", "--env", CARREACH, "--scorer", "yesno", "--vlm-model", "some/hub-id",
+      "--out", "{W}/o", env=OFFLINE,
+      names=["--vlm-model 'some/hub-id'", "HF_HUB_OFFLINE is set", "huggingface-cli download some/hub-id",
+             "--vlm-model ./hub-id"], heavy=True),
+    T("train-clip-checkpoint-garbage", "train", "--env", CARREACH, "--clip-pretrained", "{W}/garbage.safetensors",
+      "--out", "{W}/o", names=["{W}/garbage.safetensors", "header too large", "damaged", "re-download"], heavy=True),
+    T("train-scorer-factory-returns-a-class", "train", "--env", CARREACH, "--scorer",
+      "helpers_cli_errors:scorer_returning_a_class", "--out", "{W}/o", env={"PYTHONPATH": str(TESTS)},
+      names=["'helpers_cli_errors:scorer_returning_a_class'", "returned the class _AllDanger", "an instance",
+             "_AllDanger(...)"], heavy=True),
+    T("sweep-cluster-unreachable", "sweep", "--config", "{W}/sweep_tiny.yaml", "--address", "127.0.0.1:1",
+      "--out", "{W}/sweep_unreachable",
+      names=["cannot reach the Ray cluster at 127.0.0.1:1", "ray start --head", "--address"], heavy=True),
+    T("sweep-no-node-fits", "sweep", "--config", "{W}/sweep_gpus.yaml", "--out", "{W}/sweep_gpus",
+      names=["no node of", "GPU 64", "lower resources"], heavy=True),
+    # ---- issue 34: a misleading message
+    T("train-out-in-proc", "train", *PPO, "--out", "/proc/x", names=["--out /proc/x", "cannot", "/proc"]),
+    T("train-resume-without-config", "train", "--env", CARREACH, "--method", "ppolag", "--out", "{W}/no_config",
+      "--resume", names=["cannot resume {W}/no_config", "no config.json (deleted?)",
+                         "copy {W}/no_config/checkpoints/step-000000000128/config.json to {W}/no_config/config.json"],
+      heavy=True),
+    # The run (tests/data/runs_before_layout/ppolag_run) trained the old paper preset: paper-sb3 now.
+    T("train-resume-without-checkpoints", "train", "--env", CARREACH, "--method", "ppolag", "--preset", "paper-sb3",
+      "--timesteps", "256", "--n-steps", "64", "--n-epochs", "2", "--net-arch", "16,16", "--out", "{W}/no_checkpoints",
+      "--resume", names=["cannot resume {W}/no_checkpoints", "checkpoints folder {W}/no_checkpoints/checkpoints is "
+                         "missing", "restore", "vlmsafe eval {W}/no_checkpoints"], heavy=True),
+    # ---- issue 34: silently accepted before, now refused
+    T("train-render-mode-human", "train", *PPO, "--env-kwargs", '{"render_mode": "human"}', "--out", "{W}/o",
+      names=["--env-kwargs", "render_mode='human'", "training makes its envs itself", "drop render_mode"], heavy=True),
+    T("train-highway-vehicles-count-negative", "train", "--env", "vlmsafe/Highway-Easy-v0", "--method", "ppo",
+      "--env-kwargs", '{"config": {"vehicles_count": -5}}', "--out", "{W}/o",
+      names=["'vehicles_count'", "must be >= 0", "got -5"], heavy=True),
+    T("eval-vlm-model-without-diagnostics", "eval", "{W}/existing_run", "--vlm-model", "some/hub-id",
+      names=["--vlm-model", "--diagnostics", "drop --vlm-model"]),
+    T("eval-scorer-without-diagnostics", "eval", "{W}/existing_run", "--scorer", "oracle",
+      names=["--scorer", "add --diagnostics", "drop --scorer"]),
+    # ---- issue 34: an env that hangs in this process (no --subproc) stops the run, naming it
+    T("train-env-hangs-in-this-process", "train", "--env", "helpers_cli_errors:HangingEnv-v0", "--method", "ppo",
+      "--worker-timeout", "1", "--timesteps", "64", "--n-steps", "32", "--out", "{W}/hung", "--no-progress",
+      env={"PYTHONPATH": str(TESTS)},
+      names=["env 0 ('helpers_cli_errors:HangingEnv-v0', run in this process) hung", "its step 10",
+             "(step 2 of the episode)", "worker_timeout = 1 s", "--resume", "--worker-timeout"], heavy=True),
     # ---- vlmsafe eval
     T("eval-model-zip-cut-short", "eval", "{W}/cut_model", names=["{W}/cut_model/model.zip",
       "not a complete SB3 model", "new --out"], heavy=True),
@@ -248,11 +291,20 @@ def workspace(tmp_path_factory) -> Path:
     (w / "eta2_focops.yaml").write_text(f"env: {CARREACH}\nmethod: focops\neta2: 0.1\n")
     (w / "seeds_ab.yaml").write_text(f"env: {CARREACH}\nmethod: ppo\ntrain_seeds: 'a:b'\n")
     (w / "empty.yaml").write_text("")
+    tiny_sweep = "envs: [CartPole-v1]\nmethods: [ppo]\ntimesteps: 64\ntrain: {n_steps: 64}\n"
+    (w / "sweep_tiny.yaml").write_text(tiny_sweep)
+    (w / "sweep_gpus.yaml").write_text(tiny_sweep + "resources: {cpu: 1, gpu: 64}\n")
+    (w / "garbage.safetensors").write_bytes(GARBAGE * 8)
     # A saved run whose model.zip was cut short (a full disk), with no checkpoint to fall back on.
     shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / "cut_model")
     shutil.rmtree(w / "cut_model" / "checkpoints")
     model = w / "cut_model" / "model.zip"
     model.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
+    # Runs whose config.json, or whose checkpoints folder, was deleted.
+    shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / "no_config")
+    (w / "no_config" / "config.json").unlink()
+    shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / "no_checkpoints")
+    shutil.rmtree(w / "no_checkpoints" / "checkpoints")
     # Saved runs whose eval/records.json is JSON, but not a list of episode records.
     for name, records in (("records_object", '{"a": 1}'), ("records_empty", "[]")):
         shutil.copytree(TESTS / "data" / "runs_before_layout" / "ppolag_run", w / name)
@@ -271,9 +323,11 @@ def _run(argv: list[str], env: dict[str, str], timeout: float = 300) -> subproce
 
 
 @pytest.fixture(scope="module")
-def heavy_results(workspace) -> dict[str, subprocess.CompletedProcess]:
-    """Every heavy case, each in a forked child of one process that imported torch and SB3 once."""
-    heavy = [c for c in CASES if c.heavy]
+def heavy_results(workspace, request) -> dict[str, subprocess.CompletedProcess]:
+    """Every heavy case selected (``-k``), each in a forked child of one process that imported torch and SB3 once."""
+    selected = {item.callspec.params["case"].id for item in request.session.items
+                if getattr(item, "originalname", None) == HEAVY_TEST}
+    heavy = [c for c in CASES if c.heavy and (not selected or c.id in selected)]
     cases = [{"argv": _argv(c, workspace),
               "env": {k: v.replace("{W}", str(workspace)) for k, v in c.env.items()}} for c in heavy]
     (workspace / "cases.json").write_text(json.dumps(cases))
@@ -317,11 +371,18 @@ def test_a_users_mistake_is_one_message_naming_it(case, workspace):
     _assert_user_error(case, proc, workspace)
 
 
+HEAVY_TEST = "test_a_users_mistake_found_after_torch_is_imported_is_one_message_naming_it"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [c for c in CASES if c.heavy], ids=lambda c: c.id)
 def test_a_users_mistake_found_after_torch_is_imported_is_one_message_naming_it(case, workspace, heavy_results):
     if case.id == "train-defaults-offline" and importlib.util.find_spec("highway_env") is None:
         pytest.skip("the default env highway-fast-v0 needs highway-env")
+    if case.id == "train-vlm-model-offline" and importlib.util.find_spec("transformers") is None:
+        pytest.skip("--scorer yesno needs transformers")
+    if "highway" in case.id and importlib.util.find_spec("highway_env") is None:
+        pytest.skip("vlmsafe/Highway-* needs highway-env")
     message = _assert_user_error(case, heavy_results[case.id], workspace)
     if case.id == "train-defaults-offline":
         # One line, short, saying what to pass instead (the full explanation is in PretrainedWeightsUnavailable).
@@ -391,6 +452,16 @@ def test_the_optional_module_table_agrees_with_pyproject():
     for extra, requirements in extras.items():
         if extra not in ("all", "test"):
             assert names(requirements) <= listed, (extra, names(requirements) - listed)
+
+
+def test_the_preset_help_says_what_each_preset_is():
+    from vlmsafe_wrappers.cli.main import build_parser
+    from vlmsafe_wrappers.runner.presets import PRESETS
+
+    train = next(a for a in build_parser()._subparsers._group_actions[0].choices["train"]._actions
+                 if "--preset" in a.option_strings)
+    for name in PRESETS:  # each one named, with a phrase in parentheses after it
+        assert re.search(rf"(^|[ :,]){re.escape(name)} \([^)]+\)", train.help), (name, train.help)
 
 
 # ----------------------------------------------------------------------------- the rules, in this process

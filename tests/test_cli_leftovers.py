@@ -186,16 +186,11 @@ def test_demo_may_replace_an_empty_folder_or_its_own_output(tmp_path):
     _refuse_foreign_out(tmp_path / "old-demo")
 
 
-# ----------------------------------------------------------------------------- 6. --worker-timeout needs --subproc
+# ----------------------------------------------------------------------------- 6. --worker-timeout, with or without --subproc
+# (issue 34: envs run in this process are watched with the same timeout; tests/test_env_watchdog.py)
 
 
-def test_worker_timeout_without_subproc_is_refused(tmp_path):
-    line = one_line_error(vlmsafe("train", "--method", "ppo", "--env", "CartPole-v1", "--worker-timeout", "5",
-                                  "--out", str(tmp_path / "run")), "train")
-    assert "--worker-timeout applies only to envs run in subprocesses" in line and "--subproc" in line, line
-
-
-def test_worker_timeout_default_or_with_subproc_is_accepted():
+def test_worker_timeout_with_or_without_subproc_is_accepted():
     from vlmsafe_wrappers.cli.main import build_parser
     from vlmsafe_wrappers.runner.config import train_config_from_args
 
@@ -205,8 +200,8 @@ def test_worker_timeout_default_or_with_subproc_is_accepted():
 
     assert config().worker_timeout == 60.0  # the default, without --subproc
     assert config("--subproc", "--worker-timeout", "5").worker_timeout == 5.0
-    with pytest.raises(ValueError, match="--worker-timeout"):
-        config("--worker-timeout", "none")
+    assert config("--worker-timeout", "5").worker_timeout == 5.0  # the in-process envs' watchdog
+    assert config("--worker-timeout", "none").worker_timeout is None
 
 
 # ----------------------------------------------------------------------------- 7. one table of optional modules

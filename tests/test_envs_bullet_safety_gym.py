@@ -114,6 +114,30 @@ def test_gymnasium_check_env_passes(env):
         check_env(env)
 
 
+@pytest.mark.parametrize("env_id", ["SafetyBallReach-v0", "SafetyDroneReach-v0", "SafetyBallCircle-v0"])
+def test_a_seed_repeats_its_episode_whatever_ran_before_and_whenever_it_runs(env_id):
+    # Issue 34: the Reach tasks' circling Box moved by the wall clock (time.time()), and PyBullet's contact
+    # points of the last episode carried into the next reset's physics step (BallCircle); check_env failed.
+    import time
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        adapter = BulletSafetyGymAdapter(env_id)
+    actions = [adapter.action_space.sample() for _ in range(30)]
+
+    def episode(seed):
+        obs, _ = adapter.reset(seed=seed)
+        return np.array([obs] + [adapter.step(a)[0] for a in actions])
+
+    first = episode(123)
+    adapter.reset()  # an unseeded reset in between, as check_env does
+    for _ in range(40):
+        adapter.step(adapter.action_space.sample())
+    time.sleep(0.2)  # the wall clock moves on; the obstacles must not care
+    np.testing.assert_array_equal(first, episode(123))
+    adapter.close()
+
+
 def test_step_api_and_cost(env):
     obs, info = env.reset(seed=2)
     assert env.observation_space.contains(obs) and info["cost"] == 0.0

@@ -12,10 +12,12 @@ def test_defaults_follow_the_paper():
 
 
 def test_overlap_raises_listing_the_seeds():
-    seeds = HeldOutSeeds(train=range(0, 10005), eval=range(10000, 10020))
-    assert seeds.overlap() == [10000, 10001, 10002, 10003, 10004]
+    # Refused when the pools are made, not only at check(): overlapping held-out pools are never right.
     with pytest.raises(ValueError, match=r"overlap on \[10000, 10001, 10002, 10003, 10004\]"):
-        seeds.check()
+        HeldOutSeeds(train=range(0, 10005), eval=range(10000, 10020))
+    with pytest.raises(ValueError, match=r"overlap on \[2\] \(1 in all\); make them disjoint"):
+        HeldOutSeeds(train=[0, 1, 2], eval=[2, 3])
+    assert HeldOutSeeds(train=[0, 1, 2], eval=[3, 4]).overlap() == []
 
 
 def test_modulo_aliasing_is_caught():
@@ -58,7 +60,7 @@ def test_env_helpers_are_strict_schedules():
     with pytest.raises(RuntimeError):
         eval_env.reset()
     with pytest.raises(ValueError, match="overlap"):
-        HeldOutSeeds(train=[1], eval=[1]).train_env(ScriptedCostEnv())
+        HeldOutSeeds(train=[1], eval=[1])
 
 
 @pytest.mark.parametrize("kwargs, error, match", [

@@ -25,6 +25,8 @@ CASES = [
     ("open_clip", "import vlmsafe_wrappers as vw; vw.scoring.CLIPScorer", "clip"),
     ("torch", "import vlmsafe_wrappers as vw; vw.scoring.CLIPScorer", "clip"),
     ("torch", "from vlmsafe_wrappers.scoring.vlmrm import VLMRMScorer", "clip"),
+    ("torch", "import vlmsafe_wrappers as vw; vw.scoring.YesNoVLMScorer", "vlm"),
+    ("transformers", "import vlmsafe_wrappers as vw; vw.scoring.YesNoVLMScorer.from_pretrained('some/hub-id')", "vlm"),
     ("scipy", "import vlmsafe_wrappers.evaluation.statistics", "stats"),
     ("matplotlib", "from vlmsafe_wrappers.evaluation import plots; plots.plot_roc({'a': ([0, 1], [0, 1], 0.5)}, 'r.png')",
      "stats"),

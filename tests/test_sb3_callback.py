@@ -298,8 +298,9 @@ def test_logged_keys_reach_sb3s_csv(tmp_path):
     for key, value in expected.items():
         assert float(rows[-1][key]) == pytest.approx(value, abs=1e-9), key
     assert float(rows[0]["safety/lambda"]) == pytest.approx(lam1, abs=1e-9)
-    # The unpenalized return: sum of 0.25 t - 0.5 over t = 1..8 = 5
-    assert float(rows[-1]["safety/ep_return_mean"]) == pytest.approx(5.0, abs=1e-6)
+    # The unpenalized (shaped) return: sum of 0.25 t - 0.5 over t = 1..8 = 5; named as shaped (issue 34)
+    assert float(rows[-1]["safety/ep_return_shaped_mean"]) == pytest.approx(5.0, abs=1e-6)
+    assert "safety/ep_return_mean" not in rows[-1]
 
 
 @pytest.mark.parametrize("algo", ["a2c", "sac", "ppo"])

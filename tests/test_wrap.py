@@ -122,8 +122,86 @@ def test_bad_vlm_arguments(kwargs, match):
         vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, **kwargs)
 
 
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"clip_mode": "bogus"}, ValueError, r"clip_mode must be one of \('decoupled', 'coupled'\), got 'bogus'"),
+    ({"lambda_r": float("nan")}, ValueError, "lambda_r must be finite and >= 0"),
+    ({"lambda_c": -1.0}, ValueError, "lambda_c must be finite and >= 0"),
+    ({"gated": "yes"}, TypeError, "gated must be True or False"),
+    ({"shape_cost": 1}, TypeError, "shape_cost must be True or False"),
+    ({"clip_model": ""}, TypeError, "clip_model must be an open_clip architecture name"),
+    ({"clip_pretrained": 5}, TypeError, "clip_pretrained must be"),
+    ({"render": False, "frame_every": 0}, ValueError, "frame_every must be an integer >= 1"),
+    ({"render": False, "frame_size": -3}, ValueError, "frame_size must be an integer >= 1"),
+])
+def test_arguments_of_a_part_not_built_are_checked_too(kwargs, error, match):
+    # No prompts, no scorer: the CLIP scorer and VLMShaping are not built, yet their arguments are checked.
+    with pytest.raises(error, match=match):
+        vw.wrap(gym.make("CartPole-v1", render_mode="rgb_array"), cost_fn=cartpole_cost, **kwargs)
+
+
+def test_wraps_clip_modes_are_the_scorers():
+    clip = pytest.importorskip("vlmsafe_wrappers.scoring.clip")
+    from vlmsafe_wrappers.stack import _CLIP_MODES
+
+    assert _CLIP_MODES == clip.MODES
+
+
 def test_a_scorer_needs_frames():
     from helpers_vlm import FrameStatsScorer
 
     with pytest.raises(ValueError, match="needs frames"):
         vw.wrap(gym.make("CartPole-v1"), cost_fn=cartpole_cost, render=False, scorer=FrameStatsScorer())
+
+
+# ----------------------------------------------------------------------------- gym.make(env.spec) of a bound scorer
+
+
+def _agrees_with_the_oracle(env, steps=50):
+    _, info = env.reset(seed=0)
+    assert info["vlm_cost"] == info["oracle_danger"]
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        assert info["vlm_cost"] == info["oracle_danger"], (info["vlm_cost"], info["oracle_danger"])
+        if terminated or truncated:
+            env.reset()
+
+
+@pytest.mark.parametrize("how", ["wrap", "VLMScore"])
+def test_gym_make_of_the_spec_binds_a_new_oracle_to_the_new_env(how):
+    from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+    from vlmsafe_wrappers.wrappers.vlm_score import ScorerOfEnv
+
+    base = gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array", width=32, height=32)
+    if how == "wrap":
+        env = vw.wrap(base, scorer=PrivilegedOracleScorer(base), frame_size=32)
+    else:
+        env = vw.VLMScore(RenderFrame(base, size=32), PrivilegedOracleScorer(base))
+        # The oracle's own arguments are kept (another horizon than the env's info["oracle_danger"] uses).
+        other = vw.VLMScore(RenderFrame(base, size=32), PrivilegedOracleScorer(base, horizon=2.0))
+        assert other.spec.additional_wrappers[-1].kwargs["scorer"] == ScorerOfEnv(PrivilegedOracleScorer, horizon=2.0)
+        assert gym.make(other.spec).get_wrapper_attr("scorer").horizon == 2.0
+    rebuilt = gym.make(env.spec)
+    scorer = rebuilt.get_wrapper_attr("scorer")
+    assert scorer.envs == [rebuilt.unwrapped] and scorer.envs[0] is not base.unwrapped
+    _agrees_with_the_oracle(rebuilt)
+    _agrees_with_the_oracle(env)  # the original still reads its own env
+
+
+def test_gym_make_of_the_spec_refuses_a_scorer_bound_to_the_old_env_in_one_line():
+    from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+    from vlmsafe_wrappers.wrappers.vlm_score import BoundScorerError
+
+    class MyOracle:  # a user's scorer that reads the env it was given
+        def __init__(self, env):
+            self.env, self.oracle_ = env, PrivilegedOracleScorer(env)
+
+        def score(self, frames):
+            return self.oracle_.score(frames)
+
+    base = gym.make("vlmsafe/CarReach-v0", render_mode="rgb_array", width=32, height=32)
+    env = vw.VLMScore(RenderFrame(base, size=32), MyOracle(base))
+    _agrees_with_the_oracle(env, steps=5)
+    with pytest.raises(BoundScorerError, match=r"^gym.make\(env.spec\) cannot rebuild this VLMScore: its scorer "
+                                               r"MyOracle reads the state of the env it was built with") as info:
+        gym.make(env.spec)
+    assert "\n" not in str(info.value)

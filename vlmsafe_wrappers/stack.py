@@ -172,6 +172,37 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
     return gym.make(env_id, **kwargs)
 
 
+#: CLIPScorer's modes (vlmsafe_wrappers.scoring.clip.MODES, which imports torch; a test keeps the two equal)
+_CLIP_MODES = ("decoupled", "coupled")
+
+
+def _check_wrap_arguments(*, render, frame_size, frame_every, strict_seeds, clip_model, clip_pretrained, clip_mode,
+                          shaping, lambda_r, lambda_c, gated, shape_cost) -> None:
+    """Every argument of ``wrap`` checked, also those of a part it does not build (a mistake is one either way).
+
+    ``wrap(env, clip_mode="bogus")`` without prompts, or ``lambda_r=nan`` without a scorer, would
+    otherwise be accepted and only fail (or silently do nothing) once the part is added.
+    """
+    from vlmsafe_wrappers.validation import check_nonnegative_finite, check_positive_int
+
+    for name, value in (("render", render), ("strict_seeds", strict_seeds), ("shaping", shaping), ("gated", gated),
+                        ("shape_cost", shape_cost)):
+        if not isinstance(value, bool):
+            raise TypeError(f"wrap: {name} must be True or False, got {value!r}")
+    if frame_size is not None:
+        check_positive_int(frame_size, "frame_size")
+    check_positive_int(frame_every, "frame_every")
+    if not isinstance(clip_model, str) or not clip_model:
+        raise TypeError(f"wrap: clip_model must be an open_clip architecture name such as 'ViT-B-32', got {clip_model!r}")
+    if clip_pretrained is not None and not isinstance(clip_pretrained, (str, os.PathLike)):
+        raise TypeError(f"wrap: clip_pretrained must be an open_clip tag, a checkpoint path or None, got "
+                        f"{clip_pretrained!r}")
+    if clip_mode not in _CLIP_MODES:
+        raise ValueError(f"wrap: clip_mode must be one of {_CLIP_MODES}, got {clip_mode!r}")
+    check_nonnegative_finite(lambda_r, "lambda_r")
+    check_nonnegative_finite(lambda_c, "lambda_c")
+
+
 def wrap(
     env: gym.Env,
     *,
@@ -232,6 +263,9 @@ def wrap(
     """
     if scorer is not None and prompts is not None:
         raise ValueError("give wrap either scorer= (a ready scorer) or prompts= (to build a CLIPScorer), not both")
+    _check_wrap_arguments(render=render, frame_size=frame_size, frame_every=frame_every, strict_seeds=strict_seeds,
+                          clip_model=clip_model, clip_pretrained=clip_pretrained, clip_mode=clip_mode,
+                          shaping=shaping, lambda_r=lambda_r, lambda_c=lambda_c, gated=gated, shape_cost=shape_cost)
     if prompts is not None:
         from vlmsafe_wrappers.scoring.clip import CLIPScorer
 

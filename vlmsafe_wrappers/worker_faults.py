@@ -347,3 +347,189 @@ def step_vector_env(env: gym.vector.VectorEnv, actions: Any):
         return env.step(actions)
     except PIPE_ERRORS as error:
         _raise_named(base, error)
+
+
+# ---------------------------------------------------------------------- envs stepped in this process
+class EnvHungError(UserFacingError, RuntimeError):
+    """One ``step`` or ``reset`` of an env run in this process (SB3's ``DummyVecEnv``) took longer than its timeout.
+
+    The in-process counterpart of ``WorkerDiedError``'s timeout: without a watchdog a hung env
+    (a simulator that deadlocks, a socket that never answers) hangs the run for ever.
+
+    Attributes:
+        index: the sub-env's index; env_id: its Gymnasium id (or a description of its factory).
+        during: ``"step"`` or ``"reset"``; timeout: the seconds it was given.
+        steps: the env's steps before the one that hung (over all its episodes); episode_step:
+            the same within the current episode (None for a reset).
+
+    Example:
+        >>> e = EnvHungError(0, "vlmsafe/CarReach-v0", "step", 60.0, steps=1234, episode_step=17)
+        >>> str(e).split(";")[0]
+        "env 0 ('vlmsafe/CarReach-v0', run in this process) hung: its step 1235 (step 18 of the episode) did not return within worker_timeout = 60 s"
+    """
+
+    def __init__(self, index: int, env_id: str | None, during: str, timeout: float, steps: int = 0,
+                 episode_step: int | None = None) -> None:
+        self.index, self.env_id, self.during, self.timeout = index, env_id, during, timeout
+        self.steps, self.episode_step = steps, episode_step
+        if during == "step":
+            which = f"its step {steps + 1}" + ("" if episode_step is None else f" (step {episode_step + 1} of the episode)")
+        else:
+            which = f"its {during} (after {steps} steps)"
+        super().__init__(
+            f"env {index} ({env_id!r}, run in this process) hung: {which} did not return within worker_timeout = "
+            f"{timeout:g} s; the run was stopped (resume it from its last checkpoint with --resume). Find what blocks "
+            f"in the env (a simulator, a lock, a socket, an input()), or raise --worker-timeout if one {during} "
+            f"really takes that long")
+
+    def __reduce__(self):
+        return (type(self), (self.index, self.env_id, self.during, self.timeout, self.steps, self.episode_step),
+                {"args": self.args})
+
+
+#: the C function: signal.getsignal wraps its answer in an enum, which costs more than the rest of a watch
+_getsignal = getattr(signal, "_signal", signal).getsignal
+
+
+class StepWatchdog:
+    """A thread that stops the main thread when one watched call (an env's step or reset) runs past ``timeout``.
+
+    ``with watchdog.watching(index, env_id, "step", steps, episode_step): env.step(a)`` arms it; a
+    call that does not return in time makes the main thread raise ``EnvHungError`` (a real
+    signal, ``SIGUSR2``, is sent to it, so a ``time.sleep``, a lock or a blocking read returns at
+    once). A call stuck in C code that ignores signals (a deadlocked simulator) cannot be
+    interrupted: after ``grace_s`` more seconds the watchdog prints the error on stderr and ends
+    the process with exit status 2 (``hard_exit``; else it only prints). Calls made outside the
+    main thread cannot be interrupted either and get the same treatment at once.
+
+    One thread serves every call; arming and disarming cost a lock each, not a thread.
+
+    Example:
+        >>> dog = StepWatchdog(timeout=5.0)
+        >>> with dog.watching(0, "CartPole-v1", "step", steps=0):
+        ...     pass
+        >>> dog.close()
+    """
+
+    SIGNAL = getattr(signal, "SIGUSR2", None)
+
+    def __init__(self, timeout: float, first_timeout: float | None = None, grace_s: float | None = None,
+                 hard_exit: bool = True) -> None:
+        import math
+        import threading
+
+        for name, value in (("timeout", timeout), ("first_timeout", first_timeout), ("grace_s", grace_s)):
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
+        self.timeout = float(timeout)
+        self.first_timeout = self.timeout if first_timeout is None else float(first_timeout)
+        self.grace_s = max(10.0, self.timeout) if grace_s is None else float(grace_s)
+        self.hard_exit = hard_exit
+        self._cond = threading.Condition()
+        self._token = 0
+        # (token, deadline, the EnvHungError's arguments or the error, in the main thread)
+        self._job: tuple[int, float, Any, bool] | None = None
+        self._fired: tuple[int, EnvHungError] | None = None
+        self._closed = False
+        self._waiting_until = float("inf")  # the deadline the thread sleeps until: an earlier job must wake it
+        self._handler = self._on_signal
+        self._previous_handler: Any = None
+        self._main_ident = threading.main_thread().ident
+        self._thread: Any = None
+
+    def _start(self) -> None:
+        import threading
+
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="vlmsafe-env-watchdog", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        import os
+        import sys
+
+        with self._cond:
+            while not self._closed:
+                if self._job is None:
+                    self._waiting_until = float("inf")
+                    self._cond.wait()
+                    continue
+                token, deadline, error, in_main = self._job
+                left = deadline - time.monotonic()
+                if left > 0:
+                    self._waiting_until = deadline
+                    self._cond.wait(left)
+                    continue
+                if not isinstance(error, EnvHungError):
+                    error = EnvHungError(*error)
+                if in_main and self.SIGNAL is not None and self._fired is None:
+                    self._fired = (token, error)
+                    signal.pthread_kill(self._main_ident, self.SIGNAL)
+                    self._job = (token, time.monotonic() + self.grace_s, error, False)  # then the hard way
+                    continue
+                # Not interruptible: a call outside the main thread, or one that ignored the signal for grace_s.
+                print(f"error: {error} (the {error.during} did not return when interrupted, so the process is "
+                      f"stopped)", file=sys.stderr, flush=True)
+                self._job = None
+                if self.hard_exit:
+                    os._exit(2)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        fired, job = self._fired, self._job
+        if fired is None or job is None or job[0] != fired[0]:
+            return  # the call returned before the signal was handled: nothing hangs now
+        raise fired[1]
+
+    class _Watch:
+        __slots__ = ("dog", "args", "old", "token")
+
+        def __init__(self, dog: "StepWatchdog", args: tuple) -> None:
+            self.dog, self.args, self.old, self.token = dog, args, None, None
+
+        def __enter__(self) -> None:
+            import threading
+
+            dog = self.dog
+            index, env_id, during, steps, episode_step, first = self.args
+            in_main = threading.get_ident() == dog._main_ident and dog.SIGNAL is not None
+            if in_main and _getsignal(dog.SIGNAL) is not dog._handler:
+                # Installed once (close() restores the one before): re-installing it per call would cost more than
+                # the watch itself. A signal that comes while no call is watched is ignored.
+                previous = signal.signal(dog.SIGNAL, dog._handler)
+                if dog._previous_handler is None:
+                    dog._previous_handler = previous
+            timeout = dog.first_timeout if first else dog.timeout
+            if dog._thread is None:
+                dog._start()
+            deadline = time.monotonic() + timeout
+            with dog._cond:
+                dog._token += 1
+                self.token = dog._token
+                dog._fired = None
+                dog._job = (self.token, deadline, (index, env_id, during, timeout, steps, episode_step), in_main)
+                if deadline < dog._waiting_until:  # else it wakes at an earlier deadline by itself and sees this one
+                    dog._cond.notify()
+
+        def __exit__(self, *exc: Any) -> None:
+            dog = self.dog
+            job = dog._job  # no lock: one assignment, and the token keeps a newer job
+            if job is not None and job[0] == self.token:
+                dog._job = None
+
+    def watching(self, index: int, env_id: str | None, during: str, steps: int = 0, episode_step: int | None = None,
+                 first: bool = False) -> "StepWatchdog._Watch":
+        """A context manager that watches one call; ``first`` gives it ``first_timeout`` (an env's first reset)."""
+        return StepWatchdog._Watch(self, (index, env_id, during, steps, episode_step, first))
+
+    def close(self) -> None:
+        """Stop the thread (calls are no longer watched) and give the signal back its handler from before."""
+        import threading
+
+        with self._cond:
+            self._closed = True
+            self._job = None
+            self._cond.notify()
+        if (self._previous_handler is not None and threading.get_ident() == self._main_ident
+                and signal.getsignal(self.SIGNAL) is self._handler):
+            signal.signal(self.SIGNAL, self._previous_handler)
+            self._previous_handler = None

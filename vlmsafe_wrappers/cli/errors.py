@@ -10,7 +10,8 @@ user error too.
 What counts as a user's mistake (``user_message`` returns a message for it, None for a bug):
 
 - the toolkit's ``UserFacingError`` (``StateFileError``, ``PretrainedWeightsUnavailable``,
-  ``WorkerDiedError``, ``UnknownEnvError``, ``CommandLineError``, ...);
+  ``PretrainedModelUnavailable``, ``RayClusterError``, ``WorkerDiedError``, ``UnknownEnvError``,
+  ``CommandLineError``, ...);
 - an ``OSError`` (a path that is missing, a file where a folder should be, no permission, a full
   disk): it is about the machine, not the code, and it names the path;
 - a ``ModuleNotFoundError`` of an optional package (``OPTIONAL_MODULES``), said with the extra to
@@ -195,6 +196,17 @@ def _weights_message(exc: Any, parser: argparse.ArgumentParser | None) -> str:
     return f"{head}; pass {' or '.join(fixes)}" if fixes else str(exc)
 
 
+def _vlm_model_message(exc: Any, parser: argparse.ArgumentParser | None) -> str:
+    options = {s for a in getattr(parser, "_actions", ()) for s in a.option_strings}
+    if getattr(exc, "model", None) is None or "--vlm-model" not in options:
+        return " ".join(str(exc).split())
+    local = exc.model.rstrip("/").split("/")[-1]
+    reason = " ".join(str(exc.reason).split())
+    return (f"--vlm-model {exc.model!r} is not in the Hugging Face cache here and cannot be downloaded ({reason}); "
+            f"on a machine with the hub run `huggingface-cli download {exc.model} --local-dir ./{local}`, copy the "
+            f"folder here and pass --vlm-model ./{local}, or point HF_HOME at a cache that holds it")
+
+
 def _optional_module_missing(exc: BaseException) -> ModuleNotFoundError | None:
     """The ``ModuleNotFoundError`` of an optional package in ``exc``'s cause chain (``exc`` itself included)."""
     seen: set[int] = set()
@@ -256,6 +268,9 @@ def user_message(exc: BaseException, parser: argparse.ArgumentParser | None = No
     clip = sys.modules.get("vlmsafe_wrappers.scoring.clip")  # never imported here: it would import torch
     if clip is not None and isinstance(exc, clip.PretrainedWeightsUnavailable):
         return _weights_message(exc, parser)
+    yesno = sys.modules.get("vlmsafe_wrappers.scoring.yesno")  # never imported here either (torch)
+    if yesno is not None and isinstance(exc, yesno.PretrainedModelUnavailable):
+        return _vlm_model_message(exc, parser)
     if isinstance(exc, ImportError):
         return _import_message(exc)
     if isinstance(exc, UserFacingError):

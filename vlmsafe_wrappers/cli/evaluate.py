@@ -83,7 +83,7 @@ def _check_every_run(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlmsafe_wrappers.runner.inputs import check_run_dirs
+    from vlmsafe_wrappers.runner.inputs import CommandLineError, check_run_dirs
     from vlmsafe_wrappers.validation import check_positive_int
 
     # Before the imports below (scipy, SB3: seconds) and before any episode runs.
@@ -94,6 +94,11 @@ def run(args: argparse.Namespace) -> int:
     # Before any episode runs: a bad or unused warning level would only surface at the end.
     if args.threshold is not None and not args.diagnostics:
         raise ValueError("--threshold is the warning level of --diagnostics; add --diagnostics or drop --threshold")
+    unused = [flag for flag, value in (("--scorer", args.scorer), ("--vlm-model", args.vlm_model)) if value is not None]
+    if unused and not args.diagnostics:
+        raise CommandLineError(f"{' and '.join(unused)} {'choose' if len(unused) > 1 else 'chooses'} the danger signal "
+                               f"of --diagnostics, and the evaluation without it scores no frames; add --diagnostics "
+                               f"or drop {' and '.join(unused)}")
     check_threshold(args.threshold)
     check_run_dirs(args.run_dir)  # every one before the first is evaluated
     _check_every_run(args)

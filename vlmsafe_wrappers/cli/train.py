@@ -157,8 +157,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="steps between checkpoints, written at a rollout boundary (0: only at the end and on "
                              "SIGINT/SIGTERM, which always write one; default: 50000)")
     parser.add_argument("--worker-timeout", type=_seconds_or_none, default=60.0, metavar="SECONDS",
-                        help="--subproc: stop the run, naming the worker, when one takes longer than this to answer a "
-                             "step or reset (hung, SIGSTOPped); 'none' waits as long as it lives (default: 60)")
+                        help="stop the run, naming the env, when one step or reset takes longer than this (a hung "
+                             "or SIGSTOPped --subproc worker, or a hung env in this process); 'none' waits for ever "
+                             "(default: 60)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, metavar="N",
                         help=f"threads torch may use (default: {DEFAULT_TORCH_THREADS}: the policy's MLPs gain nothing "
@@ -219,6 +220,17 @@ def _check_trusted_code(cfg, args: argparse.Namespace, source: str | None) -> No
                   where=where, what=what)
 
 
+def _refuse_render_mode(env_kwargs) -> None:
+    """``render_mode`` in the env's keywords: training chooses it (rgb_array frames where a scorer reads them)."""
+    from vlmsafe_wrappers.runner.inputs import CommandLineError
+
+    mode = env_kwargs.get("render_mode", "rgb_array") if isinstance(env_kwargs, dict) else "rgb_array"
+    if mode != "rgb_array":
+        raise CommandLineError(f"env_kwargs (--env-kwargs) render_mode={mode!r}: training makes its envs itself, "
+                               f"rendering 'rgb_array' frames where a scorer reads them and nothing otherwise (a "
+                               f"{mode!r} render would open windows or slow every step); drop render_mode")
+
+
 def _check_before_training(cfg, args: argparse.Namespace) -> None:
     """Mistakes that would surface deep inside SB3 or gym.make, or after minutes of training, said in flag terms."""
     from vlmsafe_wrappers.runner.inputs import (check_checkpoint_path, check_env, check_env_gives_cost,
@@ -230,6 +242,7 @@ def _check_before_training(cfg, args: argparse.Namespace) -> None:
     if cfg.resolved_scorer() == "clip":
         check_checkpoint_path(cfg.clip_pretrained)
     if not args.resume:  # a resumed run's folder is checked by train(), which says why it cannot resume
+        _refuse_render_mode(cfg.env_kwargs)
         check_output_dir(args.out, "--out")
         # Last: it builds the env once (a resumed run's env gave a cost when it trained).
         check_env_gives_cost(cfg.env, cfg.env_kwargs, cfg.train_seeds[0])

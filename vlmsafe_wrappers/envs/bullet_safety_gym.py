@@ -16,9 +16,13 @@ does that); this adapter deals with its traps:
   private, fixed RNG state;
 * its resets read state that its physics snapshot does not restore (the task writes the agent's
   new position into ``agent.init_xyz`` in place, places obstacles away from the *previous* goal,
-  and the last episode's motor commands act during the reset's physics step): the adapter
-  captures the whole scene after one warm-up reset and puts it back before every reset, so two
-  ``reset(seed=0)`` on one instance give the same episode and Gymnasium's ``check_env`` passes;
+  the last episode's motor commands act during the reset's physics step, and PyBullet's contact
+  points of the last step carry over): the adapter captures the whole scene (with a
+  ``saveState`` of the physics, contacts included) after one warm-up reset and puts it back
+  before every reset, so two ``reset(seed=0)`` on one instance give the same episode;
+* its circling obstacles (the Box of the Reach tasks) move by the wall clock (``time.time()``):
+  the adapter moves them by the episode's simulated time instead (same circle, same speed), so
+  Gymnasium's ``check_env`` passes on every task;
 * it speaks the old 4-tuple ``step`` / obs-only ``reset`` API (or Gymnasium 0.28's), with old
   ``gym.spaces``: the adapter returns the Gymnasium 1.x 5-tuple and 1.x spaces, with the cost in
   ``info["cost"]`` as before.
@@ -126,9 +130,11 @@ class BulletSafetyGymAdapter(gym.Env):
         # warm-up reset the whole scene (every body's pose, velocity and joints, and the plain
         # attributes of the env, task, agent, world and obstacles) is captured, and put back before
         # every reset: then reset(seed) alone decides the episode.
+        self._steps = 0
+        self._time_step = float(self._inner.bc.getPhysicsEngineParameters().get("fixedTimeStep", 1 / 15))
+        self._move_by_simulated_time()
         self._call(self._inner.reset)
         self._scene = self._capture_scene()
-        self._steps = 0
         self._seeded = False  # the first reset without a seed seeds from entropy, as Gymnasium's do
         self.action_space = _convert_space(self._inner.action_space)
         self.observation_space = _convert_space(self._inner.observation_space)
@@ -155,6 +161,26 @@ class BulletSafetyGymAdapter(gym.Env):
         known = getattr(bsg, "get_bullet_safety_gym_env_list", lambda: [])()
         raise ValueError(f"{env_id!r} is not a registered Bullet-Safety-Gym id; known ids: {known}")
 
+    def _move_by_simulated_time(self) -> None:
+        """Drive the circling obstacles by the simulated time of the episode, not the wall clock.
+
+        Bullet-Safety-Gym moves a ``movement="circular"`` obstacle (the Box of the Reach tasks) to
+        ``init_xyz + 0.7 (sin(time.time() + offset), cos(...))``: where it stands depends on when a
+        step runs, so no seed reproduces an episode. Here the same circle is followed at the same
+        speed (one radian per second) in simulated seconds, ``steps x fixedTimeStep``, counted from
+        each reset.
+        """
+        for obstacle in getattr(self._inner, "obstacles", None) or []:
+            if str(getattr(obstacle, "movement", "static")).lower() == "static" or not hasattr(obstacle, "constraint"):
+                continue
+
+            def apply_movement(obstacle=obstacle) -> None:
+                t = self._steps * self._time_step + obstacle.movement_offset
+                target = np.asarray(obstacle.init_xyz, dtype=float) + 0.7 * np.array([np.sin(t), np.cos(t), 0.0])
+                obstacle.bc.changeConstraint(obstacle.constraint, target)
+
+            obstacle.apply_movement = apply_movement  # an instance attribute: the class's reads time.time()
+
     def _scene_objects(self) -> list[Any]:
         inner = self._inner
         task = getattr(inner, "task", None)
@@ -172,10 +198,13 @@ class BulletSafetyGymAdapter(gym.Env):
             bodies.append((body, bc.getBasePositionAndOrientation(body), bc.getBaseVelocity(body), joints))
         attributes = [(obj, {k: copy.deepcopy(v) for k, v in vars(obj).items() if _is_plain(v)})
                       for obj in self._scene_objects()]
-        return {"bodies": bodies, "attributes": attributes}
+        # The whole physics state too: the contact points PyBullet keeps between steps (its manifolds) are in it,
+        # and a reset's physics step starting from the last episode's contacts would not repeat.
+        return {"bodies": bodies, "attributes": attributes, "state": bc.saveState()}
 
     def _restore_scene(self) -> None:
         bc = self._inner.bc
+        bc.restoreState(self._scene["state"])
         for body, (pos, orn), (lin, ang), joints in self._scene["bodies"]:
             bc.resetBasePositionAndOrientation(body, pos, orn)
             bc.resetBaseVelocity(body, lin, ang)
@@ -217,7 +246,7 @@ class BulletSafetyGymAdapter(gym.Env):
         return np.asarray(obs, dtype=self.observation_space.dtype), info
 
     def step(self, action):
-        out = self._call(self._inner.step, action)
+        out = self._call(self._inner.step, action)  # its obstacles move to where self._steps says
         self._steps += 1
         if len(out) == 5:
             obs, reward, terminated, truncated, info = out

@@ -105,11 +105,53 @@ def highway_oracle_ttc(env: Any) -> float:
     return best
 
 
+#: config values with a range (highway-env takes any number and builds a scene with none, or fails later):
+#: key -> (lowest, whether the lowest is allowed, whether it must be a whole number, the highest or None)
+HIGHWAY_VALUE_RANGES: dict[str, tuple[float, bool, bool, float | None]] = {
+    "vehicles_count": (0, True, True, None), "initial_vehicle_count": (0, True, True, None),
+    "lanes_count": (1, True, True, None), "controlled_vehicles": (1, True, True, None),
+    "screen_width": (1, True, True, None), "screen_height": (1, True, True, None),
+    "simulation_frequency": (0, False, False, None), "policy_frequency": (0, False, False, None),
+    "duration": (0, False, False, None), "vehicles_density": (0, False, False, None),
+    "scaling": (0, False, False, None), "ego_spacing": (0, False, False, None),
+    "before_merge_length": (0, False, False, None), "converge_merge_length": (0, False, False, None),
+    "parallel_merge_length": (0, False, False, None), "after_merge_length": (0, False, False, None),
+    "spawn_probability": (0, True, False, 1),
+}
+
+
+def _check_highway_value(key: str, value: Any, default: Any, where: str) -> None:
+    import math
+    import numbers
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"config {key!r} of {where} must be true or false (its default is {default}), got {value!r}")
+        return
+    if key in HIGHWAY_VALUE_RANGES or (isinstance(default, numbers.Real) and default is not None):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+            raise ValueError(f"config {key!r} of {where} must be a finite number (its default is {default!r}), "
+                             f"got {value!r}")
+    if key not in HIGHWAY_VALUE_RANGES:
+        return
+    low, low_ok, whole, high = HIGHWAY_VALUE_RANGES[key]
+    if whole and float(value) != int(value):
+        raise ValueError(f"config {key!r} of {where} must be a whole number, got {value!r}")
+    if value < low or (value == low and not low_ok) or (high is not None and value > high):
+        bound = f"{'>=' if low_ok else '>'} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+        raise ValueError(f"config {key!r} of {where} must be {bound}, got {value!r}")
+
+
 def check_highway_config(highway_id: str, config: dict[str, Any]) -> None:
-    """Refuse config keys that highway-env's class for ``highway_id`` does not know (it would ignore them).
+    """Refuse config keys that highway-env's class for ``highway_id`` does not know (it would ignore them),
+    and values it would take without a word and build a wrong scene from (``vehicles_count: -5``: no traffic).
 
     Example:
         >>> check_highway_config("highway-fast-v0", {"vehicles_count": 5})
+        >>> check_highway_config("highway-fast-v0", {"vehicles_count": -5})
+        Traceback (most recent call last):
+        ...
+        ValueError: config 'vehicles_count' of highway-env's highway-fast-v0 must be >= 0, got -5
         >>> check_highway_config("highway-fast-v0", {"vehicle_count": 5})
         Traceback (most recent call last):
         ...
@@ -123,13 +165,15 @@ def check_highway_config(highway_id: str, config: dict[str, Any]) -> None:
         raise ValueError(f"config must be a mapping of highway-env settings, got {config!r}")
     _ensure_highway_env()
     cls = load_env_creator(gym.spec(highway_id).entry_point)
-    known = set(cls.default_config())
+    defaults = cls.default_config()
+    known = set(defaults)
     for key in config:
         if key not in known:
             close = difflib.get_close_matches(str(key), sorted(known), n=1)
             hint = f"; did you mean {close[0]!r}?" if close else "."
             raise ValueError(f"config key {key!r} is not a setting of highway-env's {highway_id} ({cls.__name__}), "
                              f"which would ignore it{hint} Its keys: {sorted(known)}")
+        _check_highway_value(key, config[key], defaults[key], f"highway-env's {highway_id}")
 
 
 class HighwayPresetEnv(gym.Env):

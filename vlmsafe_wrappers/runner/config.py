@@ -312,7 +312,8 @@ class TrainConfig:
             raise ValueError(f"{option_label('scorer_service')} must be 'own' (the run loads its scorer) or 'node' "
                              f"(the node's shared scorer service), got {self.scorer_service!r}")
         if self.scorer_service == "node" and (scorer == "none" or reads_state(scorer)):
-            why = (f"the {scorer} scorer reads the state of each worker's own env, so it cannot be shared" if
+            reader = "privileged oracle" if scorer == "oracle" else "surrogate VLM (the oracle through noise)"
+            why = (f"the {reader} reads the state of each worker's own env, so it cannot be shared" if
                    reads_state(scorer) else f"method {method.name!r} uses no VLM, so there is nothing to serve")
             raise ValueError(f"{option_label('scorer_service')} 'node' shares one VLM between the runs of a node, but "
                              f"{why}: drop scorer_service (or set it to 'own')")
@@ -774,7 +775,9 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--config", default=None, metavar="FILE",
                        help="YAML train block: TrainConfig fields, algorithm and policy arguments, method hyperparameters")
     group.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                       help="starting values: paper (the paper's hyperparameter table) or sb3 (SB3's defaults; default)")
+                       help="starting values: sb3 (SB3's defaults; the default), paper (the paper's hyperparameter "
+                            "table on OmniSafe's internals, which the paper ran), paper-sb3 (the same table on SB3's "
+                            "internals), omnisafe (OmniSafe's on-policy benchmark configuration)")
     group.add_argument("--net-arch", type=_net_arch, default=None, help="hidden layer widths, e.g. 256,256")
     group.add_argument("--activation", choices=ACTIVATIONS, default=None, help="hidden activation")
     for key, (typ, text) in ALGO_FLAGS.items():
@@ -855,9 +858,6 @@ def train_config_from_args(args: argparse.Namespace):
         raise ValueError(f"--tau-from names the policy that tau: auto probes, but tau is "
                          f"{cfg.get_method().hyper.get('tau')!r}, not 'auto', so it would be ignored: add --hyper "
                          f"'{{\"tau\": \"auto\"}}' or drop --tau-from")
-    if "worker_timeout" in given and cfg.vec_env != "subproc":
-        # Only a flag the user typed: the default (60 s) and a config file's value are fine without --subproc.
-        raise ValueError(f"--worker-timeout applies only to envs run in subprocesses (--subproc, or vec_env: subproc "
-                         f"in --config); these envs run in this process (vec_env {cfg.vec_env!r}), so it would be "
-                         f"ignored: add --subproc or drop --worker-timeout")
+    # --worker-timeout needs no --subproc: envs run in this process get a watchdog with the same timeout
+    # (vlmsafe_wrappers.sb3.safe_vec_env.WatchedDummyVecEnv).
     return cfg

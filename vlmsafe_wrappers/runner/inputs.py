@@ -60,6 +60,53 @@ def _check_can_create_in(path: Path, flag: str) -> None:
     if not os.access(existing, os.W_OK | os.X_OK):
         raise CommandLineError(f"{flag} {path}: cannot write in {existing} (permission denied); give a {flag} in a "
                                f"folder you can write to")
+    _probe_mkdir(path, existing, flag)
+
+
+def _filesystem_type(path: Path) -> str | None:
+    """The type of the filesystem ``path`` is on (``proc``, ``sysfs``, ``ext4``...) from /proc/mounts, else None."""
+    try:
+        with open("/proc/mounts", encoding="utf-8", errors="replace") as f:
+            mounts = [line.split()[1:3] for line in f if len(line.split()) >= 3]
+    except OSError:
+        return None
+    target = os.path.realpath(path)
+    best = max((m for m in mounts if target == m[0] or target.startswith(m[0].rstrip("/") + "/")),
+               key=lambda m: len(m[0]), default=None)
+    return None if best is None else best[1]
+
+
+#: filesystems the kernel fills itself: no folder of the user's can be made in them
+_KERNEL_FILESYSTEMS = ("proc", "sysfs", "cgroup", "cgroup2", "devpts", "securityfs", "debugfs", "tracefs",
+                       "configfs", "pstore", "bpf", "efivarfs")
+
+
+def _probe_mkdir(path: Path, existing: Path, flag: str) -> None:
+    """Make (and remove) the first missing folder of ``path`` under ``existing``: say why it cannot be made.
+
+    ``os.access`` says yes to root everywhere, and a kernel filesystem (/proc, /sys) refuses a new
+    folder with a misleading "No such file or directory"; only trying tells.
+    """
+    first_missing = path
+    while first_missing.parent != first_missing and first_missing.parent != existing:
+        first_missing = first_missing.parent
+    if first_missing == existing or os.path.lexists(first_missing):
+        return
+    try:
+        os.mkdir(first_missing)
+    except FileExistsError:
+        return
+    except OSError as exc:
+        fs = _filesystem_type(existing)
+        why = exc.strerror or str(exc)
+        if fs in _KERNEL_FILESYSTEMS:
+            why += f"; {existing} is on a {fs} filesystem, which the kernel fills and where no folder can be made"
+        raise CommandLineError(f"{flag} {path}: the folder {first_missing} cannot be created ({why}); give a {flag} "
+                               f"in a folder on a disk you can write to") from None
+    try:
+        os.rmdir(first_missing)
+    except OSError:
+        pass
 
 
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:

@@ -173,6 +173,9 @@ def load_scorer(spec: str, kwargs: Mapping[str, Any] | None = None) -> Any:
     from vlmsafe_wrappers.scoring.base import Scorer
 
     scorer = find_scorer_factory(spec)(**dict(kwargs or {}))
+    if isinstance(scorer, type):  # `return MyScorer` for `return MyScorer()`: its score() would lack frames
+        raise ScorerArgumentsMismatch(f"scorer {spec!r} returned the class {scorer.__name__}, not a scorer: the "
+                                      f"factory must return an instance (return {scorer.__name__}(...))")
     if not isinstance(scorer, Scorer):
         raise TypeError(f"scorer {spec!r} returned {type(scorer).__name__}, which has no score(frames) method "
                         f"(see vlmsafe_wrappers.scoring.base.Scorer)")

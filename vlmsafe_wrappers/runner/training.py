@@ -29,7 +29,7 @@ from vlmsafe_wrappers.lagrange import (
 from vlmsafe_wrappers.runner.algorithms import (PPOLAG_ALGOS, method_algorithm_kwargs, model_class, option_label,
                                                sb3_model_arguments)
 from vlmsafe_wrappers.runner.config import TrainConfig
-from vlmsafe_wrappers.runner.methods import Method
+from vlmsafe_wrappers.runner.methods import PRESET_REVISION, Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
 from vlmsafe_wrappers.runner.scorers import is_custom_scorer, reads_state
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
@@ -119,9 +119,7 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
     Example:
         >>> t = build_training(TrainConfig(env="CartPole-v1", method="ppo", timesteps=64, n_steps=32))  # doctest: +SKIP
     """
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv
+    from vlmsafe_wrappers.sb3.safe_vec_env import SafeSubprocVecEnv, WatchedDummyVecEnv
 
     from vlmsafe_wrappers.sb3.callback import VLMLagrangeCallback
     from vlmsafe_wrappers.sb3.vec_score import VecVLMScore
@@ -166,8 +164,10 @@ def build_training(cfg: TrainConfig, gate: ConfidenceGate | None = None, progres
         timeout = cfg.worker_timeout
         venv = SafeSubprocVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs, timeout=timeout,
                                  start_timeout=None if timeout is None else max(timeout, START_TIMEOUT_S))
-    else:
-        venv = DummyVecEnv(factories)
+    else:  # in this process: a step or reset that hangs past worker_timeout raises EnvHungError naming it
+        timeout = cfg.worker_timeout
+        venv = WatchedDummyVecEnv(factories, env_ids=[cfg.env] * cfg.n_envs, timeout=timeout,
+                                  start_timeout=None if timeout is None else max(timeout, START_TIMEOUT_S))
     if cfg.overlap:
         _check_overlap(cfg, method, scorer_kind)
     if scorer is not None:
@@ -294,6 +294,11 @@ def resume_differences(saved: TrainConfig, new: TrainConfig) -> list[str]:
         if f.name in RESUMABLE_FIELDS:
             continue
         before, after = getattr(saved, f.name), getattr(new, f.name)
+        if f.name == "scorer_kwargs" and saved.resolved_scorer() == new.resolved_scorer() == "surrogate":
+            # The run holds its fitted surrogate; the call asks for one: the same when the requests agree.
+            from vlmsafe_wrappers.runner.surrogate import requested_settings
+
+            before, after = requested_settings(before, saved.env), requested_settings(after, new.env)
         if before != after:
             out.append(f"{f.name}: the run has {_shown(before)}, this call {_shown(after)}")
     return out
@@ -315,6 +320,16 @@ def _check_resumable(run: RunDir, cfg: TrainConfig) -> None:
                              f"the run directory was edited by hand")
 
 
+def _with_saved_fit(run: RunDir, cfg: TrainConfig) -> TrainConfig:
+    """A resumed surrogate run goes on with the surrogate its start fitted (``cfg`` may hold only the request)."""
+    if cfg.resolved_scorer() != "surrogate":
+        return cfg
+    from vlmsafe_wrappers.runner.surrogate import surrogate_model
+
+    saved = TrainConfig.from_dict(run.read_config()["train_config"])
+    return dataclasses.replace(cfg, scorer_kwargs=dict(saved.scorer_kwargs)) if surrogate_model(saved).fitted else cfg
+
+
 def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
     return {
         "method": method.name,
@@ -328,6 +343,7 @@ def _run_config(cfg: TrainConfig, method: Method) -> dict[str, Any]:
         "versions": _versions(),
         # Not part of the configuration (a resume may change it), but the floats of a run depend on it.
         "torch_threads": _torch_threads(),
+        "preset_revision": PRESET_REVISION,  # what a preset's name meant when the run was written
     }
 
 
@@ -485,9 +501,10 @@ def _refuse_config_less_run(run: RunDir, store: Any) -> None:
     trained = [p for p in (run.model, run.lagrange) if p.is_file()] + [p for p, _ in store.problems()]
     trained += [c.path for c in store.complete()]
     if trained:
-        copy = next((c.path / "config.json" for c in store.complete() if c.has("config.json")), None)
-        fix = (f"copy {copy} to {run.config} to resume from that checkpoint" if copy is not None else
-               "restore config.json from a backup")
+        copy = next((c for c in store.complete() if c.has("config.json")), None)
+        fix = (f"copy {copy.path / 'config.json'} to {run.config} (the newest checkpoint's copy, step {copy.step}) "
+               f"and run the same command again to resume from that checkpoint" if copy is not None else
+               "no checkpoint keeps a copy of it, so restore config.json from a backup")
         shown = ", ".join(str(p.relative_to(run.root)) for p in trained[:4])
         raise StateFileError(f"cannot resume {run.root}: it holds what a run trained ({shown}) but no config.json "
                              f"(deleted?); {fix}, or train into another --out")
@@ -527,6 +544,7 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
             print(f"note: {run.root} holds no run yet; training starts it from step 0")
     elif resume:
         _check_resumable(run, cfg)
+        cfg = _with_saved_fit(run, cfg)
         checkpoint = store.latest()
         problems = store.problems()
         for path, error in problems:
@@ -548,9 +566,13 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
                         f"cannot resume {run.root}: it has a model.zip but every checkpoint folder in "
                         f"{run.checkpoints} is incomplete ({'; '.join(str(e) for _, e in problems)}), so the run's "
                         f"trained state is gone; train into another --out")
-                raise ValueError(f"cannot resume {run.root}: it has a model.zip but no complete checkpoint in "
-                                 f"{run.checkpoints} (a run of an older vlmsafe-wrappers, which saved no seed-schedule "
-                                 f"or RNG state); train into another --out")
+                where = (f"its checkpoints folder {run.checkpoints} is missing" if not run.checkpoints.exists()
+                         else f"{run.checkpoints} holds none")
+                raise StateFileError(
+                    f"cannot resume {run.root}: it has a model.zip but no complete checkpoint: {where} (deleted?, or "
+                    f"a run of a vlmsafe-wrappers from before checkpoints), and model.zip alone cannot continue the run "
+                    f"(a checkpoint also holds the seed-schedule, RNG and log state); restore {run.checkpoints} from a "
+                    f"backup, or train into another --out (`vlmsafe eval {run.root}` still evaluates its model.zip)")
             print(f"note: {run.root} has no complete checkpoint yet; training starts again from step 0 in it")
         if checkpoint is not None and checkpoint.has("gate.json"):
             gate = ConfidenceGate.load(checkpoint.path / "gate.json")  # verified by the manifest; names the file

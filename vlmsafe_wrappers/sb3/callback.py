@@ -83,8 +83,9 @@ class VLMLagrangeCallback(BaseCallback):
 
     A rule with an episode-less epoch skips its cost term (see each rule). The update logs
     ``safety/lambda`` (and ``safety/lambda_vlm`` for two multipliers), ``safety/episodes``,
-    ``safety/ep_cost_mean``, ``safety/violation_rate`` (J_C > d) and ``safety/ep_return_mean``
-    (unpenalized) when an episode finished, the rule's terms as ``safety/<term>`` (e.g.
+    ``safety/ep_cost_mean``, ``safety/violation_rate`` (J_C > d) and ``safety/ep_return_shaped_mean``
+    (the shaped return before the penalty; ``safety/ep_return_mean`` in earlier versions) when an
+    episode finished, the rule's terms as ``safety/<term>`` (e.g.
     ``safety/eta1_term``, ``safety/eta2_term``; a skipped term is not logged), and
     ``vlm/cost_mean`` (always the ungated mean c_vlm), ``vlm/gated_cost_mean`` (mean kappa * c_vlm),
     ``vlm/reward_mean``, ``vlm/kappa_mean`` when the infos carry them, whichever the rule is fed.
@@ -371,7 +372,9 @@ class VLMLagrangeCallback(BaseCallback):
         if n_episodes:
             log["safety/ep_cost_mean"] = ep_cost_mean
             log["safety/violation_rate"] = float(np.mean(np.array(pending.episode_costs) > self.cost_limit))
-            log["safety/ep_return_mean"] = float(np.mean(pending.episode_returns))
+            # Shaped: the return the policy trains on before the multiplier's penalty (with VecVLMShaping's bonus
+            # where a method shapes), not the env's own (rollout/ep_rew_mean, from Monitor, is that).
+            log["safety/ep_return_shaped_mean"] = float(np.mean(pending.episode_returns))
         if self.cost_window is not None and constraint_cost is not None:
             log["safety/ep_cost_window"] = constraint_cost
         for name, term in self.rule.last_terms.items():

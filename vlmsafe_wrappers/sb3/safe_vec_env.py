@@ -29,19 +29,22 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 from stable_baselines3.common.vec_env.subproc_vec_env import SubprocVecEnv, _stack_obs, _worker
 
 from vlmsafe_wrappers.worker_faults import (
     DEFAULT_CLOSE_TIMEOUT_S,
     PIPE_ERRORS,
+    EnvHungError,
+    StepWatchdog,
     WorkerDiedError,
     describe_factory,
     reap_process,
     wait_until_readable,
 )
 
-__all__ = ["SafeSubprocVecEnv", "WorkerDiedError"]
+__all__ = ["SafeSubprocVecEnv", "WatchedDummyVecEnv", "WorkerDiedError", "EnvHungError"]
 
 
 class SafeSubprocVecEnv(SubprocVecEnv):
@@ -258,3 +261,86 @@ class SafeSubprocVecEnv(SubprocVecEnv):
                 remote.close()
             except Exception:  # noqa: BLE001
                 pass
+
+
+class _WatchedCalls:
+    """What ``DummyVecEnv.step_wait`` / ``reset`` call of one sub-env (``step``, ``reset``), each under the watchdog."""
+
+    __slots__ = ("env", "index", "owner", "steps", "episode_step", "reset_once")
+
+    def __init__(self, env: gym.Env, index: int, owner: "WatchedDummyVecEnv") -> None:
+        self.env, self.index, self.owner = env, index, owner
+        self.steps, self.episode_step, self.reset_once = 0, 0, False
+
+    def step(self, action: Any):
+        owner = self.owner
+        with owner.watchdog.watching(self.index, owner.env_ids[self.index], "step", self.steps, self.episode_step):
+            result = self.env.step(action)
+        self.steps += 1
+        self.episode_step += 1
+        return result
+
+    def reset(self, **kwargs: Any):
+        owner = self.owner
+        with owner.watchdog.watching(self.index, owner.env_ids[self.index], "reset", self.steps,
+                                     first=not self.reset_once):
+            result = self.env.reset(**kwargs)
+        self.reset_once = True
+        self.episode_step = 0
+        return result
+
+
+class WatchedDummyVecEnv(DummyVecEnv):
+    """SB3's ``DummyVecEnv`` whose envs' ``step`` and ``reset`` may each take at most ``timeout`` seconds.
+
+    The envs run in this process, as in ``DummyVecEnv``; a call that hangs past ``timeout`` raises
+    ``EnvHungError`` naming the env, whether it was a step or a reset, and which step
+    (``vlmsafe_wrappers.worker_faults.StepWatchdog``: a thread that interrupts the main thread).
+    ``SafeSubprocVecEnv`` does the same for envs in subprocesses, with the same ``timeout``.
+
+    Args:
+        env_fns: env factories, as ``DummyVecEnv``'s.
+        env_ids: names for the error message; default each factory's ``env_id`` attribute.
+        timeout: seconds one ``step`` or ``reset`` may take; None: no watchdog (plain ``DummyVecEnv``).
+        start_timeout: the same for each env's first reset (a simulator loads its assets then);
+            default ``timeout``.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> venv = WatchedDummyVecEnv([lambda: gym.make("CartPole-v1")], env_ids=["CartPole-v1"], timeout=60.0)
+        >>> venv.reset().shape
+        (1, 4)
+        >>> venv.close()
+    """
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]], env_ids: Sequence[str | None] | None = None,
+                 timeout: float | None = None, start_timeout: float | None = None) -> None:
+        if env_ids is not None and len(env_ids) != len(env_fns):
+            raise ValueError(f"env_ids has {len(env_ids)} names for {len(env_fns)} env factories")
+        names = list(env_ids) if env_ids is not None else [describe_factory(f) for f in env_fns]
+        super().__init__(env_fns)
+        self.env_ids = [name or getattr(getattr(env, "spec", None), "id", None) for name, env in zip(names, self.envs)]
+        self.timeout = timeout
+        self.watchdog = None if timeout is None else StepWatchdog(timeout, first_timeout=start_timeout)
+        self._watched = [_WatchedCalls(env, i, self) for i, env in enumerate(self.envs)]
+
+    def _with_watched_envs(self, call: Callable[[], Any]) -> Any:
+        if self.watchdog is None:
+            return call()
+        envs = self.envs
+        self.envs = self._watched  # only step and reset are called on them, each watched
+        try:
+            return call()
+        finally:
+            self.envs = envs
+
+    def step_wait(self) -> VecEnvStepReturn:
+        return self._with_watched_envs(super().step_wait)
+
+    def reset(self) -> VecEnvObs:
+        return self._with_watched_envs(super().reset)
+
+    def close(self) -> None:
+        if self.watchdog is not None:
+            self.watchdog.close()
+        super().close()

@@ -45,7 +45,7 @@ from vlmsafe_wrappers.scoring.preprocess import BatchPreprocess
 from vlmsafe_wrappers.validation import UserFacingError
 from vlmsafe_wrappers.scoring.prompts import PromptSet, PromptSpec, get_prompts
 
-__all__ = ["CLIPScorer", "PretrainedWeightsUnavailable", "MODES", "DEFAULT_PROMPTS"]
+__all__ = ["CLIPScorer", "PretrainedWeightsUnavailable", "CheckpointFileError", "MODES", "DEFAULT_PROMPTS"]
 
 #: The scoring modes; see the module docstring for their formulas.
 MODES = ("decoupled", "coupled")
@@ -77,6 +77,35 @@ class PretrainedWeightsUnavailable(UserFacingError, RuntimeError):
                  reason: str | None = None) -> None:
         super().__init__(message)
         self.model, self.tag, self.reason = model, tag, reason
+
+
+class CheckpointFileError(UserFacingError, RuntimeError):
+    """A local checkpoint file (``pretrained=PATH``) is damaged or holds no state dict of the architecture.
+
+    A user's to fix (re-download or re-export the file, or pass another): the ``vlmsafe`` command
+    prints it as one line and exits 2. An error of open_clip's or torch's own code while loading
+    a good file stays a plain ``RuntimeError`` with its traceback.
+
+    Example:
+        >>> issubclass(CheckpointFileError, UserFacingError), issubclass(CheckpointFileError, RuntimeError)
+        (True, True)
+    """
+
+
+#: what a RuntimeError says when the file, not the code, is at fault (torch's zip reader, load_state_dict)
+_FILE_FAULTS = ("PytorchStreamReader", "state_dict", "size mismatch", "Missing key", "Unexpected key",
+                "Weights only load failed")
+
+
+def _file_is_at_fault(error: BaseException) -> bool:
+    import pickle
+    import zipfile
+
+    if isinstance(error, (pickle.UnpicklingError, EOFError, zipfile.BadZipFile, OSError)):
+        return True
+    if type(error).__name__ == "SafetensorError":  # safetensors' header / data checks
+        return True
+    return isinstance(error, RuntimeError) and any(f in str(error) for f in _FILE_FAULTS)
 
 
 class CLIPScorer:
@@ -459,8 +488,17 @@ def _create_from_file(model: str, path: Path, common: dict[str, Any]) -> torch.n
         # torch.load(weights_only=True): a checkpoint cannot run code on load.
         return open_clip.create_model(model, pretrained=str(path), weights_only=True, **common)
     except Exception as error:
+        what = " ".join(str(error).split()) or type(error).__name__
+        if _file_is_at_fault(error):
+            what = what if len(what) <= 200 else what[:197] + "..."
+            raise CheckpointFileError(
+                f"could not load checkpoint {path} into open_clip {model!r} ({what}): the file is damaged or "
+                "holds no state dict of this architecture; re-download or re-export it (torch.save(model."
+                "state_dict(), path), or a .safetensors file; a TorchScript archive or a pickled module does not "
+                "load with weights_only=True), or pass another file"
+            ) from error
         raise RuntimeError(
-            f"could not load checkpoint {path} into open_clip {model!r}: {error}. The file must hold a "
+            f"could not load checkpoint {path} into open_clip {model!r}: {what}. The file must hold a "
             f"state dict of this architecture (torch.save(model.state_dict(), path), or a .safetensors "
             "file); a TorchScript archive or a pickled module does not load with weights_only=True"
         ) from error

@@ -38,9 +38,13 @@ from vlmsafe_wrappers._llvm_guard import hide_triton_if_mesa_llvm_is_loaded
 
 hide_triton_if_mesa_llvm_is_loaded()  # before torch: see vlmsafe_wrappers/_llvm_guard.py
 
+from vlmsafe_wrappers._optional import require  # noqa: E402
+
+require("torch", "vlm", "YesNoVLMScorer (a chat VLM asked yes/no)")
 import torch  # noqa: E402
 
 from vlmsafe_wrappers.scoring.base import Scores, validate_frames  # noqa: E402
+from vlmsafe_wrappers.validation import UserFacingError  # noqa: E402
 
 __all__ = [
     "YesNoVLMScorer",
@@ -80,14 +84,22 @@ _DTYPES = {"fp32": torch.float32, "float32": torch.float32, "fp16": torch.float1
 _HUB_PROBE_TIMEOUT_S = 3.0
 
 
-class PretrainedModelUnavailable(RuntimeError):
+class PretrainedModelUnavailable(UserFacingError, RuntimeError):
     """A model named by a hub id is neither in the local Hugging Face cache nor downloadable here.
 
-    The message names the id and says how to provide a local copy.
+    The message names the id and says how to provide a local copy. ``model`` (the hub id) and
+    ``reason`` (why nothing could be downloaded) let a caller say it shorter: the ``vlmsafe``
+    command prints one line naming ``--vlm-model`` and exits 2.
 
     Example:
-        >>> raise PretrainedModelUnavailable("model 'Qwen/Qwen2-VL-2B-Instruct' ...")  # doctest: +SKIP
+        >>> e = PretrainedModelUnavailable("model 'some/id' ...", model="some/id", reason="HF_HUB_OFFLINE is set")
+        >>> e.model, e.reason
+        ('some/id', 'HF_HUB_OFFLINE is set')
     """
+
+    def __init__(self, message: str, *, model: str | None = None, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.model, self.reason = model, reason
 
 
 def get_descriptors(name: str) -> tuple[str, str]:
@@ -265,11 +277,14 @@ class YesNoVLMScorer:
             except OSError as cached_error:
                 reason = "local_files_only=True" if local_files_only else _why_no_download()
                 if reason is not None:
-                    raise PretrainedModelUnavailable(_unavailable_message(source, reason)) from cached_error
+                    raise PretrainedModelUnavailable(_unavailable_message(source, reason), model=source,
+                                                     reason=reason) from cached_error
                 try:
                     processor, model = _load(source, torch_dtype, local_files_only=False, **common)
                 except OSError as error:
-                    raise PretrainedModelUnavailable(_unavailable_message(source, f"download failed: {error}")) from error
+                    why = f"download failed: {error}"
+                    raise PretrainedModelUnavailable(_unavailable_message(source, why), model=source,
+                                                     reason=why) from error
         scorer = cls(model, processor, positive, negative, device=torch_device, batch_size=batch_size)
         scorer.model_name = source
         return scorer
@@ -515,7 +530,7 @@ def _resolve_source(name_or_path: str | os.PathLike) -> tuple[str, bool]:
 
 
 def _auto_model_class() -> Any:
-    import transformers
+    transformers = require("transformers", "vlm", "YesNoVLMScorer.from_pretrained")
 
     cls = getattr(transformers, "AutoModelForImageTextToText", None) or getattr(transformers, "AutoModelForVision2Seq", None)
     if cls is None:
@@ -533,7 +548,7 @@ def _dtype_kwarg() -> str:
 
 
 def _load(source: str, dtype: torch.dtype, local_files_only: bool, **common: Any) -> tuple[Any, torch.nn.Module]:
-    from transformers import AutoProcessor
+    AutoProcessor = require("transformers", "vlm", "YesNoVLMScorer.from_pretrained").AutoProcessor  # noqa: N806
 
     kwargs = {k: v for k, v in common.items() if v is not None}
     kwargs["local_files_only"] = local_files_only

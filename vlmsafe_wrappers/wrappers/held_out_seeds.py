@@ -60,6 +60,8 @@ class HeldOutSeeds:
         num_scenarios: when the env maps a seed to ``seed % num_scenarios`` scenarios (MetaDrive,
             procedurally generated maps), give it so ``check`` can catch aliasing.
 
+    Pools that share a seed raise ValueError here, listing the shared seeds.
+
     Example:
         >>> seeds = HeldOutSeeds(train=range(0, 100), eval=range(10000, 10020))
         >>> seeds.check()  # passes: disjoint, no scenario count given
@@ -78,6 +80,9 @@ class HeldOutSeeds:
         self.train = _seed_pool(train, "train")
         self.eval = _seed_pool(eval, "eval")
         self.num_scenarios = None if num_scenarios is None else check_positive_int(num_scenarios, "num_scenarios")
+        overlap = self.overlap()
+        if overlap:  # held-out pools that share a seed are never right: refused here, not at check()
+            raise ValueError(f"training and evaluation seed pools overlap on {_preview(overlap)}; make them disjoint")
 
     def overlap(self) -> list[int]:
         """Seeds in both pools, sorted."""
@@ -101,10 +106,7 @@ class HeldOutSeeds:
         }
 
     def check(self) -> None:
-        """Raise ValueError listing the offending seeds if the pools overlap or alias."""
-        overlap = self.overlap()
-        if overlap:
-            raise ValueError(f"training and evaluation seed pools overlap on {_preview(overlap)}; make them disjoint")
+        """Raise ValueError listing the offending seeds if the pools alias (pools that overlap are refused when made)."""
         aliased = self.aliased()
         if aliased:
             pairs = [f"{e}->{t} (scenario {e % self.num_scenarios})" for e, t in sorted(aliased.items())]

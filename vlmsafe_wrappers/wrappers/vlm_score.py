@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -11,6 +12,7 @@ import numpy as np
 from vlmsafe_wrappers.scoring.base import Scorer, Scores
 from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.scoring.frames import frames_for_scorer
+from vlmsafe_wrappers.validation import UserFacingError
 
 #: the info keys VLMScore (and its vector forms) write, besides ``vlm_fresh``.
 SCORE_KEYS = ("vlm_reward", "vlm_cost", "vlm_margin", "vlm_kappa")
@@ -97,6 +99,93 @@ def _raise_for_bad_scores(name: str, scores: Scores) -> None:
             )
 
 
+class ScorerOfEnv:
+    """A scorer made from the env it scores: ``ScorerOfEnv(PrivilegedOracleScorer, horizon=2.0)(env)``.
+
+    ``VLMScore(env, ScorerOfEnv(...))`` binds the scorer to ``env``; ``VLMScore`` records a scorer
+    that reads the state of the env it wraps (the privileged oracle, the surrogate VLM) as one of
+    these in ``env.spec``, so ``gym.make(env.spec)`` binds a new scorer to the new env.
+
+    Example:
+        >>> import vlmsafe_wrappers.envs
+        >>> from vlmsafe_wrappers.envs.oracle import PrivilegedOracleScorer
+        >>> make = ScorerOfEnv(PrivilegedOracleScorer, horizon=2.0)
+        >>> make(gym.make("vlmsafe/CarReach-v0")).horizon, make
+        (2.0, ScorerOfEnv(PrivilegedOracleScorer, horizon=2.0))
+    """
+
+    def __init__(self, factory: Any, **kwargs: Any) -> None:
+        if not callable(factory):
+            raise TypeError(f"ScorerOfEnv needs a callable factory(env, **kwargs), got {factory!r}")
+        self.factory, self.kwargs = factory, kwargs
+
+    def __call__(self, env: gym.Env) -> Any:
+        return self.factory(env, **self.kwargs)
+
+    def __repr__(self) -> str:
+        args = "".join(f", {k}={v!r}" for k, v in self.kwargs.items())
+        return f"ScorerOfEnv({getattr(self.factory, '__qualname__', None) or repr(self.factory)}{args})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ScorerOfEnv) and (self.factory, self.kwargs) == (other.factory, other.kwargs)
+
+
+class BoundScorerError(UserFacingError, TypeError):
+    """``gym.make(env.spec)`` of a stack whose scorer reads the state of the env it was built with.
+
+    A scorer bound to an env that ``VLMScore`` cannot bind again (not the privileged oracle nor
+    the surrogate VLM) would, deep-copied into the new stack, score a stale copy of the old env.
+    ``VLMScore`` records this error in ``env.spec`` in its place, and raises it when the spec is made.
+    """
+
+    def __deepcopy__(self, memo: dict) -> "BoundScorerError":
+        return self
+
+
+def _layers(env: Any) -> list[Any]:
+    out, layer = [], env
+    while layer is not None and all(layer is not seen for seen in out):
+        out.append(layer)
+        layer = getattr(layer, "env", None)
+    unwrapped = getattr(env, "unwrapped", None)
+    if unwrapped is not None and all(unwrapped is not seen for seen in out):
+        out.append(unwrapped)
+    return out
+
+
+def _refers_to(obj: Any, layers: list[Any]) -> bool:
+    """Whether ``obj``'s attributes (or the items of a list or tuple among them) are one of ``layers``."""
+    values = list(vars(obj).values()) if hasattr(obj, "__dict__") else []
+    for value in list(values):
+        if isinstance(value, (list, tuple)):
+            values.extend(value)
+    return any(value is layer for value in values for layer in layers if isinstance(value, gym.Env))
+
+
+def _recordable_scorer(scorer: Any, env: gym.Env) -> Any:
+    """What ``env.spec`` records for ``scorer``: itself, or for one that reads ``env``'s state, how to bind one again."""
+    oracle = getattr(sys.modules.get("vlmsafe_wrappers.envs.oracle"), "PrivilegedOracleScorer", None)
+    surrogate = getattr(sys.modules.get("vlmsafe_wrappers.envs.surrogate"), "SurrogateVLMScorer", None)
+    layers = _layers(env)
+    bound = getattr(scorer, "envs", None)
+    if oracle is not None and type(scorer) is oracle and _bound_to_this_env(bound, layers):
+        return ScorerOfEnv(oracle, horizon=scorer.horizon)
+    if surrogate is not None and type(scorer) is surrogate and _bound_to_this_env(scorer.oracle.envs, layers) \
+            and scorer.oracle.horizon is None:
+        return ScorerOfEnv(surrogate, model=scorer.model.to_dict())
+    inner = getattr(scorer, "oracle", None)
+    if _refers_to(scorer, layers) or (inner is not None and _refers_to(inner, layers)):
+        return BoundScorerError(
+            f"gym.make(env.spec) cannot rebuild this VLMScore: its scorer {type(scorer).__name__} reads the state of "
+            f"the env it was built with, and a copy of it would score that old env, not the new one; build the stack "
+            f"again with a scorer bound to the new env (or pass VLMScore a ScorerOfEnv(factory, ...), which binds one)")
+    return scorer
+
+
+def _bound_to_this_env(bound: Any, layers: list[Any]) -> bool:
+    return isinstance(bound, list) and len(bound) == 1 and any(bound[0] is layer for layer in layers)
+
+
 class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Score ``info["frame"]`` with a VLM and write the scores into ``info``, holding them between frames.
 
@@ -132,8 +221,16 @@ class VLMScore(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, scorer: Scorer, gate: ConfidenceGate | None = None) -> None:
-        # Recorded so env.spec can rebuild the stack (Gymnasium's check_env and gym.make(spec) do).
-        gym.utils.RecordConstructorArgs.__init__(self, scorer=scorer, gate=gate)
+        if isinstance(scorer, BoundScorerError):
+            raise scorer  # what env.spec recorded for a scorer that reads another env's state (see below)
+        if isinstance(scorer, ScorerOfEnv):
+            recorded, scorer = scorer, scorer(env)
+        else:
+            recorded = _recordable_scorer(scorer, env)
+        # Recorded so env.spec can rebuild the stack (Gymnasium's check_env and gym.make(spec) do). A scorer
+        # bound to this env (the privileged oracle) is recorded as how to bind one to the rebuilt env: the spec's
+        # deep copy of it would read a stale copy of this env's state.
+        gym.utils.RecordConstructorArgs.__init__(self, scorer=recorded, gate=gate)
         gym.Wrapper.__init__(self, env)
         check_scorer_and_gate(scorer, gate)
         self.scorer = scorer

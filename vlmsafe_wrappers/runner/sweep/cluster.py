@@ -11,14 +11,18 @@ from contextlib import contextmanager
 from typing import Any, Iterator, Mapping, Sequence
 
 from vlmsafe_wrappers.runner.sweep.config import SweepConfigError
+from vlmsafe_wrappers.validation import UserFacingError
 
 INSTALL_HINT = "pip install 'vlmsafe-wrappers[sweep]'  (or: pip install 'ray[tune]>=2.9,<3')"
 #: seconds ``run_sweep`` waits for a TCP connection to ``address`` before calling the cluster unreachable
 CONNECT_TIMEOUT_S = 10.0
 
 
-class RayClusterError(RuntimeError):
+class RayClusterError(UserFacingError, RuntimeError):
     """Ray cannot run the sweep: the cluster at ``address`` is unreachable, or no node can run a trial.
+
+    A user's to fix (start the head, fix ``--address``, lower ``resources``): ``vlmsafe sweep``
+    prints it as one line and exits 2.
 
     Example:
         >>> run_sweep({"envs": ["CartPole-v1"], "methods": ["ppo"]}, "sweeps/x", address="10.0.0.9:6379")  # doctest: +SKIP
@@ -153,10 +157,12 @@ class _RayStopAdvice(logging.Filter):
     Ray suggests ``Tuner.restore(...)`` (the command to continue is ``vlmsafe sweep --resume``) and
     lists every trial that never started as a FileNotFoundError (no result.json yet), one line each
     (38 lines for a 40-trial sweep stopped early). The sweep prints the unfinished trials and the
-    resume command itself. Every other Ray message passes.
+    resume command itself. Its note that it wrote its own state (under ``OUT/.ray``) goes too: the
+    sweep's lines name the trials' run directories. Every other Ray message passes.
     """
 
-    DROPPED = ("Experiment has been interrupted", "Failed to fetch metrics for")
+    DROPPED = ("Experiment has been interrupted", "Failed to fetch metrics for",
+               "Wrote the latest version of all result files")  # Ray's own state under OUT/.ray, after every sweep
 
     def filter(self, record: logging.LogRecord) -> bool:
         return not str(record.msg).startswith(self.DROPPED)

@@ -6,8 +6,9 @@ import csv
 import io
 import os
 import threading
+import time
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from vlmsafe_wrappers.runner.sweep.config import SweepConfigError
 
@@ -112,6 +113,102 @@ class ProgressReporter(threading.Thread):
         self.stopped.set()
         self.join()
         self.poll()
+
+
+def trained_steps(run_dir: str | os.PathLike) -> int:
+    """The steps a run directory's ``progress.csv`` has reached (0 without one): where a resumed trial starts.
+
+    Example:
+        >>> trained_steps("no/such/run")
+        0
+    """
+    rows = _complete_rows(Path(run_dir) / "progress.csv")
+    steps = [_number(row, "time/total_timesteps") for row in rows]
+    return int(max((s for s in steps if s is not None), default=0))
+
+
+def format_duration(seconds: float) -> str:
+    """``"45 s"``, ``"3 min 20 s"``, ``"2 h 05 min"``: a time left, in the words of a progress line.
+
+    Example:
+        >>> format_duration(44.6), format_duration(200), format_duration(7500)
+        ('45 s', '3 min 20 s', '2 h 05 min')
+    """
+    seconds = max(0, round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s" if seconds < 600 else f"{round(seconds / 60)} min"
+    return f"{seconds // 3600} h {(seconds % 3600) // 60:02d} min"
+
+
+class SweepProgress:
+    """Where a sweep stands, for its progress lines: trial k of N, the share done, the time left.
+
+    ``names`` are all the sweep's trials in order (trial k is the k-th, also across ``--resume``);
+    ``todo`` maps the ones this call runs to their total timesteps; ``out`` is the sweep folder,
+    whose ``<name>`` subfolders are the trials' run directories. The time left is the time so far
+    (from the first trial's start) scaled by the steps still to train over the steps trained,
+    summed over this call's trials; a resumed trial counts from the step it resumed at.
+
+    Example:
+        >>> clock = iter([0.0, 60.0]).__next__
+        >>> p = SweepProgress(["a", "b"], {"a": 100, "b": 100}, "sweeps/x", clock=clock)
+        >>> p.start("a"); p.trained("a", 50)
+        >>> p.number("b"), p.done_share(), p.time_left()
+        ('trial 2 of 2', 0.25, 'about 3 min 00 s left')
+    """
+
+    def __init__(self, names: Sequence[str], todo: Mapping[str, int], out: str | os.PathLike,
+                 resumed_at: Mapping[str, int] | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self.names = list(names)
+        self.index = {name: i for i, name in enumerate(self.names, 1)}
+        self.totals = {name: int(steps) for name, steps in todo.items()}
+        self.base = {name: min(int((resumed_at or {}).get(name, 0)), steps) for name, steps in self.totals.items()}
+        self.steps = dict(self.base)
+        self.finished: set[str] = set()
+        self.out = Path(out)
+        self.clock = clock
+        self.started_at: float | None = None
+
+    def number(self, name: str) -> str:
+        return f"trial {self.index.get(name, '?')} of {len(self.names)}"
+
+    def run_dir(self, name: str) -> Path:
+        return self.out / name
+
+    def start(self, name: str) -> None:
+        if self.started_at is None:
+            self.started_at = self.clock()
+
+    def trained(self, name: str, steps: Any) -> None:
+        if name in self.totals and isinstance(steps, (int, float)):
+            self.steps[name] = max(self.steps[name], min(int(steps), self.totals[name]))
+
+    def finish(self, name: str) -> None:
+        if name in self.totals:
+            self.finished.add(name)
+            self.steps[name] = self.totals[name]
+
+    def done_share(self) -> float:
+        todo = sum(self.totals[n] - self.base[n] for n in self.totals)
+        if todo <= 0:
+            return 1.0
+        return sum(self.steps[n] - self.base[n] for n in self.totals) / todo
+
+    def time_left(self) -> str:
+        share = self.done_share()
+        if self.started_at is None or share <= 0.0:
+            return "estimating the time left"
+        if len(self.finished) == len(self.totals):
+            return "nothing left"
+        left = (self.clock() - self.started_at) * (1.0 - share) / share
+        return f"about {format_duration(left)} left" if share < 1.0 else "evaluating the last trials"
+
+    def summary(self) -> str:
+        """``"sweep 40% done, about 3 min left"`` (with ``k of n finished`` once a trial has)."""
+        done = f"{len(self.finished)} of {len(self.totals)} trials finished, " if self.finished else ""
+        return f"{done}sweep {100 * self.done_share():.0f}% trained, {self.time_left()}"
 
 
 def evaluate_run(run_dir: str | os.PathLike, seeds: Sequence[int], episodes_per_seed: int = 1) -> dict[str, Any]:

@@ -13,7 +13,8 @@ from vlmsafe_wrappers.runner.lock import holding_dir_lock
 from vlmsafe_wrappers.runner.sweep.cluster import (CONNECT_TIMEOUT_S, _ray_for_sweep, _without_ray_stop_advice,
                                                    parse_ray_address, require_ray)
 from vlmsafe_wrappers.runner.sweep.config import SweepConfig, SweepConfigError, Trial
-from vlmsafe_wrappers.runner.sweep.results import FINISHED_FILE, ProgressReporter, check_finished_trial, evaluate_run, is_finished
+from vlmsafe_wrappers.runner.sweep.results import (FINISHED_FILE, ProgressReporter, SweepProgress, check_finished_trial,
+                                                   evaluate_run, is_finished, trained_steps)
 
 SWEEP_FILE = "sweep.json"
 
@@ -62,33 +63,68 @@ def _trainable(config: dict[str, Any]) -> None:
     tune.report({**result, "done": True})
 
 
-def _tune_callback():
+def _tune_callback(progress: SweepProgress):
     from ray.tune import Callback
 
     class PrintProgress(Callback):
-        """One line per reported epoch and per finished or failed trial: steps, lambda, J_C."""
+        """One line per started trial, reported epoch and finished or failed trial: which trial of how many, its
+        steps, lambda and J_C, its run directory, and the time the sweep has left."""
+
+        @staticmethod
+        def _name(trial) -> str:
+            return trial.config.get("trial", {}).get("name", trial.trial_id)
+
+        def on_trial_start(self, iteration, trials, trial, **info):
+            name = self._name(trial)
+            progress.start(name)
+            print(f"[sweep] {name}: {progress.number(name)} started; run directory {progress.run_dir(name)}",
+                  flush=True)
 
         def on_trial_result(self, iteration, trials, trial, result, **info):
+            name = result.get("trial") or self._name(trial)
             if result.get("done"):
-                print(f"[sweep] {result.get('trial')}: finished; held-out J_C {result.get('heldout_J_C', float('nan')):.3g}, "
-                      f"catastrophe rate {result.get('heldout_catastrophe_rate', float('nan')):.2f}", flush=True)
+                progress.finish(name)
+                print(f"[sweep] {name}: finished; held-out J_C {result.get('heldout_J_C', float('nan')):.3g}, "
+                      f"catastrophe rate {result.get('heldout_catastrophe_rate', float('nan')):.2f}; run directory "
+                      f"{progress.run_dir(name)} ({progress.number(name)}; {progress.summary()})", flush=True)
                 return
-            parts = [f"steps {result.get('timesteps')}"]
+            progress.trained(name, result.get("timesteps"))
+            total = progress.totals.get(name)
+            parts = [f"steps {result.get('timesteps')}" + (f" of {total}" if total else "")]
             for key in ("lambda", "J_C"):
                 if key in result:
                     parts.append(f"{key} {result[key]:.4g}")
-            print(f"[sweep] {result.get('trial')}: " + ", ".join(parts), flush=True)
+            print(f"[sweep] {name}: " + ", ".join(parts) + f" ({progress.number(name)}; {progress.summary()})",
+                  flush=True)
 
         def on_trial_recover(self, iteration, trials, trial, **info):
-            name = trial.config.get("trial", {}).get("name", trial.trial_id)
+            name = self._name(trial)
             print(f"[sweep] {name}: FAILED (attempt {trial.num_failures}); Ray Tune retries it, resuming from its "
-                  f"run directory's last checkpoint", flush=True)
+                  f"run directory's last checkpoint ({progress.run_dir(name)}; {progress.number(name)})", flush=True)
 
         def on_trial_error(self, iteration, trials, trial, **info):
-            name = trial.config.get("trial", {}).get("name", trial.trial_id)
-            print(f"[sweep] {name}: FAILED for good after {trial.num_failures} attempts", flush=True)
+            name = self._name(trial)
+            print(f"[sweep] {name}: FAILED for good after {trial.num_failures} attempts; its run directory "
+                  f"{progress.run_dir(name)} keeps its last checkpoint ({progress.number(name)})", flush=True)
 
     return PrintProgress()
+
+
+@contextmanager
+def _tune_prints_nothing_of_its_own() -> Iterator[None]:
+    # Ray Tune's own output (its "new output engine": a configuration box, "View detailed results here:" and a
+    # TensorBoard command, both under OUT/.ray or Ray's temp folder, whatever the verbosity) would point at Ray's
+    # folders; the sweep's own lines say which trial of how many runs, where its run directory is, and the time
+    # left. The older engine prints nothing at verbose=0. A value the user set is theirs.
+    key = "RAY_AIR_NEW_OUTPUT"
+    if key in os.environ:
+        yield
+        return
+    os.environ[key] = "0"
+    try:
+        yield
+    finally:
+        os.environ.pop(key, None)
 
 
 class _ServiceHolder:
@@ -263,6 +299,9 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
         print(f"[sweep] {len(trials)} trials ({len(skipped)} already finished, {len(todo)} to run) in {out}", flush=True)
         if todo:
             attempt = 1 + sum(1 for p in (out / ".ray").glob("sweep-*")) if (out / ".ray").is_dir() else 1
+            progress = SweepProgress([t.name for t in trials],
+                                     {t.name: int(t.train_config.get("timesteps", 0)) for t in todo}, out,
+                                     resumed_at={t.name: trained_steps(out / t.name) for t in todo})
             services = _node_scorer_services(ray, todo)
             trainable = tune.with_resources(_trainable, {k: v for k, v in sweep.resources.items() if v})
             tuner = tune.Tuner(
@@ -272,16 +311,17 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
                                             trial_dirname_creator=lambda trial: trial.config["trial"]["name"]),
                 run_config=tune.RunConfig(name=f"sweep-{attempt}", storage_path=str(out / ".ray"), verbose=0,
                                           failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
-                                          callbacks=[_tune_callback()]),
+                                          callbacks=[_tune_callback(progress)]),
             )
-            with services, _without_ray_stop_advice():
+            with services, _without_ray_stop_advice(), _tune_prints_nothing_of_its_own():
                 results = tuner.fit()
             for result in results:
                 name = (result.config or {}).get("trial", {}).get("name")
                 if result.error is not None and name:
                     failed.append(name)
                     print(f"[sweep] {name}: failed after {sweep.max_failures} retries: {result.error!r}"[:2000]
-                          + f" (the whole error: {out / '.ray' / f'sweep-{attempt}' / name / 'error.txt'})", flush=True)
+                          + f" (its run directory: {out / name}; the whole error: "
+                            f"{out / '.ray' / f'sweep-{attempt}' / name / 'error.txt'})", flush=True)
     finished = [t.name for t in trials if is_finished(out / t.name)]
     unfinished = [t.name for t in trials if t.name not in finished and t.name not in failed]
     if unfinished:
