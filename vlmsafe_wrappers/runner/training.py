@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
-import numpy as np
 
 from vlmsafe_wrappers.fileio import StateFileError, atomic_write_bytes, read_json
 from vlmsafe_wrappers.lagrange import (
@@ -32,11 +31,10 @@ from vlmsafe_wrappers.runner.config import TrainConfig
 from vlmsafe_wrappers.runner.methods import PRESET_REVISION, Method
 from vlmsafe_wrappers.runner.rundir import DISK_FULL_ERRNOS, DiskFullError, RunDir, disk_errors, write_json
 from vlmsafe_wrappers.runner.scorers import is_custom_scorer, reads_state
-from vlmsafe_wrappers.scoring.gate import ConfidenceGate, calibrate_gate, default_gate
+from vlmsafe_wrappers.scoring.gate import ConfidenceGate
 from vlmsafe_wrappers.stack import make_env
-from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame, SeedSchedule, UnclippedActions, VLMScore
+from vlmsafe_wrappers.wrappers import CostBudget, RenderFrame
 from vlmsafe_wrappers.wrappers.held_out_seeds import HeldOutSeeds
-from vlmsafe_wrappers.wrappers.render_frame import as_rendered_frame
 from vlmsafe_wrappers.runner.parts import (  # noqa: F401  (re-exported: the names other modules and run files use)
     EnvFactory, PixelFreeFrames, _check_model_zip, _sha256_of, _with_saved_normalization, apply_clip_actions, build_gate,
     calibration_policy, fit_surrogate_config, load_policy, make_scorer, run_policy, state_scorer,
