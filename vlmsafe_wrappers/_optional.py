@@ -33,6 +33,7 @@ OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
     "metadrive": ("metadrive-simulator", "metadrive"),
     "scipy": ("scipy", "stats"),
     "h5py": ("h5py", "record"),
+    "wandb": ("wandb", "track"),
     "matplotlib": ("matplotlib", "stats"),
     "ray": ("ray", "sweep"),
     "rl_zoo3": ("rl_zoo3", "zoo"),

@@ -39,6 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --address: give up when the head does not answer within this time (default: 10)")
     parser.add_argument("--max-concurrent", type=_positive_int, default=None,
                         help="trials running at once (default: as CPUs allow)")
+    parser.add_argument("--track", default=None, choices=["wandb"],
+                        help="each trial's logged keys to an experiment tracker (wandb: one W&B run per trial, in "
+                             "its run directory's wandb/)")
+    parser.add_argument("--track-project", default=None, metavar="NAME",
+                        help="with --track: the tracker's project (default: $WANDB_PROJECT, else vlmsafe)")
     parser.add_argument("--num-cpus", type=_positive_int, default=None,
                         help="CPUs of the Ray the sweep starts (default: all); not with --address")
     parser.add_argument("--resume", action="store_true",
@@ -78,9 +83,16 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, "--out")
     _check_trusted_code(args)  # before the file is checked: that imports the scorer's and the envs' modules
     require_ray()  # its ImportError says how to install Ray; vlmsafe's handler prints it and exits 2
+    from vlmsafe_wrappers.runner.inputs import CommandLineError
+    from vlmsafe_wrappers.runner.tracking import check_tracker
+
+    if args.track_project is not None and args.track is None:
+        raise CommandLineError("--track-project names the tracker's project, but no --track was given, so it would be "
+                               "ignored: add --track wandb or drop --track-project")
+    check_tracker(args.track)
     result = run_sweep(args.config, args.out, address=args.address, max_concurrent=args.max_concurrent,
                        resume=args.resume, num_cpus=args.num_cpus, report=not args.no_report,
-                       connect_timeout_s=args.connect_timeout)
+                       connect_timeout_s=args.connect_timeout, track=args.track, track_project=args.track_project)
     if result["report"] is not None:
         print(result["report"].read_text())
         print(f"wrote {result['report']}")

@@ -165,6 +165,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"threads torch may use (default: {DEFAULT_TORCH_THREADS}: the policy's MLPs gain nothing "
                              f"from more, and on a busy machine torch's own one per core was 10x slower; a CLIP scorer "
                              f"on the CPU of an otherwise idle machine may score faster with one per core)")
+    parser.add_argument("--track", default=None, choices=["wandb"],
+                        help="send every logged key to an experiment tracker through its TensorBoard sync (wandb: "
+                             "W&B, in RUN/wandb/; WANDB_MODE=offline writes it to disk for a later `wandb sync`)")
+    parser.add_argument("--track-project", default=None, metavar="NAME",
+                        help="with --track: the tracker's project (default: $WANDB_PROJECT, else vlmsafe)")
     parser.add_argument("--trust-code", action="store_true",
                         help="import the code that --config or, with --resume, the run's config.json names (a scorer "
                              "package.module:factory, an env id module:EnvName) without giving it again as --scorer "
@@ -237,6 +242,13 @@ def _check_before_training(cfg, args: argparse.Namespace) -> None:
                                                 check_numpy_seed, check_output_dir, check_scorer_factory)
 
     check_numpy_seed(cfg.seed, "seed", "--seed")
+    from vlmsafe_wrappers.runner.inputs import CommandLineError
+    from vlmsafe_wrappers.runner.tracking import check_tracker
+
+    if args.track_project is not None and args.track is None:
+        raise CommandLineError("--track-project names the tracker's project, but no --track was given, so it would be "
+                               "ignored: add --track wandb or drop --track-project")
+    check_tracker(args.track)
     check_scorer_factory(cfg.resolved_scorer(), cfg.scorer_kwargs)  # first: importing its module may register envs
     check_env(cfg.env, cfg.env_kwargs)
     if cfg.resolved_scorer() == "clip":
@@ -272,7 +284,8 @@ def run(args: argparse.Namespace) -> int:
     from vlmsafe_wrappers.runner.checkpoint import TrainingInterrupted
 
     try:
-        run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume)
+        run_dir = train(cfg, args.out, progress_bar=not args.no_progress, resume=args.resume, track=args.track,
+                        track_project=args.track_project)
     except TrainingInterrupted as stopped:
         print(f"stopped: {stopped}", file=sys.stderr)
         return stopped.exit_code

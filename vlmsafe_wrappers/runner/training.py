@@ -352,7 +352,8 @@ def _torch_threads() -> int:
 
 
 def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, resume: bool = False,
-          scorer: Any = None, keep_checkpoints: int = 2) -> RunDir:
+          scorer: Any = None, keep_checkpoints: int = 2, track: str | None = None,
+          track_project: str | None = None) -> RunDir:
     """Train ``cfg`` and write the run directory ``out`` (checkpoints, model, multiplier, gate, seeds, logs).
 
     A checkpoint (``vlmsafe_wrappers.runner.checkpoint``) is written every ``cfg.checkpoint_every``
@@ -365,6 +366,10 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     ``train`` into the same directory raises ``RunDirLocked`` naming the holder. A write that
     fails for want of space (or the file size limit) raises ``DiskFullError`` naming the file,
     the last complete checkpoint and how to resume.
+
+    ``track``: an experiment tracker (``"wandb"``; ``runner.tracking``) that receives every logged
+    key through its TensorBoard sync, in ``out/wandb/``, resumed with the run; ``track_project`` its
+    project (default: ``$WANDB_PROJECT``, else "vlmsafe").
 
     With ``resume`` the run in ``out`` continues from its newest complete checkpoint until it
     has trained ``cfg.timesteps`` steps in total: model and optimizer, multiplier, gate, RNG
@@ -390,7 +395,7 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
         if note:
             print(note)
         try:
-            return _train(cfg, run, progress_bar, resume, scorer, keep_checkpoints)
+            return _train(cfg, run, progress_bar, resume, scorer, keep_checkpoints, track, track_project)
         except OSError as error:
             if isinstance(error, DiskFullError) or error.errno in DISK_FULL_ERRNOS:
                 raise _disk_full_stop(run, error, keep_checkpoints) from error
@@ -488,7 +493,9 @@ _START_FILES = frozenset({"seeds.json", "gate.json", "progress.csv", "episodes.c
 
 
 def _is_start_of_a_run(name: str) -> bool:
-    if name in _START_FILES or name.startswith("events.out.tfevents."):
+    from vlmsafe_wrappers.runner.tracking import TRACKER_DIRS
+
+    if name in _START_FILES or name in TRACKER_DIRS or name.startswith("events.out.tfevents."):
         return True
     # fileio's temporary file of an atomic write that a kill interrupted: ".seeds.json.<random>.tmp"
     return any(name.startswith(f".{start}.") and name.endswith(".tmp") for start in _START_FILES | {"config.json"})
@@ -509,7 +516,7 @@ def _refuse_config_less_run(run: RunDir, store: Any) -> None:
 
 
 def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scorer: Any,
-           keep_checkpoints: int) -> RunDir:
+           keep_checkpoints: int, track: str | None = None, track_project: str | None = None) -> RunDir:
     """``train`` with the run directory's lock held."""
     from stable_baselines3.common.callbacks import CallbackList
 
@@ -651,6 +658,10 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
         purge_step: int | None = start + 1
     else:
         purge_step = 0 if any(run.root.glob("events.out.tfevents.*")) else None
+    from vlmsafe_wrappers.runner.tracking import start_tracking
+
+    # Before the TensorBoard writer is made: W&B's sync patches the writer class.
+    finish_tracking = start_tracking(track, run.root, config, project=track_project)
     tensorboard = ResumingTensorBoardOutputFormat(str(run.root), purge_step=purge_step)
     logger = ContinuingLogger(str(run.root), [progress_csv, tensorboard],
                               offsets={"time/iterations": iterations, "time/time_elapsed": int(elapsed)})
@@ -694,7 +705,7 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
             failed = True
             raise
         finally:
-            _close_all([episodes.close, logger.close, training.venv.close], raise_first=not failed)
+            _close_all([episodes.close, logger.close, training.venv.close, finish_tracking], raise_first=not failed)
     if saver.last_step is not None:
         # A stop drops the partial rollout: its rows would be written again by the resumed run.
         truncate_csv(run.progress, "time/total_timesteps", saver.last_step)

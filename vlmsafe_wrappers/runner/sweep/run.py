@@ -19,8 +19,11 @@ from vlmsafe_wrappers.runner.sweep.results import (FINISHED_FILE, ProgressReport
 SWEEP_FILE = "sweep.json"
 
 
-def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None) -> dict[str, Any]:
+def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None, track: str | None = None,
+              track_project: str | None = None) -> dict[str, Any]:
     """Train (or resume) and evaluate one trial into ``out/<name>``; skip it when it has finished.
+
+    ``track`` / ``track_project``: ``train``'s experiment tracker, one tracker run per trial.
 
     A run directory that already holds a run (an earlier attempt that failed or was killed)
     is resumed from its last checkpoint with ``train(..., resume=True)``.
@@ -42,7 +45,7 @@ def run_trial(trial: Mapping[str, Any], out: str | os.PathLike, report=None) -> 
     if reporter is not None:
         reporter.start()
     try:
-        train(cfg, run_dir, progress_bar=False, resume=resume)
+        train(cfg, run_dir, progress_bar=False, resume=resume, track=track, track_project=track_project)
     finally:
         if reporter is not None:
             reporter.stop()
@@ -59,7 +62,8 @@ def _trainable(config: dict[str, Any]) -> None:
     from ray import tune
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    result = run_trial(config["trial"], config["out"], report=tune.report)
+    result = run_trial(config["trial"], config["out"], report=tune.report, track=config.get("track"),
+                       track_project=config.get("track_project"))
     tune.report({**result, "done": True})
 
 
@@ -231,7 +235,8 @@ def _positive_int(value: Any, what: str) -> int:
 def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: str | os.PathLike,
               address: str | None = None, max_concurrent: int | None = None, resume: bool = False,
               num_cpus: int | None = None, report: bool = True,
-              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict[str, Any]:
+              connect_timeout_s: float = CONNECT_TIMEOUT_S, track: str | None = None,
+              track_project: str | None = None) -> dict[str, Any]:
     """Run every trial of a sweep on Ray Tune, then write ``out/report/report.md``.
 
     ``config`` is a ``SweepConfig``, its mapping, or the path of a sweep YAML file. Returns
@@ -306,7 +311,8 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
             trainable = tune.with_resources(_trainable, {k: v for k, v in sweep.resources.items() if v})
             tuner = tune.Tuner(
                 trainable,
-                param_space={"trial": tune.grid_search([t.to_dict() for t in todo]), "out": str(out)},
+                param_space={"trial": tune.grid_search([t.to_dict() for t in todo]), "out": str(out),
+                             "track": track, "track_project": track_project},
                 tune_config=tune.TuneConfig(num_samples=1, max_concurrent_trials=max_concurrent,
                                             trial_dirname_creator=lambda trial: trial.config["trial"]["name"]),
                 run_config=tune.RunConfig(name=f"sweep-{attempt}", storage_path=str(out / ".ray"), verbose=0,
