@@ -117,3 +117,19 @@ def test_every_reset_seed_comes_from_the_workers_pools():
 def test_calibrate_needs_a_gated_method():
     with pytest.raises(ValueError, match="no confidence gate"):
         TrainConfig(method="vlmppolag", calibrate=True, clip_pretrained=None)
+
+
+def test_a2c_writes_one_progress_row_per_update_as_ppo_does(tmp_path):
+    """SB3's A2C logs once per 100 updates by default; a run of the toolkit logs each multiplier update."""
+    import csv
+
+    from vlmsafe_wrappers.runner.config import TrainConfig
+    from vlmsafe_wrappers.runner.training import train
+
+    cfg = TrainConfig(env="vlmsafe/CarReach-v0", method="ppolag", algo="a2c", n_steps=5, timesteps=200,
+                      env_kwargs={"width": 16, "height": 16}, checkpoint_every=100)
+    train(cfg, tmp_path / "run", progress_bar=False)
+    with open(tmp_path / "run" / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(r["time/total_timesteps"])) for r in rows] == list(range(5, 201, 5))
+    assert all(r["safety/lambda"] != "" for r in rows)

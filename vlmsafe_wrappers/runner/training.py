@@ -474,15 +474,10 @@ def _disk_full_stop(run: RunDir, error: OSError, keep: int) -> DiskFullError:
 def _expected_progress_steps(cfg: TrainConfig, step: int) -> list[int] | None:
     """The ``time/total_timesteps`` of every progress.csv row up to ``step``, where they are known.
 
-    On-policy algorithms whose ``learn`` logs every rollout (PPO, CPO) write one row per
-    ``steps_per_epoch`` steps; off-policy ones log per episode, A2C every 100 rollouts of a segment.
+    On-policy algorithms write one row per rollout (``_log_interval``: A2C too), so one per
+    ``steps_per_epoch`` steps; off-policy ones one per multiplier update, written by the callback.
     """
-    import inspect
-
     if cfg.algo in ("sac", "td3"):
-        return None
-    log_interval = inspect.signature(model_class(cfg.algo, cfg.critic).learn).parameters.get("log_interval")
-    if log_interval is None or log_interval.default != 1:
         return None
     every = getattr(cfg, "steps_per_epoch", None) or cfg.n_steps
     return list(range(every, step + 1, every))
@@ -690,8 +685,11 @@ def _train(cfg: TrainConfig, run: RunDir, progress_bar: bool, resume: bool, scor
         saver.stop = stop
         failed = False
         try:
+            # One progress.csv row per multiplier update, as Training.learn: A2C's own default (100) would
+            # write one per 100 updates.
             training.model.learn(cfg.timesteps - start, callback=CallbackList([training.callback, episodes, saver]),
-                                 progress_bar=progress_bar, reset_num_timesteps=checkpoint is None)
+                                 progress_bar=progress_bar, reset_num_timesteps=checkpoint is None,
+                                 log_interval=_log_interval(training.model))
             if saver.stopped:
                 final = saver.stop_state  # the rollout start's snapshot (None: written there already)
             elif training.model.num_timesteps != saver.last_step:
