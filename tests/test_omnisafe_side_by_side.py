@@ -1,0 +1,41 @@
+"""benchmarks/omnisafe_side_by_side.py: its help, and a dry run of OmniSafe's venv (no training), as processes.
+
+OmniSafe lives in a venv of its own (it pins gymnasium 0.28.1); the dry run is skipped, with the reason,
+where that venv has not been built (``python benchmarks/omnisafe_side_by_side.py setup``).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "omnisafe_side_by_side.py"
+
+
+def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_script_says_what_it_does():
+    done = run("--help")
+    assert done.returncode == 0
+    for command in ("setup", "check", "train"):
+        assert command in done.stdout
+
+
+def test_check_without_a_venv_says_how_to_build_it(tmp_path, monkeypatch):
+    monkeypatch.setenv("OMNISAFE_VENV", str(tmp_path / "absent"))
+    done = subprocess.run([sys.executable, str(SCRIPT), "check"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "build it with" in done.stderr
+
+
+def test_check_steps_omnisafes_env_without_training():
+    venv = Path(__import__("os").environ.get("OMNISAFE_VENV", SCRIPT.parents[1] / ".omnisafe-venv"))
+    if not (venv / "bin" / "python").exists():
+        pytest.skip(f"no OmniSafe venv at {venv}: `python benchmarks/omnisafe_side_by_side.py setup` builds it")
+    done = run("check")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "omnisafe 0.5.0" in done.stdout and "step returns 6 values" in done.stdout
