@@ -90,8 +90,9 @@ def requested_settings(kwargs: Any, env_id: str) -> dict[str, Any]:
 
     Example:
         >>> env = "vlmsafe/CarReach-v0"
-        >>> requested_settings({"auc": 0.7, "signal": 2.0, "offset": 0.1, "scale": 0.3, "fit": {},
-        ...                     "fit_policy": str(default_fit_policy(env))}, env) == requested_settings({"auc": 0.7}, env)
+        >>> saved = {"auc": 0.7, "signal": 2.0, "offset": 0.1, "scale": 0.3, "fit": {},
+        ...          "fit_policy": "/elsewhere/examples/policies/CarReach-v0-ppolag"}
+        >>> requested_settings(saved, env) == requested_settings({"auc": 0.7}, env)
         True
     """
     from vlmsafe_wrappers.envs.surrogate import DECLARED, SurrogateModel
@@ -101,5 +102,10 @@ def requested_settings(kwargs: Any, env_id: str) -> dict[str, Any]:
     out: dict[str, Any] = {k: kwargs.get(k, getattr(default, k)) for k in (*DECLARED, "seed")}
     out["fit_frames"] = kwargs.get("fit_frames", FIT_FRAMES)
     policy = kwargs.get("fit_policy")
-    out["fit_policy"] = str(default_fit_policy(env_id)) if policy in (None, SHIPPED) else str(policy)
+    shipped = default_fit_policy(env_id)
+    # The shipped policy is the same one in any checkout: a run fitted on it in another folder asked for it too.
+    if policy in (None, SHIPPED) or Path(str(policy)).parts[-3:] == shipped.parts[-3:]:
+        out["fit_policy"] = SHIPPED
+    else:
+        out["fit_policy"] = str(policy)
     return out
