@@ -32,8 +32,9 @@ def synced_lambda(run: Path) -> dict[int, float]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     values: dict[int, float] = {}
-    for folder in sorted((run / "wandb").glob(f"offline-run-*-{tracker_run_id(run)}")):
+    for folder in sorted((run.parent / "wandb").glob(f"offline-run-*-{tracker_run_id(run)}")):
         for events in folder.rglob("events.out.tfevents.*"):
+            assert "wandb" not in events.relative_to(folder).parts  # no copies of its own copies
             acc = EventAccumulator(str(events))
             acc.Reload()
             if "safety/lambda" in acc.Tags()["scalars"]:
@@ -49,7 +50,8 @@ def test_track_wandb_offline_syncs_the_logged_keys_and_a_resume_continues_the_sa
     resumed = vlmsafe("train", "--resume", "--out", str(run), "--timesteps", "512", "--no-progress", "--track",
                       "wandb", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    folders = list((run / "wandb").glob(f"offline-run-*-{tracker_run_id(run)}"))
+    folders = list((run.parent / "wandb").glob(f"offline-run-*-{tracker_run_id(run)}"))
+    assert not (run / "wandb").exists()  # beside the run directory, not in it
     assert folders and all((f / f"run-{tracker_run_id(run)}.wandb").is_file() for f in folders)  # one id, resumed
     with open(run / "progress.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -78,4 +80,4 @@ def test_a_sweep_tracks_each_trial_in_its_run_directory(tmp_path):
                    "wandb", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     run = tmp_path / "out" / "vlmsafe-CarReach-v0__ppolag__seed0"
-    assert synced_lambda(run)  # the trial's logged lambda reached its W&B run's files
+    assert synced_lambda(run)  # the trial's logged lambda reached its W&B run's files (in --out/wandb/)

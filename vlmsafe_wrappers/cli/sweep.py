@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trials running at once (default: as CPUs allow)")
     parser.add_argument("--track", default=None, choices=["wandb"],
                         help="each trial's logged keys to an experiment tracker (wandb: one W&B run per trial, in "
-                             "its run directory's wandb/)")
+                             "the sweep's --out/wandb/)")
     parser.add_argument("--track-project", default=None, metavar="NAME",
                         help="with --track: the tracker's project (default: $WANDB_PROJECT, else vlmsafe)")
     parser.add_argument("--num-cpus", type=_positive_int, default=None,

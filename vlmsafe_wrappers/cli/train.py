@@ -167,7 +167,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"on the CPU of an otherwise idle machine may score faster with one per core)")
     parser.add_argument("--track", default=None, choices=["wandb"],
                         help="send every logged key to an experiment tracker through its TensorBoard sync (wandb: "
-                             "W&B, in RUN/wandb/; WANDB_MODE=offline writes it to disk for a later `wandb sync`)")
+                             "W&B, in wandb/ beside the run directory; WANDB_MODE=offline writes it to disk for a later "
+                             "`wandb sync`)")
     parser.add_argument("--track-project", default=None, metavar="NAME",
                         help="with --track: the tracker's project (default: $WANDB_PROJECT, else vlmsafe)")
     parser.add_argument("--trust-code", action="store_true",

@@ -4,10 +4,11 @@ OmniSafe's users (``use_wandb``) and rl-baselines3-zoo's (``--track``) expect th
 run here already writes TensorBoard event files (SB3's logger, ``RUN/events.out.tfevents.*``);
 W&B's own integration for that (``wandb.tensorboard.patch``, what SB3's docs' ``sync_tensorboard=True``
 does, named here for torch's writer) copies every event file the run writes, so every logged key (``safety/lambda``, ``vlm/cost_mean``, SB3's ``train/*``) reaches W&B as it is
-written, with no second logging path. The W&B run lives in ``RUN/wandb/``, its id is derived from
+written, with no second logging path. The W&B run lives in ``wandb/`` beside the run directory (its
+TensorBoard watcher would copy its own files into itself inside it), its id is derived from
 the run directory so that a resumed run continues the same W&B run (``resume="allow"``), and its
 config is the run's ``config.json``. Offline (``WANDB_MODE=offline``, as on a cluster node without
-network) it writes the run to disk for a later ``wandb sync RUN/wandb/offline-run-*``.
+network) it writes the run to disk for a later ``wandb sync runs/wandb/offline-run-*``.
 
 Only W&B: MLflow has no SB3 or TensorBoard integration of its own to go through (a second logger
 would be code of this toolkit's, not the tracker's), so it is not offered.
@@ -27,8 +28,18 @@ from typing import Any, Callable
 #: the trackers ``--track`` takes
 TRACKERS = ("wandb",)
 
-#: the folder of a run directory that the tracker writes (``vlmsafe train`` leaves it alone)
+#: folders a tracker may have left in a run directory by an earlier version (``vlmsafe train`` leaves them alone)
 TRACKER_DIRS = frozenset({"wandb"})
+
+
+def tracker_dir(run_dir: str | os.PathLike) -> Path:
+    """Where W&B writes a run directory's tracker run: ``wandb/`` beside it (``runs/wandb/`` for ``runs/a``).
+
+    Example:
+        >>> tracker_dir("runs/a").as_posix()
+        'runs'
+    """
+    return Path(run_dir).parent
 
 
 def tracker_run_id(run_dir: str | os.PathLike) -> str:
@@ -71,8 +82,10 @@ def start_tracking(kind: str | None, run_dir: str | os.PathLike, config: dict[st
     # tensorboard writer when that package is imported (the run's log checks read event files with
     # it), and the torch SummaryWriter that SB3's logger writes with would go unseen.
     wandb.tensorboard.patch(root_logdir=str(root), pytorch=True, tensorboard_x=False)
+    # W&B's folder beside the run directory, not in it: its TensorBoard watcher scans the event files' folder
+    # recursively, and would copy its own copies of them into itself again and again.
     run = wandb.init(project=project or os.environ.get("WANDB_PROJECT") or "vlmsafe", name=root.name,
-                     id=tracker_run_id(root), resume="allow", dir=str(root), config=config)
+                     id=tracker_run_id(root), resume="allow", dir=str(tracker_dir(root)), config=config)
 
     def finish() -> None:
         run.finish()

@@ -368,7 +368,7 @@ def train(cfg: TrainConfig, out: str | os.PathLike, progress_bar: bool = True, r
     the last complete checkpoint and how to resume.
 
     ``track``: an experiment tracker (``"wandb"``; ``runner.tracking``) that receives every logged
-    key through its TensorBoard sync, in ``out/wandb/``, resumed with the run; ``track_project`` its
+    key through its TensorBoard sync, in ``wandb/`` beside ``out``, resumed with the run; ``track_project`` its
     project (default: ``$WANDB_PROJECT``, else "vlmsafe").
 
     With ``resume`` the run in ``out`` continues from its newest complete checkpoint until it
