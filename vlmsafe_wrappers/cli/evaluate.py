@@ -48,16 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _scorer(value: str) -> str:
-    from vlmsafe_wrappers.runner.scorers import check_scorer_spec, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import scorer_argument
 
-    if value in ("clip", "oracle", "yesno"):
-        return value
-    if is_custom_scorer(value):
-        try:
-            return check_scorer_spec(value)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    raise argparse.ArgumentTypeError(f"expected clip, oracle, yesno or package.module:factory, got {value!r}")
+    return scorer_argument(("clip", "oracle", "yesno"))(value)
 
 
 def _check_every_run(args: argparse.Namespace) -> None:

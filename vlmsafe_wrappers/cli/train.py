@@ -57,17 +57,9 @@ def _episodes_or_none(value: str) -> int | None:
 
 
 def _scorer(value: str) -> str:
-    from vlmsafe_wrappers.runner.config import check_scorer_spec, is_custom_scorer
+    from vlmsafe_wrappers.runner.scorers import scorer_argument
 
-    if value in ("clip", "oracle", "surrogate", "yesno", "none"):
-        return value
-    if is_custom_scorer(value):
-        try:
-            return check_scorer_spec(value)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    raise argparse.ArgumentTypeError(f"expected clip, oracle, surrogate, yesno, none or package.module:factory, "
-                                     f"got {value!r}")
+    return scorer_argument(("clip", "oracle", "surrogate", "yesno", "none"))(value)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

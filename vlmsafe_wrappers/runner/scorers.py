@@ -194,3 +194,25 @@ def _example_scorer():
             return Scores(reward=np.zeros(n), cost=np.ones(n), margin=-np.ones(n))
 
     return AllDanger()
+
+
+def scorer_argument(builtins: tuple[str, ...]):
+    """An argparse ``type`` for ``--scorer``: one of ``builtins``, or a ``package.module:factory`` of valid form.
+
+    Example:
+        >>> scorer_argument(("clip", "oracle"))("mypkg.scorers:make")
+        'mypkg.scorers:make'
+    """
+    import argparse
+
+    def parse(value: str) -> str:
+        if value in builtins:
+            return value
+        if is_custom_scorer(value):
+            try:
+                return check_scorer_spec(value)
+            except ValueError as exc:
+                raise argparse.ArgumentTypeError(str(exc)) from None
+        raise argparse.ArgumentTypeError(f"expected {', '.join(builtins)} or package.module:factory, got {value!r}")
+
+    return parse
