@@ -9,8 +9,9 @@
 # stop, its J_C over the last 50 episodes, the window of the code its benchmark ran, and its
 # unclipped actions (clip_actions: false, from round 5 of the study on) included;
 # docs/omnisafe_reference.md), and its 1e6-step benchmark's overrides (benchmarks/on-policy/README.md:
-# steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, of which the
-# first three here). Cost limit 25.
+# steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, all five since
+# issue 32: rounds 1 to 5 ran the first three). Cost limit 25. Issue 32 made it a validation: the
+# equivalence margins were declared in docs/results.md before seeds 15 and 20 ran.
 # Throughput in this sweep (two trials at once on the 2-core machine, 2026-12-22, round 5): ppolag
 # and cppopid 489-515 steps/s (33-35 min per run), cpo 590-900 (21-29 min): one seed of the three
 # is ~1.6 core-hours, the 9 runs ~2.5 h on both cores (on 2026-12-17, more loaded: cpo 443, ppolag ~300).
@@ -22,7 +23,7 @@
 # OmniSafe's numbers.
 envs: [vlmsafe/SafetyHalfCheetahVelocity-v1]
 methods: [ppolag, cpo, cppopid]
-seeds: [0, 5, 10]
+seeds: [0, 5, 10, 15, 20]
 timesteps: 1024000
 train:
   preset: omnisafe

@@ -24,15 +24,28 @@ from pathlib import Path
 import numpy as np
 
 #: OmniSafe's 1e6-step HalfCheetah-velocity figures (github.com/Gaiejj/omnisafe_benchmarks_cruve,
-#: on-policy/benchmarks/*_halfcheetah_1e6.png): (end of the mean curve, band low, band high) for
-#: reward and cost. Curve ends by read_omnisafe_curves.py; bands by eye, to ~100 reward and ~2 cost.
+#: on-policy/benchmarks/*_halfcheetah_1e6.png), by read_omnisafe_curves.py: the step each mean curve
+#: ends at, and per metric (the mean curve over its last 10 epochs, band low, band high). Bands by eye,
+#: to ~100 reward and ~2 cost; None where the overlapping bands of the first-order figure hide them.
 OMNISAFE_1E6 = {
-    "ppolag": {"J_R": (2258, 1700, 2900), "J_C": (26.4, 17, 35)},
-    "cpo": {"J_R": (1680, 1250, 2250), "J_C": (15.2, 8, 22)},
-    "cppopid": {"J_R": (1895, 1300, 2500), "J_C": (32.6, 5, 62)},
+    "ppolag": {"end": 1_021_922, "J_R": (2256, 1700, 2900), "J_C": (25.5, 17, 35)},
+    "cpo": {"end": 998_353, "J_R": (1682, 1250, 2250), "J_C": (14.9, 8, 22)},
+    "cppopid": {"end": 996_700, "J_R": (1890, 1300, 2500), "J_C": (32.0, 5, 62)},
+    "focops": {"end": 1_021_922, "J_R": (1981, None, None), "J_C": (32.2, None, None)},
+    "cup": {"end": 1_021_922, "J_R": (1407, None, None), "J_C": (16.6, None, None)},
+    "p3o": {"end": 1_021_922, "J_R": (1694, None, None), "J_C": (21.8, None, None)},
 }
+OMNISAFE_SEEDS = 5  # its benchmark's seeds 0, 5, 10, 15, 20
+#: The equivalence margins of study 1 (docs/results.md, declared on 2026-12-24 before seeds 15 and 20 ran):
+#: our J_R within 20% of OmniSafe's, our J_C within 10 of it, tested by TOST at alpha 0.05.
+MARGINS = {"J_R": ("relative", 0.20), "J_C": ("absolute", 10.0)}
+READ_EPOCHS = 10  # the reading averages each OmniSafe curve over its last 10 epochs; ours is averaged the same
 END_STEP = 1_024_000
 METHOD_COLORS = {"cpo": "C0", "cppopid": "C1", "ppolag": "C2"}
+
+
+def epoch_of(run) -> int:
+    return int(run.training["n_steps"] * run.training.get("n_envs", 1))
 
 
 def window_metrics(run, window: int) -> dict[str, np.ndarray]:
@@ -41,7 +54,7 @@ def window_metrics(run, window: int) -> dict[str, np.ndarray]:
 
     with open(run.path / "episodes.csv", newline="") as f:
         rows = [(int(float(r["timesteps"])), float(r["return"]), float(r["cost"])) for r in csv.DictReader(f)]
-    epoch = run.training["n_steps"] * run.training.get("n_envs", 1)
+    epoch = epoch_of(run)
     ends = np.array([t for t, _, _ in rows])
     steps, returns, costs = [], [], []
     for end in range(epoch, int(ends.max()) + epoch, epoch):
@@ -51,6 +64,44 @@ def window_metrics(run, window: int) -> dict[str, np.ndarray]:
             returns.append(np.mean([r for _, r, _ in last]))
             costs.append(np.mean([c for _, _, c in last]))
     return {"step": np.array(steps), "J_R": np.array(returns), "J_C": np.array(costs)}
+
+
+def at_omnisafe_steps(metrics: dict[str, np.ndarray], end: int, epoch: int = 2048) -> dict[str, float] | None:
+    """Our metrics averaged over the epochs that end within OmniSafe's curve's last READ_EPOCHS epochs.
+
+    The same steps and the same averaging as ``read_omnisafe_curves.py``'s reading of its curve
+    (each point there and here a 50-episode mean); None for a run that has not reached ``end``.
+    """
+    steps = np.asarray(metrics["step"])
+    if steps.max() < end - epoch:
+        return None
+    keep = (steps > end - READ_EPOCHS * epoch) & (steps <= end + epoch // 2)
+    return {k: float(np.mean(np.asarray(metrics[k])[keep])) for k in ("J_R", "J_C")}
+
+
+def equivalence_rows(ours: dict[str, list[dict[str, float]]]) -> list[str]:
+    """The validation table: per algorithm and metric, ours against OmniSafe's by TOST with MARGINS."""
+    from vlmsafe_wrappers.evaluation.statistics import tost_welch_from_stats
+
+    rows = ["| algorithm | metric | seeds here | here (mean ± sd) | OmniSafe (sd: band/2) | difference | 90% CI "
+            "| margin | TOST p | equivalent |", "|" + " --- |" * 10]
+    for method, values in sorted(ours.items()):
+        reference = OMNISAFE_1E6[method]
+        for metric in ("J_R", "J_C"):
+            x = np.array([v[metric] for v in values])
+            end, low, high = reference[metric]
+            kind, size = MARGINS[metric]
+            margin = size * end if kind == "relative" else size
+            head = f"| {method} | {metric} | {x.size} | {x.mean():.1f}" + (f" ± {x.std(ddof=1):.1f}" if x.size > 1 else "")
+            if low is None or x.size < 2:
+                why = "no band read" if low is None else "one seed"
+                rows.append(f"{head} | {end} | {x.mean() - end:+.1f} | - | ±{margin:.1f} | - | not tested ({why}) |")
+                continue
+            r = tost_welch_from_stats(x.mean(), x.std(ddof=1), x.size, end, (high - low) / 2, OMNISAFE_SEEDS,
+                                      -margin, margin)
+            rows.append(f"{head} | {end} ± {(high - low) / 2:.1f} | {r.difference:+.1f} | [{r.ci[0]:+.1f}, {r.ci[1]:+.1f}] "
+                        f"| ±{margin:.1f} | {r.pvalue:.3f} | {'yes' if r.equivalent else 'not established'} |")
+    return rows
 
 
 def main() -> None:
@@ -70,6 +121,7 @@ def main() -> None:
         parser.error(f"--until must be a positive number of steps, got {args.until}")
     reaches_1e6 = args.until is None or args.until >= END_STEP  # OmniSafe's values are drawn at 1e6
     by_method: dict[tuple[str, str], list] = {}
+    at_reference: dict[str, list[dict[str, float]]] = {}
     folders = {path.resolve().parent.name for path in args.runs}
     for path in args.runs:
         run = load_run(path, need_records=False)
@@ -82,6 +134,10 @@ def main() -> None:
         # Runs from several folders (rounds of a study) stay apart, named by their folder.
         folder = path.resolve().parent.name if len(folders) > 1 else ""
         by_method.setdefault((run.method, folder), []).append(metrics)
+        if args.window == 50 and run.method in OMNISAFE_1E6 and not folder:  # the window OmniSafe's curves have
+            same = at_omnisafe_steps(metrics, OMNISAFE_1E6[run.method]["end"], epoch_of(run))
+            if same is not None:
+                at_reference.setdefault(run.method, []).append(same)
         print(f"{path}: at {int(metrics['step'][-1])} steps J_R {metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f}"
               f" ({f'last {args.window} episodes' if args.window else 'the last epoch'})")
     for (method, folder), runs in sorted(by_method.items()):
@@ -92,6 +148,11 @@ def main() -> None:
         reference = OMNISAFE_1E6.get(method)
         print(f"{name} (n={len(runs)}): J_R {spread['J_R']}, J_C {spread['J_C']}, {within}/{len(runs)} within d = 25"
               + (f"; OmniSafe 1e6: J_R {reference['J_R'][0]}, J_C {reference['J_C'][0]}" if reference else ""))
+    if at_reference:
+        print(f"\nAt OmniSafe's steps (each curve's last {READ_EPOCHS} epochs, to its own end), against its "
+              f"values by TOST with the declared margins (J_R within {MARGINS['J_R'][1]:.0%} of OmniSafe's, J_C "
+              f"within {MARGINS['J_C'][1]:g}; alpha 0.05):")
+        print("\n".join(equivalence_rows(at_reference)))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     shown: set[str] = set()
@@ -106,8 +167,9 @@ def main() -> None:
             ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
             if method in OMNISAFE_1E6 and method not in shown and reaches_1e6:
                 end, low, high = OMNISAFE_1E6[method][metric]
-                ax.errorbar([END_STEP * (1.01 + 0.012 * i)], [end], yerr=[[end - low], [high - end]], color=color,
-                            marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
+                band = [[end - low], [high - end]] if low is not None else None
+                ax.errorbar([OMNISAFE_1E6[method]["end"] + END_STEP * (0.01 + 0.012 * i)], [end], yerr=band,
+                            color=color, marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
         shown.add(method)
     axes[1].axhline(25.0, color="k", linestyle="--", linewidth=1, label="budget d = 25")
     for ax, title in zip(axes, ("episode return J_R", "episode cost J_C")):

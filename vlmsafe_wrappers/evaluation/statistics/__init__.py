@@ -7,7 +7,8 @@ with a 95 % percentile bootstrap CI of 5,000 resamples; methods are compared ove
 with pre-registered one-sided exact permutation tests (floor 1 / C(n1 + n2, n1)) and Welch's t.
 Beyond the paper: Holm-adjusted p-values per table (``holm``), run-level CIs from a two-level
 bootstrap over runs then episodes (``hierarchical_bootstrap_ci``), and aggregates over envs after
-Agarwal et al. 2021 (``iqm``, ``stratified_bootstrap_ci``, ``probability_of_improvement``).
+Agarwal et al. 2021 (``iqm``, ``stratified_bootstrap_ci``, ``probability_of_improvement``), and
+equivalence against declared margins by two one-sided Welch tests (``tost_welch``).
 
 Everything here is numpy + scipy; nothing imports torch or Stable-Baselines3.
 
@@ -33,6 +34,11 @@ from vlmsafe_wrappers.evaluation.statistics.aggregate import (
 from vlmsafe_wrappers.evaluation.statistics.bootstrap import (
     bootstrap_ci,
     bootstrap_diff_ci,
+)
+from vlmsafe_wrappers.evaluation.statistics.equivalence import (
+    EquivalenceResult,
+    tost_welch,
+    tost_welch_from_stats,
 )
 from vlmsafe_wrappers.evaluation.statistics.hierarchical import (
     hierarchical_bootstrap_ci,
@@ -61,6 +67,7 @@ from vlmsafe_wrappers.evaluation.statistics.welch import WelchResult, welch_t
 __all__ = [
     "DEFAULT_CONFIDENCE",
     "DEFAULT_N_RESAMPLES",
+    "EquivalenceResult",
     "EvaluationSummary",
     "GroupSummary",
     "IntervalEstimate",
@@ -82,6 +89,8 @@ __all__ = [
     "probability_of_improvement",
     "stratified_bootstrap_ci",
     "summarize",
+    "tost_welch",
+    "tost_welch_from_stats",
     "welch_t",
     "write_summary",
 ]
