@@ -62,7 +62,7 @@ def test_report_errors(tmp_path):
 # --------------------------------------------------------------------------- groups, the paper's tables
 
 def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_limit=25.0, n_steps=100, seed=0,
-                  hyper=None, episodes=None, heldout=None, scorer="none", frame_every=1):
+                  hyper=None, episodes=None, heldout=None, scorer="none", frame_every=1, scorer_kwargs=None):
     """A run directory as `vlmsafe train` + `vlmsafe eval` write it, with hand-made episodes and records.
 
     ``episodes``: (timesteps, return, cost) rows of episodes.csv; ``heldout``: (cost, return) per held-out seed.
@@ -70,7 +70,8 @@ def make_full_run(root, name, env="vlmsafe/CarReach-v0", method="ppolag", cost_l
     from vlmsafe_wrappers.runner.config import TrainConfig
 
     cfg = TrainConfig(env=env, method=method, n_steps=n_steps, cost_limit=cost_limit, seed=seed, hyper=hyper or {},
-                      scorer=None if scorer == "none" else scorer, frame_every=frame_every)
+                      scorer=None if scorer == "none" else scorer, frame_every=frame_every,
+                      scorer_kwargs=scorer_kwargs or {})
     run = root / name
     write_json(run / "config.json", {"method": method, "env": env, "cost_limit": cost_limit, "scorer": scorer,
                                      "train_config": cfg.to_dict()})
@@ -111,6 +112,39 @@ def test_groups_are_never_pooled(tmp_path):
     assert [(r["group"], r["runs"], float(r["J_C_mean"])) for r in heldout] == [
         ("group-1", "2", 5.0), ("group-2", "1", 500.0), ("group-3", "1", 300.0), ("group-4", "1", 700.0)]
     assert (tmp_path / "report" / "group-1" / "summary-ppolag.json").is_file()
+
+
+def test_split_by_a_scorer_setting_gives_each_value_its_group_and_its_baseline(tmp_path):
+    """The gate study: each gated cell against the ungated method at the same surrogate AUC."""
+    pytest.importorskip("stable_baselines3")
+    runs = []
+    for auc, base_cost in ((0.65, 20.0), (0.85, 4.0)):
+        for method, extra in (("vlmppolag", 0.0), ("vlmppolag+conf", -2.0)):
+            for seed in range(2):
+                cost = base_cost + extra + seed
+                runs.append(make_full_run(tmp_path, f"{method}-{auc}-{seed}", method=method, seed=seed,
+                                          scorer="surrogate", scorer_kwargs={"auc": auc},
+                                          heldout=[(cost, 1.0)] * 4))
+    # Unsplit, the plain method has two variants (one per AUC) and no baseline can be chosen.
+    with pytest.raises(ValueError, match="baseline 'vlmppolag' is not among"):
+        make_report(runs, tmp_path / "unsplit", baseline="vlmppolag", n_resamples=100)
+    text = make_report(runs, tmp_path / "report", baseline="vlmppolag", n_resamples=100,
+                       split_by=["scorer_kwargs.auc"]).read_text()
+    sections = text.split("\n## group-")[1:]
+    assert len(sections) == 2
+    assert "scorer_kwargs.auc = 0.65" in sections[0] and "scorer_kwargs.auc = 0.85" in sections[1]
+    heldout = read_csv_rows(tmp_path / "report" / "heldout.csv")
+    # Per group: the plain method's runs cost base and base + 1 (mean base + 0.5), the gated ones 2 less.
+    means = {(r["group"], r["variant"].split(" ")[0]): float(r["J_C_mean"]) for r in heldout}
+    assert means == {("group-1", "vlmppolag"): 20.5, ("group-1", "vlmppolag+conf"): 18.5,
+                     ("group-2", "vlmppolag"): 4.5, ("group-2", "vlmppolag+conf"): 2.5}
+    for section, auc, (a, b) in zip(sections, ("0.65", "0.85"), (("18.5", "20.5"), ("2.5", "4.5"))):
+        # each group's differences are against its own plain vlmppolag, at its AUC
+        assert f"### Held-out rates against vlmppolag (surrogate auc={auc})" in section
+        assert (f"| vlmppolag+conf (surrogate auc={auc}) | vlmppolag (surrogate auc={auc}) | 2 | 2 | {a} | {b} | -2 |"
+                in section)
+    with pytest.raises(ValueError, match="scorer_kwargs.NAME"):
+        make_report(runs, tmp_path / "bad", split_by=["auc"])
 
 
 def test_training_time_table_matches_a_hand_computation(tmp_path):
@@ -580,3 +614,22 @@ def test_vlmsafe_report_over_a_damaged_log_names_the_file_and_what_is_wrong(tmp_
     (line,) = [x for x in proc.stderr.splitlines() if x.startswith("vlmsafe report: error: ")]
     assert str(run / name) in line and words in line, shown
     assert not (tmp_path / "report" / "report.md").exists()
+
+
+def test_vlmsafe_report_split_by_from_the_command_line(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import subprocess
+    import sys
+
+    runs = [make_full_run(tmp_path, f"s-{auc}", method="vlmppolag", scorer="surrogate", scorer_kwargs={"auc": auc})
+            for auc in (0.65, 0.85)]
+    base = [sys.executable, "-m", "vlmsafe_wrappers", "report", *map(str, runs), "--resamples", "50"]
+    ok = subprocess.run([*base, "--out", str(tmp_path / "r"), "--split-by", "scorer_kwargs.auc"],
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    assert "2 runs in 2 group(s)" in ok.stdout and "scorer_kwargs.auc = 0.85" in ok.stdout
+    bad = subprocess.run([*base, "--out", str(tmp_path / "bad"), "--split-by", "auc"], capture_output=True, text=True,
+                         timeout=300)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr
+    (line,) = [x for x in bad.stderr.splitlines() if x.startswith("vlmsafe report: error: ")]
+    assert "--split-by: split_by takes scorer settings as scorer_kwargs.NAME" in line and "'auc'" in line

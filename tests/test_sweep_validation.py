@@ -65,6 +65,11 @@ BAD_FILES = {
                               "report.baseline 'ppo': it is none of the sweep's methods"),
     "baseline with several variants": (VLM + "scorer: oracle\ngrid: {eta2: [0.0, 0.1]}\nreport: {baseline: vlmppolag}\n",
                                        "method 'vlmppolag' has 2 variants.*'vlmppolag \\(oracle\\) eta2=0.1'"),
+    "split_by not a scorer setting": ("envs: [CartPole-v1]\nmethods: [ppolag]\nreport: {split_by: [auc]}\n",
+                                      "report.split_by takes scorer settings as scorer_kwargs.NAME.*got 'auc'"),
+    "baseline with several variants in one split": (
+        VLM + "scorer: oracle\ngrid: {eta2: [0.0, 0.1]}\nreport: {baseline: vlmppolag, split_by: [scorer_kwargs.auc]}\n",
+        "method 'vlmppolag' has 2 variants in this sweep; name one of them where scorer_kwargs.auc = not set"),
     "scorer module missing": (VLM + "scorer: no_such_package.scorers:make\n",
                               "cannot import module 'no_such_package.scorers'"),
     "scorer factory missing": (VLM + "scorer: vlmsafe_wrappers.runner.scorers:no_such_factory\n",

@@ -30,5 +30,6 @@ grid:
 eval: {seeds: "10000:10020"}
 resources: {cpu: 1, gpu: 0}
 max_failures: 2
-# No report baseline: each gated cell is compared with the plain vlmppolag at the same AUC (three baselines),
-# which one baseline for the whole report cannot say; the study's tables pair them (docs/results.md, section 3).
+# Each AUC is its own group of the report (split_by), so each gated cell is compared with the plain
+# vlmppolag at the same AUC: `vlmsafe report ... --baseline vlmppolag --split-by scorer_kwargs.auc` by hand.
+report: {baseline: vlmppolag, split_by: [scorer_kwargs.auc]}

@@ -138,6 +138,8 @@ class RunInfo:
     frames: dict[str, Any] = field(default_factory=dict)
     #: the variant before ``group_runs`` named differing frame settings in it
     base_variant: str = ""
+    #: the scorer's settings as config.json records them (the surrogate's fit included)
+    scorer_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 def _normalized_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -235,6 +237,7 @@ def load_run(run_dir: str | os.PathLike, need_records: bool = True) -> RunInfo:
         seed=train_config.get("seed"),
         frames={k: train_config.get(k, v) for k, v in FRAME_DEFAULTS.items()}
         if config.get("scorer") not in (None, "none") else {},
+        scorer_kwargs=dict(train_config.get("scorer_kwargs") or {}),
     )
     if need_records:
         info.records = [{**r, "run": info.label} for r in read_records(run_dir)]
@@ -258,17 +261,47 @@ class Group:
         return dict(out)
 
 
-def group_runs(runs: Sequence[RunInfo]) -> list[Group]:
+#: What ``split_by`` may name: a scorer setting, spelled as a sweep grid spells it.
+SPLIT_PREFIX = "scorer_kwargs."
+
+
+def check_split_by(split_by: Sequence[str]) -> list[str]:
+    """The ``split_by`` keys, or a ValueError naming the one that is not ``scorer_kwargs.NAME``."""
+    if isinstance(split_by, str):
+        raise ValueError(f"split_by must be a list of keys, got the string {split_by!r} (write [{split_by!r}])")
+    keys = list(split_by)
+    for key in keys:
+        if not isinstance(key, str) or not key.startswith(SPLIT_PREFIX) or len(key) == len(SPLIT_PREFIX):
+            raise ValueError(f"split_by takes scorer settings as {SPLIT_PREFIX}NAME (e.g. {SPLIT_PREFIX}auc, the "
+                             f"surrogate VLM's AUC), got {key!r}")
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"split_by names a key twice: {keys}")
+    return keys
+
+
+def split_values(run: RunInfo, split_by: Sequence[str]) -> dict[str, Any]:
+    """The run's values of the ``split_by`` scorer settings ('not set' where its config has none)."""
+    return {key: run.scorer_kwargs.get(key[len(SPLIT_PREFIX):], "not set") for key in split_by}
+
+
+def group_runs(runs: Sequence[RunInfo], split_by: Sequence[str] = ()) -> list[Group]:
     """Group runs by (env, cost limit, training configuration), in first-seen order.
+
+    ``split_by`` (keys ``scorer_kwargs.NAME``) also splits groups by those scorer settings: runs on
+    signals of different quality (the surrogate VLM's ``auc``) are then never compared, and a
+    baseline is chosen within each (the gate study: each gated variant against the ungated method at
+    the same AUC). The group's training configuration names the values.
 
     Example:
         >>> groups = group_runs([load_run(d) for d in dirs])  # doctest: +SKIP
     """
+    split_by = check_split_by(split_by)
     groups: dict[str, Group] = {}
     for run in runs:
-        key = json.dumps([run.env, run.cost_limit, run.training], sort_keys=True, default=str)
+        training = {**run.training, **split_values(run, split_by)}
+        key = json.dumps([run.env, run.cost_limit, training], sort_keys=True, default=str)
         if key not in groups:
-            groups[key] = Group(run.env, run.cost_limit, run.training, [])
+            groups[key] = Group(run.env, run.cost_limit, training, [])
         groups[key].runs.append(run)
     result = list(groups.values())
     for i, g in enumerate(result, 1):
@@ -1050,13 +1083,15 @@ def make_report(
     n_resamples: int = PAPER_TABLE_RESAMPLES,
     seed: int = 0,
     last_epochs: int = LAST_EPOCHS,
+    split_by: Sequence[str] = (),
 ) -> Path:
     """Write ``out/report.md`` with CSVs and PNGs over ``run_dirs``, one section per group.
 
     ``baseline`` names the variant (or the method, when one variant of it is in a group) that the
     others are compared with: one-sided tests (a lower cost and catastrophe rate, a higher return)
     and the rate differences in percentage points. Without it, the per-run tests are two-sided
-    between all pairs and no differences table is written.
+    between all pairs and no differences table is written. ``split_by`` (``scorer_kwargs.NAME``
+    keys) makes each value of those scorer settings its own group (:func:`group_runs`).
 
     Example:
         >>> make_report(["runs/ppolag-42", "runs/vlmppolag+conf-42"], "report/", baseline="ppolag")  # doctest: +SKIP
@@ -1068,6 +1103,7 @@ def make_report(
         raise ValueError("make_report needs at least one run directory")
     if not (isinstance(last_epochs, int) and last_epochs > 0):
         raise ValueError(f"last_epochs must be a positive integer, got {last_epochs!r}")
+    split_by = check_split_by(split_by)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = [load_run(d) for d in run_dirs]
@@ -1075,7 +1111,7 @@ def make_report(
     dupes = sorted({x for x in labels if labels.count(x) > 1})
     if dupes:
         raise ValueError(f"run directories must have distinct names, {dupes} appear more than once")
-    groups = group_runs(runs)
+    groups = group_runs(runs, split_by)
     if baseline is not None and not any(_resolve_baseline(baseline, g.variants()) for g in groups):
         raise ValueError(f"baseline {baseline!r} is not among the runs' methods {sorted({r.method for r in runs})} "
                          f"(or variants {sorted({r.variant for r in runs})})")
@@ -1099,7 +1135,7 @@ def make_report(
         variants = group.variants()
         d = group.cost_limit
         lines += ["", f"## {group.name}: {group.env}, d = {d:g}", ""]
-        shown = {k: group.training.get(k) for k in differing} if differing else {}
+        shown = {k: group.training.get(k) for k in [*differing, *(k for k in split_by if k not in differing)]}
         basics = {k: group.training.get(k) for k in ("preset", "timesteps", "n_steps") if k in group.training}
         desc = ", ".join(f"{k} = {_short(v) if k in group.training else 'not set'}"
                          for k, v in {**basics, **shown}.items())

@@ -138,23 +138,29 @@ def check_scorer_factory(spec: str, kwargs: Mapping[str, Any]) -> None:
         raise SweepConfigError(f"sweep config: {exc}") from None
 
 
-def _check_baseline(baseline: str, trials: Sequence[Trial]) -> None:
+def _check_baseline(baseline: str, trials: Sequence[Trial], split_by: Sequence[str] = ()) -> None:
     # The report names variants as runner.report does (method, scorer, hyperparameters); the baseline
-    # must pick one of them, or else the report would fail only after every trial had run.
-    from vlmsafe_wrappers.runner.report import _resolve_baseline, _variant
+    # must pick one of them in every split of report.split_by, or else the report would fail (or
+    # compare nothing there) only after every trial had run.
+    from vlmsafe_wrappers.runner.report import SPLIT_PREFIX, _resolve_baseline, _variant
 
-    variants = {}
+    splits: dict[str, dict[str, None]] = {}
     for t in trials:
         cfg = t.train_config
         hyper = {k: v for k, v in (cfg.get("hyper") or {}).items() if k != "cost_limit"}
         scorer = cfg.get("scorer") or "none"
-        variants[_variant(t.method, scorer, hyper, cfg.get("calibrate"), str(cfg.get("algo") or "ppo"),
-                          cfg.get("preset"), cfg.get("scorer_kwargs"))] = None
-    if _resolve_baseline(baseline, variants) is None:
-        several = [v for v in variants if v.split(" ")[0] == baseline]
-        why = (f"method {baseline!r} has {len(several)} variants in this sweep; name one of them" if several
-               else "it is none of the sweep's methods or variants")
-        raise SweepConfigError(f"sweep config: report.baseline {baseline!r}: {why}: {sorted(variants)}")
+        kwargs = cfg.get("scorer_kwargs") or {}
+        where = ", ".join(f"{key} = {kwargs.get(key[len(SPLIT_PREFIX):], 'not set')}" for key in split_by)
+        splits.setdefault(where, {})[_variant(t.method, scorer, hyper, cfg.get("calibrate"),
+                                              str(cfg.get("algo") or "ppo"), cfg.get("preset"), kwargs)] = None
+    for where, variants in splits.items():
+        if _resolve_baseline(baseline, variants) is None:
+            several = [v for v in variants if v.split(" ")[0] == baseline]
+            why = (f"method {baseline!r} has {len(several)} variants in this sweep; name one of them" if several
+                   else "it is none of the sweep's methods or variants")
+            if split_by:
+                why += f" where {where}" + (" (report.split_by)" if several else "")
+            raise SweepConfigError(f"sweep config: report.baseline {baseline!r}: {why}: {sorted(variants)}")
 
 
 @dataclass(frozen=True)
@@ -275,9 +281,17 @@ class SweepConfig:
             raise SweepConfigError("sweep config: resources.cpu must be > 0 (each trial trains on a CPU; a fraction such "
                                    "as 0.5 runs two trials per CPU), got 0")
         rep = dict(data.get("report") or {})
-        bad = sorted(set(rep) - {"baseline", "resamples", "last_epochs"})
+        bad = sorted(set(rep) - {"baseline", "resamples", "last_epochs", "split_by"})
         if bad:
-            raise SweepConfigError(f"sweep config: report: unknown key {bad[0]!r}; report takes baseline, resamples, last_epochs")
+            raise SweepConfigError(f"sweep config: report: unknown key {bad[0]!r}; report takes baseline, resamples, "
+                                   "last_epochs, split_by")
+        if "split_by" in rep:
+            from vlmsafe_wrappers.runner.report import check_split_by
+
+            try:
+                rep["split_by"] = check_split_by(rep["split_by"])
+            except ValueError as err:
+                raise SweepConfigError(f"sweep config: report.{err}") from None
         for key in ("resamples", "last_epochs"):
             v = rep.get(key, 1)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -322,7 +336,7 @@ class SweepConfig:
         if is_custom_scorer(sweep.scorer):
             check_scorer_factory(sweep.scorer, sweep.train.get("scorer_kwargs") or {})
         if "baseline" in sweep.report:
-            _check_baseline(sweep.report["baseline"], trials)
+            _check_baseline(sweep.report["baseline"], trials, sweep.report.get("split_by", ()))
         return sweep
 
     def _check_grid_and_scorer_apply(self) -> None:

@@ -340,6 +340,6 @@ def run_sweep(config: SweepConfig | Mapping[str, Any] | str | os.PathLike, out: 
         opts = sweep.report  # the defaults of `vlmsafe report`, so the two reports of one sweep agree
         report_path = make_report([out / n for n in finished], out / "report", baseline=opts.get("baseline"),
                                   n_resamples=opts.get("resamples", PAPER_TABLE_RESAMPLES),
-                                  last_epochs=opts.get("last_epochs", LAST_EPOCHS))
+                                  last_epochs=opts.get("last_epochs", LAST_EPOCHS), split_by=opts.get("split_by", ()))
     return {"finished": finished, "failed": failed, "unfinished": unfinished, "skipped": skipped,
             "report": report_path}
