@@ -51,7 +51,7 @@ def test_trials_cross_envs_methods_grid_and_seeds():
     ({"envs": ["CartPole-v1"], "methods": ["nope"]}, "unknown method"),
     ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grid": {"n_epoch": [1, 2]}}, "unknown key 'n_epoch'"),
     ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "train": {"lr": 1}}, "unknown key 'lr'"),
-    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "eval": {"seeds": "a:b"}}, "eval.seeds: expected START:STOP"),
+    ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "eval": {"seeds": "a:b"}}, "eval.seeds: expected a range 'START:STOP'"),
     ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "resources": {"tpu": 1}}, "unknown key 'tpu'"),
     ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "grid": {"seed": [1, 2]}}, "top-level key"),
     ({"envs": ["CartPole-v1"], "methods": ["ppolag"], "seeds": [1, 1]}, "repeats seeds"),

@@ -390,3 +390,34 @@ def test_a_run_saved_before_steps_per_epoch_with_two_envs_resumes_as_it_ran(tmp_
     assert load_policy(run).n_steps == 25
     resumed = json.loads((run / "config.json").read_text())["train_config"]
     assert (resumed["n_steps"], resumed["steps_per_epoch"], resumed["n_envs"]) == (25, 50, 2)
+
+
+# ---------------------------------------------------------------------------------- one seed-range reader
+@pytest.mark.parametrize("text, seeds", [("10000:10003", [10000, 10001, 10002]), ("0:1", [0]), ("4,7,2", [4, 7, 2]),
+                                         ("5", [5])])
+def test_parse_seed_range_reads_ranges_and_lists(text, seeds):
+    from vlmsafe_wrappers.validation import parse_seed_range
+
+    assert parse_seed_range(text, "--seeds") == seeds
+
+
+@pytest.mark.parametrize("text, words", [("a:b", "expected a range 'START:STOP'"), ("3:3", "an empty range"),
+                                         ("-5:3", "reset seeds are integers >= 0, got -5 in '-5:3'"),
+                                         ("1,2,1", "repeats seeds [1] in '1,2,1'"), ("", "got ''")])
+def test_parse_seed_range_says_what_is_wrong(text, words):
+    from vlmsafe_wrappers.validation import parse_seed_range
+
+    with pytest.raises(ValueError) as err:
+        parse_seed_range(text, "eval.seeds")
+    assert str(err.value).startswith("eval.seeds") and words in str(err.value)
+
+
+def test_every_seed_field_reads_ranges_the_same_way():
+    """The flags, a config file's seed pools and a sweep file's seeds share one reader."""
+    from vlmsafe_wrappers.cli.evaluate import _seeds
+    from vlmsafe_wrappers.cli.train import _seed_range
+    from vlmsafe_wrappers.runner.config import _seed_pool
+    from vlmsafe_wrappers.runner.sweep.config import parse_seeds
+
+    for text in ("10:13", "3,1"):
+        assert _seeds(text) == _seed_range(text) == _seed_pool(text, "eval_seeds") == parse_seeds(text, "eval.seeds")

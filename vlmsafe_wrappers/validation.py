@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections import Counter
 
 
 class UserFacingError(Exception):
@@ -93,6 +94,33 @@ def check_seed(value, name: str = "seed") -> int:
     if value < 0:
         raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     return int(value)
+
+
+def parse_seed_range(text: str, what: str) -> list[int]:
+    """Reset seeds written as a range ``'START:STOP'`` (STOP excluded) or a list ``'a,b,c'``: each >= 0, none twice.
+
+    The one reading of the flags (``--seeds``, ``--train-seeds``), config files and sweep files;
+    ``what`` names the field in the ValueError ("" where argparse names the flag).
+
+    Example:
+        >>> parse_seed_range("10000:10003", "--seeds"), parse_seed_range("4,7", "--seeds")
+        ([10000, 10001, 10002], [4, 7])
+    """
+    head = f"{what}: " if what else ""  # argparse names the flag itself
+    start, sep, stop = text.partition(":")
+    try:
+        seeds = list(range(int(start), int(stop))) if sep else [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ValueError(f"{head}expected a range 'START:STOP' (e.g. '0:1000') or a list 'a,b,c' of reset seeds, "
+                         f"got {text!r}") from None
+    if not seeds:
+        raise ValueError(f"{head}expected a range 'START:STOP' with START < STOP, got {text!r}, an empty range")
+    if min(seeds) < 0:
+        raise ValueError(f"{head}reset seeds are integers >= 0, got {min(seeds)} in {text!r}")
+    repeated = sorted(seed for seed, n in Counter(seeds).items() if n > 1)
+    if repeated:
+        raise ValueError(f"{head}repeats seeds {repeated} in {text!r}")
+    return seeds
 
 
 def info_number(value, key: str, where: str = "") -> float:

@@ -8,16 +8,12 @@ HELP = "evaluate a run directory's policy on held-out seeds (refuses the run's t
 
 
 def _seeds(value: str) -> list[int]:
-    start, sep, stop = value.partition(":")
+    from vlmsafe_wrappers.validation import parse_seed_range
+
     try:
-        seeds = list(range(int(start), int(stop))) if sep else [int(s) for s in value.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected START:STOP or a,b,c, got {value!r}") from None
-    if not seeds:
-        raise argparse.ArgumentTypeError(f"expected START:STOP with START < STOP, got {value!r}, an empty range")
-    if min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"reset seeds are integers >= 0, got {min(seeds)} in {value!r}")
-    return seeds
+        return parse_seed_range(value, "")  # argparse names the flag
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -26,16 +26,12 @@ def _pretrained(value: str) -> str | None:
 
 
 def _seed_range(value: str) -> list[int]:
-    start, _, stop = value.partition(":")
+    from vlmsafe_wrappers.validation import parse_seed_range
+
     try:
-        first, end = int(start), int(stop)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:1000), got {value!r}") from None
-    if not 0 <= first < end:
-        raise argparse.ArgumentTypeError(f"expected START:STOP with 0 <= START < STOP (e.g. 0:1000), got {value!r}, "
-                                         f"{'an empty range' if first >= end else 'a negative seed'}"
-                                         f"{'' if first >= end else '; reset seeds are integers >= 0'}")
-    return list(range(first, end))
+        return parse_seed_range(value, "")  # argparse names the flag
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _seconds_or_none(value: str) -> float | None:

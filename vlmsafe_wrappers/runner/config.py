@@ -422,17 +422,11 @@ OFF_POLICY_ALGOS = ("sac", "td3")
 
 
 def _seed_pool(value: Any, key: str) -> list[int]:
-    """A pool of reset seeds: a list of integers >= 0, or ``"START:STOP"`` (a config file's form of the flag's)."""
+    """A pool of reset seeds: a list of integers >= 0, or ``"START:STOP"`` / ``"a,b,c"`` (the flags' forms)."""
     if isinstance(value, str):
-        start, sep, stop = value.partition(":")
-        try:
-            first, end = int(start), int(stop)
-        except ValueError:
-            first = end = None
-        if not sep or first is None or not 0 <= first < end:
-            raise ValueError(f"{option_label(key)} must be a list of reset seeds or a range 'START:STOP' with "
-                             f"0 <= START < STOP (e.g. '0:1000'), got {value!r}")
-        return list(range(first, end))
+        from vlmsafe_wrappers.validation import parse_seed_range
+
+        return parse_seed_range(value, option_label(key))
     if isinstance(value, (Mapping, bytes)) or not hasattr(value, "__iter__"):
         raise TypeError(f"{option_label(key)} must be a list of reset seeds (integers >= 0) or 'START:STOP', "
                         f"got {value!r}")

@@ -46,11 +46,9 @@ def parse_seeds(value: Any, what: str) -> list[int]:
         ([10000, 10001, 10002], [0, 2])
     """
     if isinstance(value, str):
-        start, sep, stop = value.partition(":")
-        try:
-            seeds = list(range(int(start), int(stop))) if sep else [int(value)]
-        except ValueError:
-            raise ValueError(f"{what}: expected START:STOP or a list of integers, got {value!r}") from None
+        from vlmsafe_wrappers.validation import parse_seed_range
+
+        seeds = parse_seed_range(value, what)
     elif isinstance(value, int) and not isinstance(value, bool):
         seeds = [value]
     elif isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
