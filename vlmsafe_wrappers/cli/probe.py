@@ -8,21 +8,13 @@ HELP = "measure a danger signal against the simulator's cost before training (AU
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vlmsafe_wrappers.cli.flags import add_scorer_arguments
     from vlmsafe_wrappers.runner.methods import METHODS
 
     parser.add_argument("--env", required=True, help="env id (e.g. vlmsafe/CarReach-v0)")
     parser.add_argument("--method", default="vlmppolag+conf", choices=list(METHODS),
                         help="the method whose signal, gate and multiplier to probe (default: vlmppolag+conf)")
-    parser.add_argument("--scorer", default=None,
-                        help="clip | oracle | yesno | package.module:factory (default: the method's, CLIP)")
-    parser.add_argument("--scorer-kwargs", type=str, default=None, help="JSON arguments of a custom scorer factory")
-    parser.add_argument("--clip-model", default=None, help="open_clip model name (default: ViT-B-32)")
-    parser.add_argument("--clip-pretrained", default=None,
-                        help="open_clip weights tag or checkpoint file; 'none' for random weights (smoke tests)")
-    parser.add_argument("--prompts", default=None, help="prompt set (default: the env's own)")
-    parser.add_argument("--preset", default=None, help="sb3 | paper | omnisafe: the multiplier's numbers and epoch length")
-    parser.add_argument("--hyper", type=str, default=None, help='JSON hyperparameters, e.g. \'{"eta2": 0.02, "tau": 0.6}\'')
-    parser.add_argument("--cost-limit", type=float, default=None, help="the budget d (default: the preset's, 25)")
+    add_scorer_arguments(parser)
     parser.add_argument("--steps-per-epoch", type=int, default=None, help="the multiplier's epoch length in steps")
     parser.add_argument("--env-kwargs", type=str, default=None, help="JSON keyword arguments of the env")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random policy (default 0)")
@@ -37,23 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _json(text: str | None, flag: str) -> dict:
-    import json
-
-    from vlmsafe_wrappers.runner.inputs import CommandLineError
-
-    if text is None:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CommandLineError(f"{flag}: not JSON ({exc.msg}); give a JSON object such as '{{\"eta2\": 0.02}}'") from None
-    if not isinstance(value, dict):
-        raise CommandLineError(f"{flag}: give a JSON object (a mapping), got {value!r}")
-    return value
-
-
 def run(args: argparse.Namespace) -> int:
+    from vlmsafe_wrappers.cli.flags import config_values
     from vlmsafe_wrappers.runner.config import resolve_train_config
     from vlmsafe_wrappers.runner.inputs import CommandLineError, check_env, check_output_dir, check_scorer_factory
     from vlmsafe_wrappers.runner.probe import probe_config
@@ -66,16 +43,9 @@ def run(args: argparse.Namespace) -> int:
                                f"give a method that does (e.g. --method vlmppolag+conf)")
     check_positive_int(args.frames, "frames (--frames)")
     check_positive_int(args.horizon, "horizon (--horizon)")
-    values: dict = {"env": args.env, "method": args.method, "seed": args.seed}
-    for key in ("scorer", "clip_model", "prompts", "preset", "cost_limit", "steps_per_epoch"):
-        if getattr(args, key) is not None:
-            values[key] = getattr(args, key)
-    if args.clip_pretrained is not None:
-        values["clip_pretrained"] = None if args.clip_pretrained.lower() == "none" else args.clip_pretrained
-    for key, flag in (("scorer_kwargs", "--scorer-kwargs"), ("env_kwargs", "--env-kwargs"), ("hyper", "--hyper")):
-        given = _json(getattr(args, key), flag)
-        if given:
-            values[key] = given
+    values = {"env": args.env, "method": args.method, "seed": args.seed,
+              **config_values(args, ("scorer", "clip_model", "clip_pretrained", "prompts", "preset", "cost_limit",
+                                     "steps_per_epoch", "scorer_kwargs", "env_kwargs", "hyper"))}
     try:
         cfg = resolve_train_config({}, values, where="flags")
     except ValueError as exc:

@@ -8,7 +8,7 @@ HELP = "score a stored rollout's frames with several scorers / prompt sets / gat
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vlmsafe_wrappers.cli.record import add_scorer_arguments
+    from vlmsafe_wrappers.cli.flags import add_scorer_arguments
     from vlmsafe_wrappers.runner.methods import METHODS
 
     parser.add_argument("store", help="a frame store (the folder `vlmsafe record --out` wrote); give it before "
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from vlmsafe_wrappers.cli.record import config_values
+    from vlmsafe_wrappers.cli.flags import config_values
     from vlmsafe_wrappers.evaluation.frame_store import StoreError, open_store
     from vlmsafe_wrappers.runner.inputs import CommandLineError, check_output_dir, check_scorer_factory
     from vlmsafe_wrappers.runner.record import GATE_CHOICES, rescore_store
