@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from vlmsafe_wrappers.evaluation.statistics import permutation_test
 from vlmsafe_wrappers.runner.report import make_report
 from vlmsafe_wrappers.runner.rundir import write_json
 
@@ -506,6 +507,20 @@ def test_training_time_safety_cumulative_cost_and_episodes_over_budget_by_hand(t
     assert total.tolist() == pytest.approx([eps[eps[:, 0] <= s, 1].sum() for s in steps])
     assert (tmp_path / "report" / "training_cost.png").stat().st_size > 1000
     assert "(training_cost.png)" in text
+    # The per-run tests of the training totals, two-sided without a baseline, one-sided against one; the run
+    # without episodes.csv (cpo) is in no such test.
+    assert "### cumulative training cost: per-run training totals compared (two-sided)" in text
+    rows = read_csv_rows(tmp_path / "report" / "pairwise-training_cost.csv")
+    assert [(r["method_a"], r["method_b"]) for r in rows] == [("ppolag", "cppopid")]
+    cum = {m: np.array([c for c, _ in v]) for m, v in expected.items()}
+    assert float(rows[0]["mean_diff"]) == pytest.approx(cum["ppolag"].mean() - cum["cppopid"].mean())
+    assert float(rows[0]["perm_p"]) == pytest.approx(permutation_test(cum["ppolag"], cum["cppopid"]).pvalue)
+    make_report(runs, tmp_path / "vs", baseline="ppolag", n_resamples=100)
+    rows = read_csv_rows(tmp_path / "vs" / "pairwise-training_over_budget.csv")
+    over = {m: np.array([k for _, k in v], dtype=float) for m, v in expected.items()}
+    assert [(r["method_a"], r["method_b"], r["alternative"]) for r in rows] == [("cppopid", "ppolag", "less")]
+    assert float(rows[0]["perm_p"]) == pytest.approx(
+        permutation_test(over["cppopid"], over["ppolag"], alternative="less").pvalue)
 
 
 def test_a_degenerate_gate_calibration_is_named_in_the_report(tmp_path):

@@ -12,7 +12,8 @@ Each group gets
 - the paper's main table: per variant, the training-time mean +- std over seeds of each seed's
   last-10-epoch J_R and J_C, and "k/n seeds within budget" (last-10-epoch J_C <= d), with the
   training-time safety columns: each run's cumulative training cost and number of training
-  episodes over d (mean +- std over seeds);
+  episodes over d (mean +- std over seeds), and per-run tests of both totals (against the
+  baseline, one-sided: less);
 - the runs whose confidence gate was calibrated on a degenerate margin buffer (gate.json's note);
 - the held-out table: per variant, the pooled held-out episodes' J_R, J_C, violation rate and
   catastrophe rate, each with its 95% CI from a two-level bootstrap (runs, then episodes within
@@ -1076,6 +1077,37 @@ def _across_envs_section(scores: Mapping[str, Mapping[str, Mapping[str, Sequence
     return lines
 
 
+#: The training-time totals the report tests per run: (table title, TrainingSafety field, csv name).
+TRAINING_SAFETY_TESTS = (("cumulative training cost", "cumulative_cost", "training_cost"),
+                         ("training episodes over d", "over_budget", "training_over_budget"))
+
+
+def _training_safety_tests(variants: Mapping[str, Sequence[RunInfo]], d: float, base: str | None, folder: Path,
+                           n_resamples: int, seed: int) -> list[str]:
+    """Per-run tests of the cost paid while learning (one value per run: its training total), against the baseline.
+
+    Only runs with an ``episodes.csv`` count; a variant with none is left out, and without the
+    baseline's runs (or with fewer than two variants) there is no table.
+    """
+    from vlmsafe_wrappers.evaluation.statistics import pairwise_table
+
+    safety = {v: [t for t in (training_safety(r, d) for r in runs) if t is not None] for v, runs in variants.items()}
+    safety = {v: totals for v, totals in safety.items() if totals}
+    if len(safety) < 2 or (base is not None and base not in safety):
+        return []
+    lines = ["", "Training-time safety per run: each run's total over all its training episodes (episodes.csv), "
+             "the cost paid while learning, which is where anticipating a violation must show if anywhere; "
+             + ("one-sided (less than the baseline's)." if base is not None else "two-sided between all pairs.")]
+    for title, attr, name in TRAINING_SAFETY_TESTS:
+        values = {v: [float(getattr(t, attr)) for t in totals] for v, totals in safety.items()}
+        pairs = [(v, base) for v in values if v != base] if base is not None else None
+        alternative = "less" if base is not None else "two-sided"
+        table = pairwise_table(values, title, alternative=alternative, pairs=pairs, n_resamples=n_resamples, seed=seed)
+        table.to_csv(folder / f"pairwise-{name}.csv")
+        lines += ["", f"### {title}: per-run training totals compared ({alternative})", "", table.to_markdown()]
+    return lines
+
+
 def make_report(
     run_dirs: Sequence[str | os.PathLike],
     out: str | os.PathLike,
@@ -1255,6 +1287,7 @@ def make_report(
                                         n_resamples=n_resamples, seed=seed)
                 ptable.to_csv(folder / f"pairwise-{metric}.csv")
                 lines += ["", f"### {metric}: per-run held-out means compared ({alternative})", "", ptable.to_markdown()]
+            lines += _training_safety_tests(variants, d, base, folder, n_resamples, seed)
 
         figures = _group_figures(group, folder, last_epochs)
         if figures:
