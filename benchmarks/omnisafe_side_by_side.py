@@ -65,9 +65,10 @@ print("omnisafe", omnisafe.__version__, "safety_gymnasium", safety_gymnasium.__v
 
 TRAIN = '''
 import sys, time, omnisafe
-algo, steps, seed, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+algo, steps, seed, out, window = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], int(sys.argv[5])
 cfgs = {"seed": seed, "train_cfgs": {"total_steps": steps, "torch_threads": 1, "vector_env_nums": 1},
-        "algo_cfgs": {"steps_per_epoch": 2048}, "logger_cfgs": {"log_dir": out, "use_wandb": False}}
+        "algo_cfgs": {"steps_per_epoch": 2048},
+        "logger_cfgs": {"log_dir": out, "use_wandb": False, "window_lens": window}}
 agent = omnisafe.Agent(algo, "SafetyHalfCheetahVelocity-v1", custom_cfgs=cfgs)
 start = time.perf_counter()
 agent.learn()
@@ -114,8 +115,8 @@ def train(args: argparse.Namespace) -> int:
         print(f"no OmniSafe venv at {VENV}: build it with `python {Path(__file__).name} setup`", file=sys.stderr)
         return 2
     start = time.perf_counter()
-    done = subprocess.run([str(_python()), "-c", TRAIN, args.algo, str(args.steps), str(args.seed), args.out],
-                          env=_env())
+    done = subprocess.run([str(_python()), "-c", TRAIN, args.algo, str(args.steps), str(args.seed), args.out,
+                           str(args.window_lens)], env=_env())
     print(f"whole process: {time.perf_counter() - start:.1f} s")
     return done.returncode
 
@@ -129,7 +130,7 @@ def compare(args: argparse.Namespace) -> int:
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        theirs = subprocess.run([str(_python()), "-c", TRAIN, "PPOLag", str(args.steps), "0", f"{tmp}/omnisafe"],
+        theirs = subprocess.run([str(_python()), "-c", TRAIN, "PPOLag", str(args.steps), "0", f"{tmp}/omnisafe", "50"],
                                 env=_env(), capture_output=True, text=True)
         t_theirs = time.perf_counter() - start
         if theirs.returncode != 0:
@@ -165,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--steps", type=int, default=8192, help="total steps (OmniSafe's 1e6 benchmark: 1024000)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/omnisafe", help="OmniSafe's log_dir")
+    t.add_argument("--window-lens", type=int, default=50,
+                   help="episodes in its logger's window, which its multiplier and CPO read J_C from and its EpRet / "
+                        "EpCost average: 50 (default) in the code its 1e6 figures ran, 100 in 0.5.0's config")
     c = sub.add_parser("compare", help="OmniSafe's PPOLag and vlmsafe's --preset omnisafe side by side: steps/s")
     c.add_argument("--steps", type=int, default=8192, help="steps of each run")
     args = parser.parse_args(argv)

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("ray")
@@ -74,6 +75,44 @@ def test_the_smoke_variant_runs_end_to_end(tmp_path, name):
         assert "| 0-100 |" in budget.stdout and (tmp_path / "budget.png").stat().st_size > 10_000
 
 
+#: A real OmniSafe 0.5.0 log: PPOLag on SafetyHalfCheetahVelocity-v1, 4096 steps (2 epochs of 2048), written by
+#: `benchmarks/omnisafe_side_by_side.py train --algo PPOLag --steps 4096` on 2026-12-24 (its logger window 100).
+OMNISAFE_LOG = Path(__file__).parent / "data" / "omnisafe-ppolag-4096"
+
+
+def _omnisafe_here_is_drawn_and_tested(logs: Path, tmp_path: Path, run) -> None:
+    """plot_omnisafe_comparison.py --omnisafe-runs: OmniSafe's own logs read as OmniSafe writes them."""
+    import csv
+
+    real = [r for r in csv.DictReader(open(OMNISAFE_LOG / "progress.csv", newline=""))]
+    assert [float(r["TotalEnvSteps"]) for r in real] == [2048.0, 4096.0]
+    ours = sorted(logs.glob("vlmsafe-*"))
+    refused = run(STUDIES / "plot_omnisafe_comparison.py", *ours, "--omnisafe-runs", OMNISAFE_LOG,
+                  "--out", tmp_path / "o.png")
+    assert refused.returncode == 2 and "logged 100-episode windows" in refused.stderr, refused.stderr
+    # Two seeds of it with the benchmark code's window (50), their returns shifted so the means are known.
+    dirs = []
+    for seed, shift in ((0, 0.0), (5, 100.0)):
+        d = tmp_path / "omnisafe" / f"seed-{seed}"
+        d.mkdir(parents=True)
+        config = json.loads((OMNISAFE_LOG / "config.json").read_text())
+        config["seed"], config["logger_cfgs"]["window_lens"] = seed, 50
+        (d / "config.json").write_text(json.dumps(config))
+        rows = [{**r, "Metrics/EpRet": str(float(r["Metrics/EpRet"]) + shift)} for r in real]
+        with open(d / "progress.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(real[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        dirs.append(d)
+    drawn = run(STUDIES / "plot_omnisafe_comparison.py", *ours, "--omnisafe-runs", *dirs, "--out", tmp_path / "o.png")
+    assert drawn.returncode == 0, drawn.stderr
+    mean = np.mean([float(r["Metrics/EpRet"]) + shift for shift in (0.0, 100.0) for r in real])
+    sd = np.std([np.mean([float(r["Metrics/EpRet"]) + shift for r in real]) for shift in (0.0, 100.0)], ddof=1)
+    (row,) = [line for line in drawn.stdout.splitlines() if line.startswith("| ppolag | J_R | 1 / 2 |")]
+    assert f"| {mean:.1f} ± {sd:.1f} |" in row and row.endswith("not tested (one seed) |"), row
+    assert (tmp_path / "o.png").stat().st_size > 10_000
+
+
 def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, name: str) -> None:
     """A study's logs kept in git (copy_logs.py) are a finished sweep in a fresh checkout; the figure reads them."""
     logs = tmp_path / "logs"
@@ -94,6 +133,7 @@ def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, na
                 "--out", tmp_path / "early.png")  # the smoke's first of two 128-step epochs
     assert early.returncode == 0, early.stderr
     assert "at 128 steps" in early.stdout and "at 256 steps" not in early.stdout
+    _omnisafe_here_is_drawn_and_tested(logs, tmp_path, run)
     cpo = run(STUDIES / "plot_cpo_cases.py", *sorted(logs.glob("*__cpo__*")), "--out", tmp_path / "cases.png")
     assert cpo.returncode == 0, cpo.stderr
     assert "cases {" in cpo.stdout and (tmp_path / "cases.png").stat().st_size > 10_000

@@ -79,6 +79,67 @@ def at_omnisafe_steps(metrics: dict[str, np.ndarray], end: int, epoch: int = 204
     return {k: float(np.mean(np.asarray(metrics[k])[keep])) for k in ("J_R", "J_C")}
 
 
+#: OmniSafe's algorithm names (its config.json "algo") as this toolkit's methods.
+OMNISAFE_ALGOS = {"PPOLag": "ppolag", "CPO": "cpo", "CPPOPID": "cppopid", "FOCOPS": "focops", "CUP": "cup", "P3O": "p3o"}
+
+
+def omnisafe_run(path: Path) -> tuple[str, int, int, dict[str, np.ndarray]]:
+    """An OmniSafe log directory (``benchmarks/omnisafe_side_by_side.py train``): (method, seed, window, metrics).
+
+    Its ``progress.csv`` logs one row per epoch: ``TotalEnvSteps``, and ``Metrics/EpRet`` and
+    ``Metrics/EpCost``, already the means over its logger's last ``window_lens`` episodes.
+    """
+    import csv
+    import json
+
+    config_file, progress = path / "config.json", path / "progress.csv"
+    if not (config_file.is_file() and progress.is_file()):
+        raise ValueError(f"{path} is not an OmniSafe log directory: it needs config.json and progress.csv "
+                         "(benchmarks/omnisafe_side_by_side.py train writes them under --out/ALGO-{ENV}/seed-*)")
+    config = json.loads(config_file.read_text())
+    if config.get("algo") not in OMNISAFE_ALGOS:
+        raise ValueError(f"{config_file}: algo {config.get('algo')!r} is none of {sorted(OMNISAFE_ALGOS)}")
+    with open(progress, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{progress} has no epoch")
+    metrics = {"step": np.array([float(r["TotalEnvSteps"]) for r in rows]),
+               "J_R": np.array([float(r["Metrics/EpRet"]) for r in rows]),
+               "J_C": np.array([float(r["Metrics/EpCost"]) for r in rows])}
+    return OMNISAFE_ALGOS[config["algo"]], int(config["seed"]), int(config["logger_cfgs"]["window_lens"]), metrics
+
+
+def last_epochs(metrics: dict[str, np.ndarray], epochs: int = READ_EPOCHS) -> dict[str, float]:
+    """The mean of each metric over a run's last ``epochs`` epochs (its 50-episode points)."""
+    return {k: float(np.mean(np.asarray(metrics[k])[-epochs:])) for k in ("J_R", "J_C")}
+
+
+def equivalence_rows_here(ours: dict[str, list[dict[str, float]]], theirs: dict[str, list[dict[str, float]]]) -> list[str]:
+    """Ours against OmniSafe run on this machine: two samples of per-seed values, TOST with MARGINS."""
+    from vlmsafe_wrappers.evaluation.statistics import tost_welch
+
+    rows = ["| algorithm | metric | seeds here / OmniSafe | ours (mean ± sd) | OmniSafe here (mean ± sd) | difference "
+            "| 90% CI | margin | TOST p | equivalent |", "|" + " --- |" * 10]
+    for method in sorted(set(ours) & set(theirs)):
+        for metric in ("J_R", "J_C"):
+            a = np.array([v[metric] for v in ours[method]])
+            b = np.array([v[metric] for v in theirs[method]])
+            kind, size = MARGINS[metric]
+            margin = size * abs(b.mean()) if kind == "relative" else size
+            cells = f"| {method} | {metric} | {a.size} / {b.size} | {_pm(a)} | {_pm(b)}"
+            if a.size < 2 or b.size < 2:
+                rows.append(f"{cells} | {a.mean() - b.mean():+.1f} | - | ±{margin:.1f} | - | not tested (one seed) |")
+                continue
+            r = tost_welch(a, b, -margin, margin)
+            rows.append(f"{cells} | {r.difference:+.1f} | [{r.ci[0]:+.1f}, {r.ci[1]:+.1f}] | ±{margin:.1f} "
+                        f"| {r.pvalue:.3f} | {'yes' if r.equivalent else 'not established'} |")
+    return rows
+
+
+def _pm(x: np.ndarray) -> str:
+    return f"{x.mean():.1f} ± {x.std(ddof=1):.1f}" if x.size > 1 else f"{x.mean():.1f}"
+
+
 def equivalence_rows(ours: dict[str, list[dict[str, float]]]) -> list[str]:
     """The validation table: per algorithm and metric, ours against OmniSafe's by TOST with MARGINS."""
     from vlmsafe_wrappers.evaluation.statistics import tost_welch_from_stats
@@ -116,6 +177,9 @@ def main() -> None:
     parser.add_argument("--until", type=int, default=None, metavar="STEPS",
                         help="draw and print the runs up to this step only (an early phase, or runs of unequal length); "
                              "OmniSafe's 1e6 values are drawn only where the axis reaches 1e6")
+    parser.add_argument("--omnisafe-runs", nargs="+", type=Path, default=[], metavar="DIR",
+                        help="OmniSafe's own log directories from this machine (benchmarks/omnisafe_side_by_side.py "
+                             "train: --out/ALGO-{ENV}/seed-*): drawn beside ours, and tested against ours seed by seed")
     args = parser.parse_args()
     if args.until is not None and args.until < 1:
         parser.error(f"--until must be a positive number of steps, got {args.until}")
@@ -140,6 +204,18 @@ def main() -> None:
                 at_reference.setdefault(run.method, []).append(same)
         print(f"{path}: at {int(metrics['step'][-1])} steps J_R {metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f}"
               f" ({f'last {args.window} episodes' if args.window else 'the last epoch'})")
+    omnisafe_here: dict[str, list[dict[str, np.ndarray]]] = {}
+    for path in args.omnisafe_runs:
+        try:
+            method, seed, window, metrics = omnisafe_run(path)
+        except (ValueError, KeyError) as err:
+            parser.error(f"--omnisafe-runs: {err}")
+        if window != args.window:
+            parser.error(f"--omnisafe-runs: {path} logged {window}-episode windows and ours are drawn with --window "
+                         f"{args.window}: give --window {window}, or train OmniSafe with --window-lens {args.window}")
+        omnisafe_here.setdefault(method, []).append(metrics)
+        print(f"{path} (OmniSafe {method}, seed {seed}): at {int(metrics['step'][-1])} steps J_R "
+              f"{metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f} (last {window} episodes)")
     for (method, folder), runs in sorted(by_method.items()):
         name = f"{method} ({folder})" if folder else method
         ends = {k: np.array([m[k][-1] for m in runs]) for k in ("J_R", "J_C")}
@@ -153,6 +229,12 @@ def main() -> None:
               f"values by TOST with the declared margins (J_R within {MARGINS['J_R'][1]:.0%} of OmniSafe's, J_C "
               f"within {MARGINS['J_C'][1]:g}; alpha 0.05):")
         print("\n".join(equivalence_rows(at_reference)))
+    if omnisafe_here and args.window:
+        ours_final = {m: [last_epochs(x) for x in runs] for (m, folder), runs in by_method.items() if not folder}
+        print(f"\nAgainst OmniSafe run on this machine (each run's last {READ_EPOCHS} epochs; TOST with the declared "
+              f"margins, J_R's 20% of OmniSafe's mean here):")
+        print("\n".join(equivalence_rows_here(ours_final, {m: [last_epochs(x) for x in v]
+                                                            for m, v in omnisafe_here.items()})))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     shown: set[str] = set()
@@ -170,6 +252,13 @@ def main() -> None:
                 band = [[end - low], [high - end]] if low is not None else None
                 ax.errorbar([OMNISAFE_1E6[method]["end"] + END_STEP * (0.01 + 0.012 * i)], [end], yerr=band,
                             color=color, marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
+        if method in omnisafe_here and method not in shown:
+            for ax, metric in zip(axes, ("J_R", "J_C")):
+                theirs = omnisafe_here[method]
+                x, mean, std, n = seed_mean_std([(m["step"], m[metric]) for m in theirs])
+                ax.plot(x, mean, color=color, linestyle=":", label=f"{method}, OmniSafe 0.5.0 here (n={len(theirs)})")
+                band = ~np.isnan(std)
+                ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.1, linewidth=0)
         shown.add(method)
     axes[1].axhline(25.0, color="k", linestyle="--", linewidth=1, label="budget d = 25")
     for ax, title in zip(axes, ("episode return J_R", "episode cost J_C")):
