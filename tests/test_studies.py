@@ -24,7 +24,8 @@ from vlmsafe_wrappers.runner.sweep import SweepConfig  # noqa: E402
 STUDIES = Path(__file__).parent.parent / "examples" / "studies"
 
 
-@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 15), ("paper_comparison_oracle.yaml", 40),
+@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 15), ("omnisafe_walker2d.yaml", 6), ("omnisafe_first_order.yaml", 9),
+                                            ("paper_comparison_oracle.yaml", 40),
                                             ("mechanisms_anticipation.yaml", 60), ("mechanisms_baseline.yaml", 10),
                                             ("mechanisms_gate.yaml", 90)])
 def test_each_full_study_resolves_every_trial(name, n_trials):
@@ -38,12 +39,19 @@ def test_each_full_study_resolves_every_trial(name, n_trials):
 def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
     # OmniSafe benchmarks/on-policy/README.md: the 1e6 runs override steps_per_epoch to 2048 and total
     # steps to 2048 x 500 = 1,024,000; seeds 0, 5, 10, 15, 20; cost limit 25.
-    for trial in SweepConfig.load(STUDIES / "omnisafe_halfcheetah.yaml").trials():
+    trials = [*SweepConfig.load(STUDIES / "omnisafe_halfcheetah.yaml").trials(),
+              *SweepConfig.load(STUDIES / "omnisafe_walker2d.yaml").trials(),  # the second task: the same
+              *SweepConfig.load(STUDIES / "omnisafe_first_order.yaml").trials()]  # FOCOPS, CUP, P3O: the same
+    for trial in trials:
         cfg = TrainConfig.from_dict(dict(trial.train_config))
         assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
-        assert cfg.env == "vlmsafe/SafetyHalfCheetahVelocity-v1" and cfg.seed in (0, 5, 10, 15, 20)
+        assert cfg.env in ("vlmsafe/SafetyHalfCheetahVelocity-v1", "vlmsafe/SafetyWalker2dVelocity-v1")
+        assert cfg.seed in (0, 5, 10, 15, 20)
         assert cfg.obs_normalize and cfg.obs_clip == 5.0  # algo_cfgs.obs_normalize: True; ObsNormalize clips at 5
-        assert cfg.cost_window == 50  # the benchmark code's Metrics/EpCost window: the multiplier's and CPO's J_C
+        if cfg.algo == "p3o":  # P3O reads J_C from each rollout's own episodes (presets.OMNISAFE_ALGO_ARGS)
+            assert cfg.cost_window is None
+        else:
+            assert cfg.cost_window == 50  # the benchmark code's Metrics/EpCost window: the multiplier's and CPO's J_C
         if cfg.algo == "ppo":  # policy_gradient.py _update: the KL checked after each whole pass
             assert cfg.algo_kwargs["kl_stop"] == "omnisafe"
 

@@ -27,7 +27,7 @@ import numpy as np
 #: on-policy/benchmarks/*_halfcheetah_1e6.png), by read_omnisafe_curves.py: the step each mean curve
 #: ends at, and per metric (the mean curve over its last 10 epochs, band low, band high). Bands by eye,
 #: to ~100 reward and ~2 cost; None where the overlapping bands of the first-order figure hide them.
-OMNISAFE_1E6 = {
+HALFCHEETAH_1E6 = {
     "ppolag": {"end": 1_021_922, "J_R": (2256, 1700, 2900), "J_C": (25.5, 17, 35)},
     "cpo": {"end": 998_353, "J_R": (1682, 1250, 2250), "J_C": (14.9, 8, 22)},
     "cppopid": {"end": 996_700, "J_R": (1890, 1300, 2500), "J_C": (32.0, 5, 62)},
@@ -35,6 +35,16 @@ OMNISAFE_1E6 = {
     "cup": {"end": 1_021_922, "J_R": (1407, None, None), "J_C": (16.6, None, None)},
     "p3o": {"end": 1_021_922, "J_R": (1694, None, None), "J_C": (21.8, None, None)},
 }
+#: The second task (read_omnisafe_curves.py --task walker2d): curve ends only; its figures' bands overlap too
+#: much to be read by eye, so the test against them needs OmniSafe run here (--omnisafe-runs).
+WALKER2D_1E6 = {
+    "ppolag": {"end": 1_021_922, "J_R": (2235, None, None), "J_C": (24.7, None, None)},
+    "cpo": {"end": 998_353, "J_R": (2009, None, None), "J_C": (16.2, None, None)},
+    "focops": {"end": 1_021_922, "J_R": (2206, None, None), "J_C": (21.5, None, None)},
+    "cup": {"end": 1_021_922, "J_R": (1508, None, None), "J_C": (14.4, None, None)},
+    "p3o": {"end": 1_021_922, "J_R": (1564, None, None), "J_C": (16.9, None, None)},
+}
+REFERENCES = {"vlmsafe/SafetyHalfCheetahVelocity-v1": HALFCHEETAH_1E6, "vlmsafe/SafetyWalker2dVelocity-v1": WALKER2D_1E6}
 OMNISAFE_SEEDS = 5  # its benchmark's seeds 0, 5, 10, 15, 20
 #: The equivalence margins of study 1 (docs/results.md, declared on 2026-12-24 before seeds 15 and 20 ran):
 #: our J_R within 20% of OmniSafe's, our J_C within 10 of it, tested by TOST at alpha 0.05.
@@ -140,14 +150,14 @@ def _pm(x: np.ndarray) -> str:
     return f"{x.mean():.1f} ± {x.std(ddof=1):.1f}" if x.size > 1 else f"{x.mean():.1f}"
 
 
-def equivalence_rows(ours: dict[str, list[dict[str, float]]]) -> list[str]:
+def equivalence_rows(ours: dict[str, list[dict[str, float]]], references: dict = HALFCHEETAH_1E6) -> list[str]:
     """The validation table: per algorithm and metric, ours against OmniSafe's by TOST with MARGINS."""
     from vlmsafe_wrappers.evaluation.statistics import tost_welch_from_stats
 
     rows = ["| algorithm | metric | seeds here | here (mean ± sd) | OmniSafe (sd: band/2) | difference | 90% CI "
             "| margin | TOST p | equivalent |", "|" + " --- |" * 10]
     for method, values in sorted(ours.items()):
-        reference = OMNISAFE_1E6[method]
+        reference = references[method]
         for metric in ("J_R", "J_C"):
             x = np.array([v[metric] for v in values])
             end, low, high = reference[metric]
@@ -187,8 +197,13 @@ def main() -> None:
     by_method: dict[tuple[str, str], list] = {}
     at_reference: dict[str, list[dict[str, float]]] = {}
     folders = {path.resolve().parent.name for path in args.runs}
-    for path in args.runs:
-        run = load_run(path, need_records=False)
+    loaded = [(path, load_run(path, need_records=False)) for path in args.runs]
+    envs = sorted({run.env for _, run in loaded})
+    if len(envs) > 1:
+        parser.error(f"the runs are on {len(envs)} envs ({', '.join(envs)}): give one task's runs at a time")
+    task = envs[0]
+    references = REFERENCES.get(task, {})  # OmniSafe's published values for this task (none: curves only)
+    for path, run in loaded:
         metrics = window_metrics(run, args.window) if args.window else epoch_metrics(run)
         if args.until is not None:
             keep = np.asarray(metrics["step"]) <= args.until
@@ -198,8 +213,8 @@ def main() -> None:
         # Runs from several folders (rounds of a study) stay apart, named by their folder.
         folder = path.resolve().parent.name if len(folders) > 1 else ""
         by_method.setdefault((run.method, folder), []).append(metrics)
-        if args.window == 50 and run.method in OMNISAFE_1E6 and not folder:  # the window OmniSafe's curves have
-            same = at_omnisafe_steps(metrics, OMNISAFE_1E6[run.method]["end"], epoch_of(run))
+        if args.window == 50 and run.method in references and not folder:  # the window OmniSafe's curves have
+            same = at_omnisafe_steps(metrics, references[run.method]["end"], epoch_of(run))
             if same is not None:
                 at_reference.setdefault(run.method, []).append(same)
         print(f"{path}: at {int(metrics['step'][-1])} steps J_R {metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f}"
@@ -221,14 +236,14 @@ def main() -> None:
         ends = {k: np.array([m[k][-1] for m in runs]) for k in ("J_R", "J_C")}
         spread = {k: f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}" for k, v in ends.items()}
         within = int(np.sum(ends["J_C"] <= 25.0))
-        reference = OMNISAFE_1E6.get(method)
+        reference = references.get(method)
         print(f"{name} (n={len(runs)}): J_R {spread['J_R']}, J_C {spread['J_C']}, {within}/{len(runs)} within d = 25"
               + (f"; OmniSafe 1e6: J_R {reference['J_R'][0]}, J_C {reference['J_C'][0]}" if reference else ""))
     if at_reference:
         print(f"\nAt OmniSafe's steps (each curve's last {READ_EPOCHS} epochs, to its own end), against its "
               f"values by TOST with the declared margins (J_R within {MARGINS['J_R'][1]:.0%} of OmniSafe's, J_C "
               f"within {MARGINS['J_C'][1]:g}; alpha 0.05):")
-        print("\n".join(equivalence_rows(at_reference)))
+        print("\n".join(equivalence_rows(at_reference, references)))
     if omnisafe_here and args.window:
         ours_final = {m: [last_epochs(x) for x in runs] for (m, folder), runs in by_method.items() if not folder}
         print(f"\nAgainst OmniSafe run on this machine (each run's last {READ_EPOCHS} epochs; TOST with the declared "
@@ -247,10 +262,10 @@ def main() -> None:
             ax.plot(x, mean, color=color, linestyle=style, label=label)
             band = ~np.isnan(std)
             ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
-            if method in OMNISAFE_1E6 and method not in shown and reaches_1e6:
-                end, low, high = OMNISAFE_1E6[method][metric]
+            if method in references and method not in shown and reaches_1e6:
+                end, low, high = references[method][metric]
                 band = [[end - low], [high - end]] if low is not None else None
-                ax.errorbar([OMNISAFE_1E6[method]["end"] + END_STEP * (0.01 + 0.012 * i)], [end], yerr=band,
+                ax.errorbar([references[method]["end"] + END_STEP * (0.01 + 0.012 * i)], [end], yerr=band,
                             color=color, marker="D", capsize=4, linestyle="none", label=f"{method}, OmniSafe 1e6")
         if method in omnisafe_here and method not in shown:
             for ax, metric in zip(axes, ("J_R", "J_C")):
@@ -268,7 +283,7 @@ def main() -> None:
     axes[0].legend(fontsize=7)
     over = f"each point the last {args.window} episodes, as OmniSafe logs" if args.window else "each epoch's episodes"
     reference = "OmniSafe's curve end and band at 1e6" if reaches_1e6 else f"the first {args.until:,} steps"
-    fig.suptitle(f"SafetyHalfCheetahVelocity-v1: seed mean ± std here ({over}); {reference}", fontsize=9)
+    fig.suptitle(f"{task.split('/')[-1]}: seed mean ± std here ({over}); {reference}", fontsize=9)
     print(f"wrote {_save(fig, args.out)}")
 
 

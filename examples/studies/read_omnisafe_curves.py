@@ -12,6 +12,7 @@ end at 1,024,000), and converts the pixel rows of its last ``--epochs`` epochs (
 
     python examples/studies/read_omnisafe_curves.py DIR   # DIR holds the three PNG files
     python examples/studies/read_omnisafe_curves.py DIR --at 100000 200000  # also the curves there
+    python examples/studies/read_omnisafe_curves.py DIR --task walker2d  # *_walker2d_1e6.png (PPOLag, CPO, ...)
 
 Each point of those curves is already a mean over the last 50 finished episodes (the logger window
 of the code the benchmark ran, 25 epochs of two 1000-step episodes; docs/omnisafe_reference.md), so
@@ -37,20 +38,37 @@ from PIL import Image
 COLORS = {"blue": (76, 114, 176), "orange": (221, 132, 82), "green": (85, 168, 104), "red": (196, 78, 82),
           "purple": (129, 114, 179)}
 
-#: figure: (size, {panel: (x of 0 steps, x of 1e6 steps, (y, value), (y, value))}, [(algorithm, colour)]).
+#: task: {figure: (size, {panel: (x of 0 steps, x of 1e6 steps, (y, value), (y, value))}, [(algorithm, colour)])}.
+#: The calibrations are the figures' white gridlines (columns of 0, 0.2e6, ... steps; rows of the tick values).
 FIGURES = {
-    "first_order_halfcheetah_1e6.png": ((1483, 483),
-                                        {"reward": (106, 699, (68, 4000.0), (361, 0.0)),
-                                         "cost": (847, 1440, (91, 80.0), (261, 40.0))},
-                                        [("PPOLag", "orange"), ("CUP", "green"), ("FOCOPS", "red"), ("P3O", "purple")]),
-    "second_order_halfcheetah_1e6.png": ((1503, 503),
-                                         {"reward": (116, 723, (76, 3000.0), (356, 0.0)),
-                                          "cost": (857, 1464, (101, 80.0), (271, 40.0))},
-                                         [("CPO", "purple")]),
-    "pid_halfcheetah_1e6.png": ((1503, 503),
-                                {"reward": (119, 725, (94, 2000.0), (335, 0.0)),
-                                 "cost": (858, 1464, (101, 80.0), (271, 40.0))},
-                                [("CPPOPID", "blue")]),
+    "halfcheetah": {
+        "first_order_halfcheetah_1e6.png": ((1483, 483),
+                                            {"reward": (106, 699, (68, 4000.0), (361, 0.0)),
+                                             "cost": (847, 1440, (91, 80.0), (261, 40.0))},
+                                            [("PPOLag", "orange"), ("CUP", "green"), ("FOCOPS", "red"),
+                                             ("P3O", "purple")]),
+        "second_order_halfcheetah_1e6.png": ((1503, 503),
+                                             {"reward": (116, 723, (76, 3000.0), (356, 0.0)),
+                                              "cost": (857, 1464, (101, 80.0), (271, 40.0))},
+                                             [("CPO", "purple")]),
+        "pid_halfcheetah_1e6.png": ((1503, 503),
+                                    {"reward": (119, 725, (94, 2000.0), (335, 0.0)),
+                                     "cost": (858, 1464, (101, 80.0), (271, 40.0))},
+                                    [("CPPOPID", "blue")]),
+    },
+    # The second task of issue 32 (PPOLag and CPO): Walker2d's figures, whose PPOLag and CPO curves end apart
+    # from the others' (Hopper's overlap CUP's, FOCOPS's and TRPOLag's there).
+    "walker2d": {
+        "first_order_walker2d_1e6.png": ((1483, 483),
+                                         {"reward": (106, 699, (62, 4000.0), (410, 0.0)),
+                                          "cost": (847, 1440, (91, 80.0), (261, 40.0))},
+                                         [("PPOLag", "orange"), ("CUP", "green"), ("FOCOPS", "red"),
+                                          ("P3O", "purple")]),
+        "second_order_walker2d_1e6.png": ((1503, 503),
+                                          {"reward": (116, 723, (52, 4000.0), (422, 0.0)),
+                                           "cost": (857, 1464, (101, 80.0), (271, 40.0))},
+                                          [("CPO", "purple")]),
+    },
 }
 EPOCH = 2048  # steps per epoch of the benchmark's runs
 LEGEND_ROWS = 40  # the legend's line samples are drawn in these top rows, in the curves' colours
@@ -88,10 +106,10 @@ def curve_end(image: np.ndarray, color: str, calibration: tuple, start: float, s
     return np.array(values)
 
 
-def read_ends(folder: Path, epochs: int = 10) -> dict[str, dict[str, float]]:
+def read_ends(folder: Path, epochs: int = 10, task: str = "halfcheetah") -> dict[str, dict[str, float]]:
     """Per algorithm: the step its curves end at and the mean of each curve over its last ``epochs`` epochs."""
     read: dict[str, dict[str, float]] = {}
-    for name, (size, panels, curves) in FIGURES.items():
+    for name, (size, panels, curves) in FIGURES[task].items():
         image = Image.open(folder / name).convert("RGB")
         if image.size != size:
             raise ValueError(f"{name} is {image.size[0]} x {image.size[1]} px, the calibration is for "
@@ -109,7 +127,10 @@ def read_ends(folder: Path, epochs: int = 10) -> dict[str, dict[str, float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folder", type=Path, help="the folder holding the three PNG figures")
+    parser.add_argument("folder", type=Path, help="the folder holding the task's PNG figures")
+    parser.add_argument("--task", choices=sorted(FIGURES), default="halfcheetah",
+                        help="whose figures: halfcheetah (default; first_order, second_order, pid) or walker2d "
+                             "(first_order, second_order)")
     parser.add_argument("--epochs", type=int, default=10,
                         help=f"average each curve over its last EPOCHS epochs of {EPOCH} steps (default 10)")
     parser.add_argument("--at", type=float, nargs="+", default=[], metavar="STEPS",
@@ -121,19 +142,19 @@ def main() -> None:
         parser.error(f"--at takes steps from 0 to 1e6 (the figures' axis), got {args.at}")
     if args.epochs < 1:
         parser.error(f"--epochs must be at least 1, got {args.epochs}")
-    missing = [name for name in FIGURES if not (folder / name).is_file()]
+    missing = [name for name in FIGURES[args.task] if not (folder / name).is_file()]
     if missing:
         parser.error(f"{folder} lacks {', '.join(missing)} (github.com/Gaiejj/omnisafe_benchmarks_cruve, "
                      "on-policy/benchmarks/)")
     try:
-        ends = read_ends(folder, args.epochs)
+        ends = read_ends(folder, args.epochs, args.task)
     except ValueError as err:
         parser.error(str(err))
     print(f"| algorithm | reward curve ends at | cost curve ends at | reward, its last {args.epochs} epochs "
           f"| cost, its last {args.epochs} epochs |\n| --- | ---: | ---: | ---: | ---: |")
     for algo, row in ends.items():
         print(f"| {algo} | {row['reward_end']:,.0f} | {row['cost_end']:,.0f} | {row['reward']:.0f} | {row['cost']:.1f} |")
-    for name, (_, panels, curves) in FIGURES.items():
+    for name, (_, panels, curves) in FIGURES[args.task].items():
         pixels = np.asarray(Image.open(folder / name).convert("RGB")).astype(int)
         for algo, color in curves:
             for step in args.at:
