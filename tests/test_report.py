@@ -236,6 +236,33 @@ def test_sensitivity_figure_for_a_swept_hyperparameter(tmp_path):
     assert list(swept_hyperparameters(group)) == ["eta2"]
 
 
+def test_sensitivity_lines_keep_the_other_swept_setting_apart(tmp_path):
+    """A 2-D grid (eta2 x tau): the eta2 figure has a line per tau, never a point pooling two taus."""
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.runner.report import group_runs, load_run, sensitivity_data
+
+    runs, cost = [], {}
+    for eta2 in (0.01, 1.0):
+        for tau in (0.3, 0.5):
+            for s in range(2):
+                c = 10.0 * eta2 + 100.0 * tau + s  # a constant cost per run: J_C = c, cumulative = 12 c
+                cost[(eta2, tau, s)] = c
+                eps = [(50 + 100 * e, 1.0, c) for e in range(12)]
+                runs.append(make_full_run(tmp_path, f"v-{eta2}-{tau}-{s}", method="vlmppolag", scorer="oracle", seed=s,
+                                          hyper={"eta2": eta2, "tau": tau}, episodes=eps))
+    (group,) = group_runs([load_run(r) for r in runs])
+    by_eta2 = sensitivity_data(group, "eta2")
+    assert list(by_eta2) == ["vlmppolag tau=0.3", "vlmppolag tau=0.5"]
+    for tau in (0.3, 0.5):
+        rows = sorted(by_eta2[f"vlmppolag tau={tau:g}"])
+        expected = sorted((eta2, 1.0, cost[(eta2, tau, s)], 12 * cost[(eta2, tau, s)])
+                          for eta2 in (0.01, 1.0) for s in range(2))
+        assert np.allclose(np.array(rows, dtype=float), np.array(expected, dtype=float))
+    assert list(sensitivity_data(group, "tau")) == ["vlmppolag eta2=0.01", "vlmppolag eta2=1"]
+    make_report(runs, tmp_path / "report", n_resamples=50)
+    assert (tmp_path / "report" / "sensitivity-eta2.png").stat().st_size > 1000
+
+
 def test_pareto_front_by_hand():
     from vlmsafe_wrappers.evaluation.plots import pareto_front
 

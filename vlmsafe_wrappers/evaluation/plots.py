@@ -480,39 +480,52 @@ def plot_pareto(points: Mapping[str, Sequence[tuple[float, float]]], out: PathLi
     return _save(fig, out)
 
 
-def plot_sensitivity(data: Mapping[str, Sequence[tuple[float, float, float]]], name: str, out: PathLike,
-                     cost_limit: float | None = None) -> Path:
+def plot_sensitivity(data: Mapping[str, Sequence[tuple[float, ...]]], name: str, out: PathLike,
+                     cost_limit: float | None = None, extra: str | None = None) -> Path:
     """J_R and J_C against a swept hyperparameter's value: seed mean +- std per value, one line per method.
 
-    ``data`` maps a method to (value, J_R, J_C) per run.
+    ``data`` maps a line (a method, or a method at one value of another swept setting) to (value,
+    J_R, J_C) per run, or (value, J_R, J_C, X) with ``extra`` naming X, drawn in a third panel (the
+    report's: the cumulative training cost). NaNs are left out.
 
     Example:
         >>> plot_sensitivity({"vlmppolag": [(0.0, 1.0, 30.0), (0.01, 1.2, 22.0)]}, "eta2", "eta2.png")  # doctest: +SKIP
     """
     if not data:
         raise ValueError("no sensitivity data given")
+    width = 4 if extra is not None else 3
+    if extra is not None and any(len(row) != 4 for rows in data.values() for row in rows):
+        raise ValueError(f"with extra={extra!r} every row is (value, J_R, J_C, {extra})")
     plt = _pyplot()
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, width - 1, figsize=(5 * (width - 1), 3.6))
+    titles = ["J_R", "J_C", extra][: width - 1]
     for i, (label, rows) in enumerate(data.items()):
-        arr = np.asarray(rows, dtype=float).reshape(-1, 3)
-        arr = arr[~np.isnan(arr[:, 1]) & ~np.isnan(arr[:, 2])]
-        if not len(arr):
-            continue
-        values = np.unique(arr[:, 0])
+        arr = np.asarray(rows, dtype=float).reshape(-1, width)
         color = f"C{i % 10}"
-        for ax, col in ((ax_r, 1), (ax_c, 2)):
-            groups = [arr[arr[:, 0] == v, col] for v in values]
+        for col, ax in enumerate(axes, start=1):
+            part = arr[~np.isnan(arr[:, col])]
+            if not len(part):
+                continue
+            values = np.unique(part[:, 0])
+            groups = [part[part[:, 0] == v, col] for v in values]
             mean = np.array([g.mean() for g in groups])
             std = np.array([g.std(ddof=1) if len(g) > 1 else 0.0 for g in groups])
             ax.errorbar(values, mean, yerr=std, color=color, marker="o", capsize=3, label=label)
-            ax.scatter(arr[:, 0], arr[:, col], color=color, alpha=0.3, s=12)
+            ax.scatter(part[:, 0], part[:, col], color=color, alpha=0.3, s=12)
     if cost_limit is not None:
-        ax_c.axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
-    for ax, title in ((ax_r, "J_R"), (ax_c, "J_C")):
-        ax.set_xlabel(name)
-        ax.set_title(f"{title} against {name} (seed mean ± std)")
+        axes[1].axhline(cost_limit, color="k", linestyle="--", linewidth=1, label=f"budget d = {cost_limit:g}")
+    values = np.array([row[0] for rows in data.values() for row in rows], dtype=float)
+    positive = values[values > 0]
+    # Values over decades (eta2 0.01 to 1, beside 0): a log axis that still shows 0.
+    spread = bool(positive.size) and np.all(values >= 0) and positive.max() / positive.min() >= 50
+    for ax, title in zip(axes, titles):
+        if spread:
+            ax.set_xscale("symlog", linthresh=float(positive.min()))
+            ax.set_xlim(0.0 if np.any(values == 0) else positive.min() / 1.5, positive.max() * 1.5)
+        ax.set_xlabel(name + (" (symlog)" if spread else ""))
+        ax.set_title(f"{title} against {name} (seed mean ± std)", fontsize=9)
         ax.grid(alpha=0.3)
-    ax_c.legend(fontsize=8)
+    axes[1].legend(fontsize=7)
     return _save(fig, out)
 
 

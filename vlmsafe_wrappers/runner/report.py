@@ -957,13 +957,35 @@ def _group_figures(group: Group, folder: Path, last: int) -> list[Path]:
         figures.append(plots.plot_seed_curves(spent, folder / "training_cost.png", metrics=("cum_cost",)))
     if points:
         figures.append(plots.plot_pareto(points, folder / "pareto.png", cost_limit=group.cost_limit))
-    for name, by_method in swept_hyperparameters(group).items():
-        data: dict[str, list[tuple[float, float, float]]] = {}
-        for method, runs in by_method.items():
-            data[method] = [(hyper_value(r, name), *final_training_metrics(r, last)[:2]) for r in runs]
-        figures.append(plots.plot_sensitivity(data, name, folder / f"sensitivity-{_slug(name)}.png",
-                                              cost_limit=group.cost_limit))
+    for name in swept_hyperparameters(group):
+        figures.append(plots.plot_sensitivity(sensitivity_data(group, name, last), name,
+                                              folder / f"sensitivity-{_slug(name)}.png", cost_limit=group.cost_limit,
+                                              extra="cumulative training cost"))
     return figures
+
+
+def sensitivity_data(group: Group, name: str, last: int = LAST_EPOCHS) -> dict[str, list[tuple[float, ...]]]:
+    """Per line of the sensitivity figure of ``name``: (value, J_R, J_C, cumulative training cost) per run.
+
+    A line is a method and the values of the group's other swept hyperparameters (``vlmppolag
+    tau=auto``): runs that differ in another swept setting are never pooled into one point. J_R
+    and J_C are the run's last ``last`` epochs; the cumulative cost is NaN without ``episodes.csv``.
+    """
+    from vlmsafe_wrappers.runner.methods import get_method
+
+    swept = swept_hyperparameters(group)
+    data: dict[str, list[tuple[float, ...]]] = {}
+    for method, runs in swept[name].items():
+        others = [o for o in swept if o != name and method in swept[o]]
+        for run in runs:
+            label = method
+            for other in others:
+                value = run.hyper.get(other, get_method(method).hyper.get(other))
+                label += f" {other}={value:g}" if isinstance(value, (int, float)) else f" {other}={value}"
+            safety = training_safety(run, group.cost_limit)
+            data.setdefault(label, []).append((hyper_value(run, name), *final_training_metrics(run, last)[:2],
+                                               safety.cumulative_cost if safety is not None else math.nan))
+    return dict(sorted(data.items()))
 
 
 def cross_env_table(training_rows: Sequence[Mapping[str, Any]], groups: Sequence[Group]) -> list[str]:
