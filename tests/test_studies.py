@@ -145,3 +145,18 @@ def _the_logs_continue_a_study_and_draw_its_figure(out: Path, tmp_path: Path, na
     cpo = run(STUDIES / "plot_cpo_cases.py", *sorted(logs.glob("*__cpo__*")), "--out", tmp_path / "cases.png")
     assert cpo.returncode == 0, cpo.stderr
     assert "cases {" in cpo.stdout and (tmp_path / "cases.png").stat().st_size > 10_000
+
+
+def test_band_edges_finds_each_alpha_band_by_its_colour():
+    """read_omnisafe_curves.band_edges on a column drawn as seaborn draws bands: alpha 0.2, one over the other."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("read_omnisafe_curves", STUDIES / "read_omnisafe_curves.py")
+    reader = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reader)
+    column = np.tile(reader.BACKGROUND, (100, 1))
+    for color, (top, bottom) in (("orange", (20, 60)), ("red", (40, 80))):  # red drawn after (over) orange
+        band = slice(top, bottom)
+        column[band] = (1 - reader.BAND_ALPHA) * column[band] + reader.BAND_ALPHA * np.array(reader.COLORS[color])
+    found = [(round(row), kind, name) for row, kind, name in reader.band_edges(np.rint(column).astype(int))]
+    assert found == [(20, "enter", "orange"), (40, "enter", "red"), (60, "leave", "orange"), (80, "leave", "red")]

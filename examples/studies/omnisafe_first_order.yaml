@@ -10,8 +10,9 @@
 # tests/test_config.py), FOCOPS with its per-sample loss (focops_loss: per-sample, the default; `omnisafe` for
 # OmniSafe's broadcast computation, docs/methods.md). The 1e6 benchmark's overrides and seeds as
 # omnisafe_halfcheetah.yaml: 9 runs, ~30-40 min each on one core (~5 core-hours). The figure's bands of
-# these three overlap and were not read, so the equivalence margins of docs/results.md are tested against
-# OmniSafe run on this machine (--omnisafe-runs), not against the figure.
+# these three overlap: FOCOPS's and P3O's reward bands were found by colour (read_omnisafe_curves.py
+# --bands), CUP's and every cost band were not, so those margins of docs/results.md are tested against
+# OmniSafe run on this machine (--omnisafe-runs) only.
 envs: [vlmsafe/SafetyHalfCheetahVelocity-v1]
 methods: [focops, cup, p3o]
 seeds: [0, 5, 10]

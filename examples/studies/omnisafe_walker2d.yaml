@@ -10,8 +10,9 @@
 # The configuration of omnisafe_halfcheetah.yaml (preset omnisafe, OmniSafe's 1e6 benchmark's overrides:
 # 2048 steps per epoch, 2048 x 500 = 1,024,000 steps), 3 seeds of OmniSafe's 0, 5, 10, 15, 20. Sized like
 # it: ~30-40 min per run on one core, the 6 runs ~3.5 core-hours. The equivalence margins declared in
-# docs/results.md for study 1 apply; the figures' bands cannot be read (they overlap), so the test needs
-# OmniSafe run on this machine (benchmarks/omnisafe_side_by_side.py train, --omnisafe-runs).
+# docs/results.md for study 1 apply; the figures' reward bands were found by colour (read_omnisafe_curves.py
+# --bands), their cost bands overlap too much, so cost equivalence needs OmniSafe run on this machine
+# (benchmarks/omnisafe_side_by_side.py train, --omnisafe-runs).
 envs: [vlmsafe/SafetyWalker2dVelocity-v1]
 methods: [ppolag, cpo]
 seeds: [0, 5, 10]

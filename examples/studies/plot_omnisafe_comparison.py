@@ -25,23 +25,26 @@ import numpy as np
 
 #: OmniSafe's 1e6-step HalfCheetah-velocity figures (github.com/Gaiejj/omnisafe_benchmarks_cruve,
 #: on-policy/benchmarks/*_halfcheetah_1e6.png), by read_omnisafe_curves.py: the step each mean curve
-#: ends at, and per metric (the mean curve over its last 10 epochs, band low, band high). Bands by eye,
-#: to ~100 reward and ~2 cost; None where the overlapping bands of the first-order figure hide them.
+#: ends at, and per metric (the mean curve over its last 10 epochs, band low, band high). PPOLag's,
+#: CPO's and CPPOPID's bands by eye, to ~100 reward and ~2 cost; FOCOPS's and P3O's reward bands from
+#: their top edge found by colour (read_omnisafe_curves.py --bands, which finds the three read by eye
+#: within ~100), mirrored about the mean; None where overlapping bands hide them.
 HALFCHEETAH_1E6 = {
     "ppolag": {"end": 1_021_922, "J_R": (2256, 1700, 2900), "J_C": (25.5, 17, 35)},
     "cpo": {"end": 998_353, "J_R": (1682, 1250, 2250), "J_C": (14.9, 8, 22)},
     "cppopid": {"end": 996_700, "J_R": (1890, 1300, 2500), "J_C": (32.0, 5, 62)},
-    "focops": {"end": 1_021_922, "J_R": (1981, None, None), "J_C": (32.2, None, None)},
+    "focops": {"end": 1_021_922, "J_R": (1981, 1429, 2532), "J_C": (32.2, None, None)},
     "cup": {"end": 1_021_922, "J_R": (1407, None, None), "J_C": (16.6, None, None)},
-    "p3o": {"end": 1_021_922, "J_R": (1694, None, None), "J_C": (21.8, None, None)},
+    "p3o": {"end": 1_021_922, "J_R": (1694, 1402, 1986), "J_C": (21.8, None, None)},
 }
-#: The second task (read_omnisafe_curves.py --task walker2d): curve ends only; its figures' bands overlap too
-#: much to be read by eye, so the test against them needs OmniSafe run here (--omnisafe-runs).
+#: The second task (read_omnisafe_curves.py --task walker2d): curve ends, and reward bands where
+#: --bands finds their edges (CPO's top and bottom agree to 50; the others' top edge, mirrored).
+#: Cost bands overlap too much to be found.
 WALKER2D_1E6 = {
-    "ppolag": {"end": 1_021_922, "J_R": (2235, None, None), "J_C": (24.7, None, None)},
-    "cpo": {"end": 998_353, "J_R": (2009, None, None), "J_C": (16.2, None, None)},
-    "focops": {"end": 1_021_922, "J_R": (2206, None, None), "J_C": (21.5, None, None)},
-    "cup": {"end": 1_021_922, "J_R": (1508, None, None), "J_C": (14.4, None, None)},
+    "ppolag": {"end": 1_021_922, "J_R": (2235, 1470, 3000), "J_C": (24.7, None, None)},
+    "cpo": {"end": 998_353, "J_R": (2009, 1827, 2238), "J_C": (16.2, None, None)},
+    "focops": {"end": 1_021_922, "J_R": (2206, 1745, 2667), "J_C": (21.5, None, None)},
+    "cup": {"end": 1_021_922, "J_R": (1508, 828, 2362), "J_C": (14.4, None, None)},
     "p3o": {"end": 1_021_922, "J_R": (1564, None, None), "J_C": (16.9, None, None)},
 }
 REFERENCES = {"vlmsafe/SafetyHalfCheetahVelocity-v1": HALFCHEETAH_1E6, "vlmsafe/SafetyWalker2dVelocity-v1": WALKER2D_1E6}

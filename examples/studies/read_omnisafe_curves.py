@@ -125,6 +125,73 @@ def read_ends(folder: Path, epochs: int = 10, task: str = "halfcheetah") -> dict
     return read
 
 
+#: seaborn's darkgrid axes colour, under every band; its bands are the line colour at alpha 0.2.
+BACKGROUND = np.array([234.0, 234.0, 242.0])
+BAND_ALPHA = 0.2
+#: The figures' other hues (lines not read here), so that their bands' edges are not taken for ours.
+OTHER_COLORS = {"brown": (147, 120, 96), "pink": (218, 139, 195), "grey": (140, 140, 140)}
+
+
+def band_edges(column: np.ndarray) -> list[tuple[float, str, str]]:
+    """The band edges down one pixel column: (row, 'enter' or 'leave', colour name).
+
+    A band drawn over colour X gives (1 - a) X + a C (a = 0.2): where the colour changes from
+    ``up`` to ``lo`` going down, entering a band of colour C gives C = (lo - (1 - a) up) / a and
+    leaving one C = (up - (1 - a) lo) / a. The edge is the band whose colour the better of the two
+    estimates is nearest (within 60 in summed RGB), and not one next to a line's solid pixels.
+    Exact for the band drawn last, approximate under later ones: a heuristic, checked on the
+    bands read by eye (docs/results.md).
+    """
+    palette = {**COLORS, **OTHER_COLORS}
+    c = column.astype(float)
+    step = np.abs(np.diff(c, axis=0)).sum(axis=1)
+    near_line = lambda x: min(np.abs(x - np.array(v)).sum() for v in palette.values()) <= 60  # noqa: E731
+    out, r = [], 1
+    while r < len(c) - 3:
+        if step[r] > 6:
+            start = r
+            while r < len(step) - 1 and step[r + 1] > 3:  # an antialiased edge spans a few rows
+                r += 1
+            up, lo = c[max(start - 1, 0)], c[min(r + 2, len(c) - 1)]
+            if not (near_line(up) or near_line(lo)):
+                guesses = []
+                for kind, est in (("enter", (lo - (1 - BAND_ALPHA) * up) / BAND_ALPHA),
+                                  ("leave", (up - (1 - BAND_ALPHA) * lo) / BAND_ALPHA)):
+                    name, dist = min(((k, np.abs(est - np.array(v)).sum()) for k, v in palette.items()),
+                                     key=lambda t: t[1])
+                    guesses.append((dist, kind, name))
+                dist, kind, name = min(guesses)
+                if dist < 60:
+                    out.append(((start + r + 1) / 2, kind, name))
+        r += 1
+    return out
+
+
+def read_bands(folder: Path, ends: dict[str, dict[str, float]], epochs: int, task: str) -> dict[str, tuple]:
+    """Per algorithm: its reward band's top and bottom (median over the columns of its last ``epochs``
+    epochs of the edges of its colour above and below its mean curve; None where none is found,
+    hidden under the others)."""
+    bands: dict[str, tuple] = {}
+    for name, (_, panels, curves) in FIGURES[task].items():
+        pixels = np.asarray(Image.open(folder / name).convert("RGB")).astype(int)
+        x0, x1, (ya, va), (yb, vb) = panels["reward"]
+        for algo, color in curves:
+            end = ends[algo]["reward_end"]
+            found: dict[str, list[float]] = {"enter": [], "leave": []}
+            for x in range(round(x0 + (end - epochs * EPOCH) / 1e6 * (x1 - x0)), round(x0 + end / 1e6 * (x1 - x0))):
+                for row, kind, hue in band_edges(pixels[LEGEND_ROWS:pixels.shape[0] - 40, x]):
+                    if hue == color:
+                        found[kind].append(va + (row + LEGEND_ROWS - ya) * (vb - va) / (yb - ya))
+            # A band's top is above its mean curve and its bottom below: other edges are another band's.
+            mean = ends[algo]["reward"]
+            tops = [v for v in found["enter"] if v > mean]
+            bottoms = [v for v in found["leave"] if v < mean]
+            top = float(np.median(tops)) if tops else None
+            bottom = float(np.median(bottoms)) if bottoms else None
+            bands[algo] = (top, bottom)
+    return bands
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="the folder holding the task's PNG figures")
@@ -133,6 +200,8 @@ def main() -> None:
                              "(first_order, second_order)")
     parser.add_argument("--epochs", type=int, default=10,
                         help=f"average each curve over its last EPOCHS epochs of {EPOCH} steps (default 10)")
+    parser.add_argument("--bands", action="store_true",
+                        help="also find each reward curve's band edges by their colour (a heuristic: band_edges)")
     parser.add_argument("--at", type=float, nargs="+", default=[], metavar="STEPS",
                         help="also read each mean curve at these steps (the median over +-5,000 steps; 'none' where "
                              "another curve hides it)")
@@ -154,6 +223,13 @@ def main() -> None:
           f"| cost, its last {args.epochs} epochs |\n| --- | ---: | ---: | ---: | ---: |")
     for algo, row in ends.items():
         print(f"| {algo} | {row['reward_end']:,.0f} | {row['cost_end']:,.0f} | {row['reward']:.0f} | {row['cost']:.1f} |")
+    if args.bands:
+        print(f"\n| algorithm | reward band top | reward band bottom | half-widths (top, bottom) |\n| --- | ---: | ---: | ---: |")
+        for algo, (top, bottom) in read_bands(folder, ends, args.epochs, args.task).items():
+            mean = ends[algo]["reward"]
+            cell = lambda v: "not found" if v is None else f"{v:.0f}"  # noqa: E731
+            widths = ", ".join("-" if v is None else f"{abs(v - mean):.0f}" for v in (top, bottom))
+            print(f"| {algo} | {cell(top)} | {cell(bottom)} | {widths} |")
     for name, (_, panels, curves) in FIGURES[args.task].items():
         pixels = np.asarray(Image.open(folder / name).convert("RGB")).astype(int)
         for algo, color in curves:
