@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from plot_omnisafe_comparison import OMNISAFE_1E6, window_metrics
+from plot_omnisafe_comparison import HALFCHEETAH_1E6, window_metrics
 
 SETTLED_STEP = 400_000  # after the first crossing of d in every run so far (~0.14M-0.2M)
 
@@ -115,7 +115,7 @@ def main() -> None:
         ax.plot(metrics["step"], metrics["J_C"], linewidth=0.9, label=f"seed {seed}")
     x, mean, _, n = seed_mean_std([(m["step"], m["J_C"]) for _, m in windows])
     ax.plot(x, mean, color="k", linewidth=2, label=f"seed mean (n={len(windows)})")
-    end, low, high = OMNISAFE_1E6["cpo"]["J_C"]
+    end, low, high = HALFCHEETAH_1E6["cpo"]["J_C"]
     ax.axhspan(low, high, color="C0", alpha=0.15, label=f"OmniSafe's CPO at 1e6: {end} ({low} to {high})")
     ax.axhline(args.cost_limit, color="k", linestyle="--", linewidth=1)
     ax.set_title(f"J_C over the last {args.window} episodes (as OmniSafe's benchmark logged it with 50)", fontsize=9)
