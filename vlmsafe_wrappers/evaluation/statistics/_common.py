@@ -66,6 +66,13 @@ def _is_binary(values: Any) -> bool:
     return bool(np.isin(arr, (0, 1)).all())
 
 
+def _percentile_ci(distribution: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The central ``confidence`` interval of a bootstrap distribution (numpy's linear percentiles, as scipy's)."""
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.percentile(distribution, [100 * alpha, 100 * (1 - alpha)])
+    return float(low), float(high)
+
+
 def _check_confidence(confidence: float) -> float:
     if not (isinstance(confidence, (int, float, np.floating)) and 0.0 < float(confidence) < 1.0):
         raise ValueError(

@@ -25,6 +25,7 @@ from vlmsafe_wrappers.evaluation.statistics._common import (
     _as_sample,
     _check_confidence,
     _check_n_resamples,
+    _percentile_ci,
     _stats,
 )
 
@@ -65,12 +66,6 @@ def _as_tasks(scores: Mapping[str, Any], name: str) -> dict[str, np.ndarray]:
     return {str(task): _as_sample(v, f"{name}[{task!r}]") for task, v in scores.items()}
 
 
-def _percentiles(distribution: np.ndarray, confidence: float) -> tuple[float, float]:
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.percentile(distribution, [100 * alpha, 100 * (1 - alpha)])
-    return float(low), float(high)
-
-
 def stratified_bootstrap_ci(
     scores: Mapping[str, Any],
     statistic: Callable[..., Any] = iqm,
@@ -108,7 +103,7 @@ def stratified_bootstrap_ci(
     value = float(statistic(pooled, axis=None))
     resampled = np.concatenate([x[gen.integers(0, x.size, size=(n_resamples, x.size))] for x in tasks.values()],
                                axis=1)
-    low, high = _percentiles(np.asarray(statistic(resampled, axis=1), dtype=float), confidence)
+    low, high = _percentile_ci(np.asarray(statistic(resampled, axis=1), dtype=float), confidence)
     return IntervalEstimate(value, low, high, len(tasks), int(pooled.size))
 
 
@@ -162,7 +157,7 @@ def probability_of_improvement(
         ra = a[gen.integers(0, a.size, size=(n_resamples, a.size))]
         rb = b[gen.integers(0, b.size, size=(n_resamples, b.size))]
         boot.append(_improvement(ra, rb))
-    low, high = _percentiles(np.mean(boot, axis=0), confidence)
+    low, high = _percentile_ci(np.mean(boot, axis=0), confidence)
     return IntervalEstimate(float(np.mean(point)), low, high, len(shared),
                             int(sum(xs[t].size + ys[t].size for t in shared)))
 

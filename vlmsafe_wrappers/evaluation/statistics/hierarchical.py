@@ -22,6 +22,7 @@ from vlmsafe_wrappers.evaluation.statistics._common import (
     _check_confidence,
     _check_n_resamples,
     _is_binary,
+    _percentile_ci,
 )
 
 #: resampled values held in memory at once (resamples x runs x the longest run): a few MB
@@ -75,12 +76,6 @@ def hierarchical_means(runs: Any, n_resamples: int = DEFAULT_N_RESAMPLES, seed: 
         values = table[w[..., None], episode]
         out[start:start + step] = np.where(used, values, 0.0).sum(axis=(1, 2)) / n.sum(axis=1)
     return out
-
-
-def _percentile_ci(distribution: np.ndarray, confidence: float) -> tuple[float, float]:
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.percentile(distribution, [100 * alpha, 100 * (1 - alpha)])
-    return float(low), float(high)
 
 
 def hierarchical_bootstrap_ci(
