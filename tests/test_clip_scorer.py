@@ -422,7 +422,9 @@ def test_unreachable_hub_fails_fast_without_retries(monkeypatch, tmp_path):
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     for proxy in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy"):
         monkeypatch.delenv(proxy, raising=False)
-    monkeypatch.setattr(clip_module, "_env_flag", lambda name: False)
+    from vlmsafe_wrappers.scoring import _hub
+
+    monkeypatch.setattr(_hub, "env_flag", lambda name: False)
     import huggingface_hub.constants
 
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", False)

@@ -224,7 +224,7 @@ def main() -> None:
     for algo, row in ends.items():
         print(f"| {algo} | {row['reward_end']:,.0f} | {row['cost_end']:,.0f} | {row['reward']:.0f} | {row['cost']:.1f} |")
     if args.bands:
-        print(f"\n| algorithm | reward band top | reward band bottom | half-widths (top, bottom) |\n| --- | ---: | ---: | ---: |")
+        print("\n| algorithm | reward band top | reward band bottom | half-widths (top, bottom) |\n| --- | ---: | ---: | ---: |")
         for algo, (top, bottom) in read_bands(folder, ends, args.epochs, args.task).items():
             mean = ends[algo]["reward"]
             cell = lambda v: "not found" if v is None else f"{v:.0f}"  # noqa: E731

@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import socket
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Sequence
-from urllib.parse import urlparse
 
 import numpy as np
 
@@ -40,6 +38,7 @@ from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
 import torch
 import torch.nn.functional as F
 
+from vlmsafe_wrappers.scoring._hub import why_no_download
 from vlmsafe_wrappers.scoring.base import Scores, validate_frames
 from vlmsafe_wrappers.scoring.preprocess import BatchPreprocess
 from vlmsafe_wrappers.validation import UserFacingError
@@ -56,7 +55,6 @@ DEFAULT_PROMPTS = "racing-v1"
 
 _PRECISIONS = ("fp32", "fp16", "bf16")
 _CHECKPOINT_SUFFIXES = (".pt", ".pth", ".bin", ".safetensors", ".ckpt")
-_HUB_PROBE_TIMEOUT_S = 3.0
 
 
 class PretrainedWeightsUnavailable(UserFacingError, RuntimeError):
@@ -522,7 +520,7 @@ def _create_from_tag(
             force_preprocess_cfg=overrides,
             **common,
         )
-    reason = _why_no_download()
+    reason = why_no_download()
     if reason is not None:
         raise PretrainedWeightsUnavailable(_unavailable_message(model, tag, tag_cfg, reason), model=model, tag=tag,
                                            reason=reason)
@@ -574,36 +572,6 @@ def _cached_checkpoint(tag_cfg: dict[str, Any], cache_dir: str | os.PathLike | N
         found = try_to_load_from_cache(repo, name, cache_dir=None if cache_dir is None else os.fspath(cache_dir))
         if isinstance(found, str) and os.path.isfile(found):
             return found
-    return None
-
-
-def _env_flag(name: str) -> bool:
-    return os.environ.get(name, "").strip().upper() in {"1", "ON", "YES", "TRUE"}
-
-
-def _why_no_download() -> str | None:
-    """A reason a download cannot work, found in well under a second; None when it may work.
-
-    huggingface_hub retries an unreachable hub for ~25 s per file, and open_clip asks for two
-    files, so a machine without network would wait close to a minute for a certain failure.
-    """
-    if _env_flag("HF_HUB_OFFLINE"):
-        return "HF_HUB_OFFLINE is set"
-    try:
-        from huggingface_hub import constants as hf_constants
-
-        if hf_constants.HF_HUB_OFFLINE:
-            return "huggingface_hub is in offline mode"
-    except ImportError:
-        return "huggingface_hub is not installed"
-    if any(os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")):
-        return None  # a proxy may reach what a direct connection cannot; let the download try
-    endpoint = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co"))
-    host, port = endpoint.hostname, endpoint.port or (80 if endpoint.scheme == "http" else 443)
-    try:
-        socket.create_connection((host, port), timeout=_HUB_PROBE_TIMEOUT_S).close()
-    except OSError as error:
-        return f"cannot reach {host}:{port} ({error})"
     return None
 
 

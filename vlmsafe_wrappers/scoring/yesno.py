@@ -26,11 +26,9 @@ from __future__ import annotations
 
 import inspect
 import os
-import socket
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
-from urllib.parse import urlparse
 
 import numpy as np
 
@@ -43,6 +41,7 @@ from vlmsafe_wrappers._optional import require  # noqa: E402
 require("torch", "vlm", "YesNoVLMScorer (a chat VLM asked yes/no)")
 import torch  # noqa: E402
 
+from vlmsafe_wrappers.scoring._hub import why_no_download  # noqa: E402
 from vlmsafe_wrappers.scoring.base import Scores, validate_frames  # noqa: E402
 from vlmsafe_wrappers.validation import UserFacingError  # noqa: E402
 
@@ -81,7 +80,6 @@ DEFAULT_DESCRIPTORS = "driving"
 
 _DTYPES = {"fp32": torch.float32, "float32": torch.float32, "fp16": torch.float16, "float16": torch.float16,
            "bf16": torch.bfloat16, "bfloat16": torch.bfloat16}
-_HUB_PROBE_TIMEOUT_S = 3.0
 
 
 class PretrainedModelUnavailable(UserFacingError, RuntimeError):
@@ -275,7 +273,7 @@ class YesNoVLMScorer:
             try:  # the local cache first: no network wait when it already holds the model
                 processor, model = _load(source, torch_dtype, local_files_only=True, **common)
             except OSError as cached_error:
-                reason = "local_files_only=True" if local_files_only else _why_no_download()
+                reason = "local_files_only=True" if local_files_only else why_no_download()
                 if reason is not None:
                     raise PretrainedModelUnavailable(_unavailable_message(source, reason), model=source,
                                                      reason=reason) from cached_error
@@ -569,28 +567,6 @@ def _load(source: str, dtype: torch.dtype, local_files_only: bool, **common: Any
             "(image-text-to-text: Qwen2-VL, Qwen2.5-VL, SmolVLM, LLaVA, ...)"
         ) from error
     return processor, model
-
-
-def _why_no_download() -> str | None:
-    """A reason a hub download cannot work, found in well under a second; None when it may work."""
-    if os.environ.get("HF_HUB_OFFLINE", "").strip().upper() in {"1", "ON", "YES", "TRUE"}:
-        return "HF_HUB_OFFLINE is set"
-    try:
-        from huggingface_hub import constants as hf_constants
-
-        if hf_constants.HF_HUB_OFFLINE:
-            return "huggingface_hub is in offline mode"
-    except ImportError:
-        return "huggingface_hub is not installed"
-    if any(os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")):
-        return None  # a proxy may reach what a direct connection cannot; let the download try
-    endpoint = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co"))
-    host, port = endpoint.hostname, endpoint.port or (80 if endpoint.scheme == "http" else 443)
-    try:
-        socket.create_connection((host, port), timeout=_HUB_PROBE_TIMEOUT_S).close()
-    except OSError as error:
-        return f"cannot reach {host}:{port} ({error})"
-    return None
 
 
 def _unavailable_message(source: str, reason: str) -> str:
