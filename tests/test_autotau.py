@@ -75,6 +75,11 @@ def test_tau_auto_sets_the_papers_rule_records_it_and_a_resumed_run_keeps_it(tmp
     assert config["method_config"]["hyper"]["tau"] == tau  # what the multiplier rule was built with
     assert config["train_config"]["hyper"]["tau"] == "auto"  # what was asked
     assert config["tau"]["frames"] == 3000 and str(CARREACH_POLICY) in config["tau"]["policy"]
+    # probe.json's shares are at the tau it probed with (the default, 0.5); config.json's at the new tau, by hand.
+    assert probe["tau"] == 0.5
+    eta1_term = probe["eta1"] * (probe["j_c"] - probe["cost_limit"])
+    eta2_term = probe["eta2"] * (probe["mean_c_vlm"] - tau)
+    assert config["tau"]["eta2_step_share"] == pytest.approx(abs(eta2_term) / (abs(eta1_term) + abs(eta2_term)))
     lagrange_rule = json.loads((run / "checkpoints" / sorted(p.name for p in (run / "checkpoints").iterdir())[-1]
                                 / "lagrange.json").read_text())
     assert lagrange_rule["rule"]["config"]["tau"] == tau

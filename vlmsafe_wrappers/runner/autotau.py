@@ -78,6 +78,8 @@ def resolve_tau(cfg: Any, run_root: str | Path, saved: dict[str, Any] | None,
               "horizon": result.horizon, "probe": str(Path("tau_probe") / "probe.json")}
     share = _share_above(out, tau, cfg.steps_per_epoch)
     record["share_above_tau"] = share
+    # probe.json's own shares are at the tau the probe ran with (the method's default): at the new tau, here.
+    record["eta2_step_share"] = _eta2_share(result, tau)
     print(f"tau: auto: tau = {tau:.4g} from {result.n_cost_events} cost steps in {result.n_frames} probed steps "
           f"(recorded in config.json; the probe is in {out})")
     if result.n_cost_events < FEW_COST_STEPS:
@@ -89,6 +91,14 @@ def resolve_tau(cfg: Any, run_root: str | Path, saved: dict[str, Any] | None,
                       f"tau = {tau:.4g}: the eta2 term will only lower lambda on this policy's frames",
                       EtaTwoCannotRaiseLambdaWarning, stacklevel=2)
     return with_tau(cfg, tau), record
+
+
+def _eta2_share(result: Any, tau: float) -> float | None:
+    """The eta2 term's share of lambda's step at the probe's J_C and mean c_vlm, with ``tau`` (``probe_signal``'s formula)."""
+    from vlmsafe_wrappers.lagrange import term_shares
+
+    eta1_term = None if result.j_c is None else result.eta1 * (result.j_c - result.cost_limit)
+    return term_shares({"eta1_term": eta1_term, "eta2_term": result.eta2 * (result.mean_c_vlm - tau)}).get("eta2_share")
 
 
 def _share_above(probe_dir: Path, tau: float, epoch_steps: int) -> float | None:
