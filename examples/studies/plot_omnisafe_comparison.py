@@ -249,10 +249,16 @@ def main() -> None:
         print("\n".join(equivalence_rows(at_reference, references)))
     if omnisafe_here and args.window:
         ours_final = {m: [last_epochs(x) for x in runs] for (m, folder), runs in by_method.items() if not folder}
+        # Only OmniSafe runs that reached our runs' last step are compared (a stopped one is drawn, not tested).
+        ours_end = max((float(x["step"][-1]) for (_, folder), runs in by_method.items() if not folder for x in runs),
+                       default=0.0)
+        complete = {m: [last_epochs(x) for x in v if float(x["step"][-1]) >= ours_end - 2048] for m, v in omnisafe_here.items()}
+        stopped = sum(len(v) for v in omnisafe_here.values()) - sum(len(v) for v in complete.values())
         print(f"\nAgainst OmniSafe run on this machine (each run's last {READ_EPOCHS} epochs; TOST with the declared "
-              f"margins, J_R's 20% of OmniSafe's mean here):")
-        print("\n".join(equivalence_rows_here(ours_final, {m: [last_epochs(x) for x in v]
-                                                            for m, v in omnisafe_here.items()})))
+              f"margins, J_R's 20% of OmniSafe's mean here)"
+              + (f"; {stopped} OmniSafe run(s) that stopped before {ours_end:,.0f} steps drawn, not tested" if stopped
+                 else "") + ":")
+        print("\n".join(equivalence_rows_here(ours_final, {m: v for m, v in complete.items() if v})))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     shown: set[str] = set()
