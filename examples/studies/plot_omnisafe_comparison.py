@@ -270,7 +270,8 @@ def main() -> None:
             label = f"{method}{f' ({folder})' if folder else ''} here (n={len(runs)})"
             ax.plot(x, mean, color=color, linestyle=style, label=label)
             band = ~np.isnan(std)
-            ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
+            low = np.maximum(mean - std, 0.0) if metric == "J_C" else mean - std  # a cost is never below 0
+            ax.fill_between(x[band], low[band], (mean + std)[band], color=color, alpha=0.2, linewidth=0)
             if method in references and method not in shown and reaches_1e6:
                 end, low, high = references[method][metric]
                 band = [[end - low], [high - end]] if low is not None else None
@@ -282,7 +283,8 @@ def main() -> None:
                 x, mean, std, n = seed_mean_std([(m["step"], m[metric]) for m in theirs])
                 ax.plot(x, mean, color=color, linestyle=":", label=f"{method}, OmniSafe 0.5.0 here (n={len(theirs)})")
                 band = ~np.isnan(std)
-                ax.fill_between(x[band], (mean - std)[band], (mean + std)[band], color=color, alpha=0.1, linewidth=0)
+                low = np.maximum(mean - std, 0.0) if metric == "J_C" else mean - std
+                ax.fill_between(x[band], low[band], (mean + std)[band], color=color, alpha=0.1, linewidth=0)
         shown.add(method)
     axes[1].axhline(25.0, color="k", linestyle="--", linewidth=1, label="budget d = 25")
     for ax, title in zip(axes, ("episode return J_R", "episode cost J_C")):
