@@ -280,9 +280,9 @@ def check_split_by(split_by: Sequence[str]) -> list[str]:
     return keys
 
 
-def split_values(run: RunInfo, split_by: Sequence[str]) -> dict[str, Any]:
-    """The run's values of the ``split_by`` scorer settings ('not set' where its config has none)."""
-    return {key: run.scorer_kwargs.get(key[len(SPLIT_PREFIX):], "not set") for key in split_by}
+def split_values(scorer_kwargs: Mapping[str, Any], split_by: Sequence[str]) -> dict[str, Any]:
+    """The values of the ``split_by`` scorer settings in ``scorer_kwargs`` ('not set' where it has none)."""
+    return {key: scorer_kwargs.get(key[len(SPLIT_PREFIX):], "not set") for key in split_by}
 
 
 def group_runs(runs: Sequence[RunInfo], split_by: Sequence[str] = ()) -> list[Group]:
@@ -299,7 +299,7 @@ def group_runs(runs: Sequence[RunInfo], split_by: Sequence[str] = ()) -> list[Gr
     split_by = check_split_by(split_by)
     groups: dict[str, Group] = {}
     for run in runs:
-        training = {**run.training, **split_values(run, split_by)}
+        training = {**run.training, **split_values(run.scorer_kwargs, split_by)}
         key = json.dumps([run.env, run.cost_limit, training], sort_keys=True, default=str)
         if key not in groups:
             groups[key] = Group(run.env, run.cost_limit, training, [])

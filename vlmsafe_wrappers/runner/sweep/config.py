@@ -140,7 +140,7 @@ def _check_baseline(baseline: str, trials: Sequence[Trial], split_by: Sequence[s
     # The report names variants as runner.report does (method, scorer, hyperparameters); the baseline
     # must pick one of them in every split of report.split_by, or else the report would fail (or
     # compare nothing there) only after every trial had run.
-    from vlmsafe_wrappers.runner.report import SPLIT_PREFIX, _resolve_baseline, _variant
+    from vlmsafe_wrappers.runner.report import _resolve_baseline, _variant, split_values
 
     splits: dict[str, dict[str, None]] = {}
     for t in trials:
@@ -148,7 +148,7 @@ def _check_baseline(baseline: str, trials: Sequence[Trial], split_by: Sequence[s
         hyper = {k: v for k, v in (cfg.get("hyper") or {}).items() if k != "cost_limit"}
         scorer = cfg.get("scorer") or "none"
         kwargs = cfg.get("scorer_kwargs") or {}
-        where = ", ".join(f"{key} = {kwargs.get(key[len(SPLIT_PREFIX):], 'not set')}" for key in split_by)
+        where = ", ".join(f"{key} = {value}" for key, value in split_values(kwargs, split_by).items())
         splits.setdefault(where, {})[_variant(t.method, scorer, hyper, cfg.get("calibrate"),
                                               str(cfg.get("algo") or "ppo"), cfg.get("preset"), kwargs)] = None
     for where, variants in splits.items():
