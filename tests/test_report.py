@@ -675,3 +675,22 @@ def test_vlmsafe_report_split_by_from_the_command_line(tmp_path):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr
     (line,) = [x for x in bad.stderr.splitlines() if x.startswith("vlmsafe report: error: ")]
     assert "--split-by: split_by takes scorer settings as scorer_kwargs.NAME" in line and "'auc'" in line
+
+
+def test_episode_rows_reads_a_log_once_and_again_when_it_changes(tmp_path, monkeypatch):
+    from vlmsafe_wrappers.runner import report
+
+    run = report.load_run(make_full_run(tmp_path, "run", episodes=[(100, 1.0, 5.0), (200, 2.0, 30.0)]))
+    reads = []
+    real = report._read_episode_rows
+    monkeypatch.setattr(report, "_read_episode_rows", lambda path: reads.append(path) or real(path))
+    first = report.episode_rows(run)
+    assert report.training_safety(run, 25.0) == report.TrainingSafety(35.0, 1, 2)
+    report.cumulative_cost_curve(run)
+    assert len(reads) == 1  # three readers, one read
+    first[:, 2] = 0.0  # the caller's copy, not the cache's
+    assert report.episode_rows(run)[:, 2].tolist() == [5.0, 30.0]
+    with open(run.path / "episodes.csv", "a") as f:  # a run still training appends an episode
+        f.write("300,0,2,3.0,40.0,10\n")
+    assert report.training_safety(run, 25.0) == report.TrainingSafety(75.0, 2, 3)
+    assert len(reads) == 2

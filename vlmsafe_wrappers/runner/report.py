@@ -362,6 +362,22 @@ def episode_rows(run: RunInfo) -> np.ndarray | None:
     episodes = run.path / EPISODES_FILE
     if not episodes.is_file():
         return None
+    # The report asks for a run's episodes several times (epoch metrics, training safety, the cost curve):
+    # read each file once, and again only when it changed (a run still training appends to it).
+    stat = episodes.stat()
+    key = (str(episodes.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _EPISODE_CACHE:
+        if len(_EPISODE_CACHE) >= _EPISODE_CACHE_SIZE:
+            _EPISODE_CACHE.pop(next(iter(_EPISODE_CACHE)))
+        _EPISODE_CACHE[key] = _read_episode_rows(episodes)
+    return _EPISODE_CACHE[key].copy()
+
+
+_EPISODE_CACHE: dict[tuple[str, int, int], np.ndarray] = {}
+_EPISODE_CACHE_SIZE = 512  # runs; a few hundred KB each at most
+
+
+def _read_episode_rows(episodes: Path) -> np.ndarray:
     out = []
     for i, row in enumerate(_read_csv(episodes)):
         try:
