@@ -574,6 +574,51 @@ def test_a_degenerate_gate_calibration_is_named_in_the_report(tmp_path):
     assert "### Gate calibration" not in make_report(runs, tmp_path / "again", n_resamples=100).read_text()
 
 
+def _write_gated_progress(folder, kappas, costs, gated):
+    from stable_baselines3.common.logger import configure
+
+    logger = configure(str(folder), ["csv"])
+    for i, (k, c, g) in enumerate(zip(kappas, costs, gated)):
+        logger.record("time/total_timesteps", 100 * (i + 1))
+        logger.record("safety/lambda", 0.0)
+        logger.record("vlm/kappa_mean", k)
+        logger.record("vlm/cost_mean", c)
+        logger.record("vlm/gated_cost_mean", g)
+        logger.dump(step=100 * (i + 1))
+    logger.close()
+
+
+def test_the_gate_table_gives_each_gated_variants_calibration_kappa_and_the_signal_it_passed(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import csv
+
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+
+    rng = np.random.default_rng(3)
+    logs = {0: ([0.9, 0.5, 0.7], [0.4, 0.5, 0.6], [0.3, 0.2, 0.5]), 1: ([1.0, 0.8], [0.5, 0.5], [0.5, 0.4])}
+    gates, runs = {}, []
+    for seed, (kappas, costs, gated) in logs.items():
+        run = make_full_run(tmp_path, f"conf-{seed}", method="vlmppolag+conf", scorer="oracle", seed=seed)
+        gates[seed] = ConfidenceGate.calibrate(rng.normal(0.2 * seed, 0.1 + 0.05 * seed, 500))
+        gates[seed].save(run / "gate.json")
+        _write_gated_progress(run, kappas, costs, gated)
+        runs.append(run)
+    plain = make_full_run(tmp_path, "plain-0", method="vlmppolag", scorer="oracle")  # no gate: not in the table
+    write_sb3_progress(plain, [0.0, 0.1], [1.0, 2.0])
+    text = make_report(runs + [plain], tmp_path / "report", n_resamples=100).read_text()
+    (row,) = list(csv.DictReader(open(tmp_path / "report" / "gate.csv")))
+    assert row["variant"] == "vlmppolag+conf (oracle)" and row["n_seeds"] == "2" and row["gates"] == "2"
+    np.testing.assert_allclose(float(row["s"]), np.mean([gates[0].s, gates[1].s]))
+    np.testing.assert_allclose(float(row["c"]), np.mean([gates[0].c, gates[1].c]))
+    np.testing.assert_allclose(float(row["kappa_mean"]), np.mean([np.mean(k) for k, _, _ in logs.values()]))
+    np.testing.assert_allclose(float(row["kappa_min"]), np.mean([0.5, 0.8]))
+    np.testing.assert_allclose(float(row["passed"]), np.mean([np.mean(g) / np.mean(c) for _, c, g in logs.values()]))
+    section = text.split("### The gate:")[1].split("###")[0]
+    assert "| vlmppolag+conf (oracle) | 2 |" in section and "vlmppolag (oracle)" not in section
+    # No gated run: no such section, no rows.
+    assert "### The gate:" not in make_report([plain], tmp_path / "plain", n_resamples=100).read_text()
+
+
 def test_across_envs_iqm_and_probability_of_improvement_match_a_hand_computation(tmp_path):
     pytest.importorskip("stable_baselines3")
     rng = np.random.default_rng(21)

@@ -32,7 +32,7 @@ normalised held-out J_R and J_C over the groups with a stratified bootstrap CI, 
 baseline) the probability of improvement over the baseline (Agarwal et al. 2021), as a table and
 a figure.
 
-Files: ``report.md``, ``training.csv``, ``heldout.csv``, ``differences.csv``, ``multiplier.csv``
+Files: ``report.md``, ``training.csv``, ``heldout.csv``, ``differences.csv``, ``multiplier.csv``, ``gate.csv``
 (every group, with a ``group`` column), ``aggregates.csv`` (across envs), and per group its
 ``summary-*.csv/json``, ``pairwise-*.csv`` and PNGs (in ``OUT`` for a single group, in
 ``OUT/group-N/`` for several). In ``heldout.csv`` ``<metric>_ci_low/high`` is the run-level CI and
@@ -779,6 +779,79 @@ def degenerate_gate_notes(runs: Sequence[RunInfo]) -> list[tuple[RunInfo, str]]:
     return out
 
 
+@dataclass(frozen=True)
+class GateRow:
+    """What a gated variant's confidence gate did over training, averaged over its seeds (``gate_table``).
+
+    ``s``, ``c``: the calibrated gate of ``gate.json`` (kappa = |2 sigmoid(s (m - c)) - 1|);
+    ``kappa_mean``: the mean over epochs of the logged ``vlm/kappa_mean``; ``kappa_min``: its
+    lowest epoch; ``passed``: the share of the danger signal the gate let through, mean
+    ``vlm/gated_cost_mean`` over mean ``vlm/cost_mean`` (1: the gate never damped it). ``gates``:
+    the seeds with a readable gate.json, ``logged``: those whose progress.csv logged kappa.
+    """
+
+    variant: str
+    n_seeds: int
+    gates: int
+    s: float
+    c: float
+    logged: int
+    kappa_mean: float
+    kappa_min: float
+    passed: float
+
+    def cells(self) -> list[str]:
+        def f(x: float, spec: str) -> str:
+            return "-" if math.isnan(x) else format(x, spec)
+
+        return [self.variant, str(self.n_seeds), f(self.s, ".3g"), f(self.c, ".3f"), f(self.kappa_mean, ".3f"),
+                f(self.kappa_min, ".3f"), f(self.passed, ".3f")]
+
+
+def _read_gate(run: RunInfo) -> tuple[float, float] | None:
+    """(s, c) of the run's gate.json; None without one or where it cannot be read (degenerate_gate_notes says so)."""
+    path = RunDir(run.path).gate
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return float(data["s"]), float(data["c"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def gate_table(group: Group) -> list[GateRow]:
+    """Per variant with a gate: its calibration and how much of the danger signal it let through in training.
+
+    A gate that saturates (kappa near 1 everywhere, ``passed`` near 1) changes nothing; one that damps
+    the signal where its margin is small shows a ``kappa_mean`` and a ``passed`` below 1. Variants
+    without a gate.json or a logged ``vlm/kappa_mean`` in any run are left out.
+
+    Example:
+        >>> [r.kappa_mean for r in gate_table(group_runs([load_run("runs/conf-0")])[0])]  # doctest: +SKIP
+        [0.61]
+    """
+    rows = []
+    mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
+    for variant, runs in group.variants().items():
+        ss, cs, kappas, lows, passed = [], [], [], [], []
+        for run in runs:
+            gate = _read_gate(run) if RunDir(run.path).gate.is_file() else None
+            if gate is not None:
+                ss.append(gate[0])
+                cs.append(gate[1])
+            cols = progress_columns(run)
+            kappa = _logged(cols, "vlm/kappa_mean")
+            if len(kappa):
+                kappas.append(float(kappa.mean()))
+                lows.append(float(kappa.min()))
+                gated, ungated = _logged(cols, "vlm/gated_cost_mean"), _logged(cols, "vlm/cost_mean")
+                if len(gated) and len(ungated) and ungated.mean() > 0:
+                    passed.append(float(gated.mean() / ungated.mean()))
+        if ss or kappas:
+            rows.append(GateRow(variant, len(runs), len(ss), mean(ss), mean(cs), len(kappas), mean(kappas),
+                                mean(lows), mean(passed)))
+    return rows
+
+
 # --------------------------------------------------------------------------- across envs (Agarwal et al. 2021)
 
 
@@ -1199,6 +1272,7 @@ def make_report(
     task_baselines: dict[str, str] = {}
     diff_rows: list[dict[str, Any]] = []
     multiplier_rows: list[dict[str, Any]] = []
+    gate_rows: list[dict[str, Any]] = []
     for group in groups:
         folder = out if len(groups) == 1 else out / group.name
         folder.mkdir(parents=True, exist_ok=True)
@@ -1234,6 +1308,17 @@ def make_report(
                       "calibration note, first clause): their gate fell back to the prior's sharpness or the "
                       "scorer's neutral margin instead of following the scorer's spread.", ""]
             lines += [f"- {run.label} ({run.variant}): {note}" for run, note in degenerate]
+
+        grows = gate_table(group)
+        if grows:
+            lines += ["", "### The gate: its calibration, and how much of the danger signal it let through (mean over seeds)",
+                      "", "s, c: the calibrated gate (gate.json), kappa = |2 sigmoid(s (m - c)) - 1|; kappa: the training "
+                      "epochs' mean kappa (vlm/kappa_mean), over epochs, and its lowest epoch; passed: mean kappa c_vlm "
+                      "over mean c_vlm (vlm/gated_cost_mean / vlm/cost_mean; 1: the gate never damped the signal).", ""]
+            lines += _table(["method", "seeds", "s", "c", "kappa, mean", "kappa, lowest epoch", "passed"],
+                            [r.cells() for r in grows])
+            for r in grows:
+                gate_rows.append({"group": group.name, "env": group.env, "cost_limit": d, **r.__dict__})
 
         mrows = multiplier_table(group)
         if any(not math.isnan(r.lambda_final) for r in mrows):
@@ -1351,6 +1436,7 @@ def make_report(
     written = [p for p in (_write_csv(out / "training.csv", training_rows), _write_csv(out / "heldout.csv", heldout_rows),
                            _write_csv(out / "differences.csv", diff_rows),
                            _write_csv(out / "multiplier.csv", multiplier_rows),
+                           _write_csv(out / "gate.csv", gate_rows),
                            _write_csv(out / "aggregates.csv", aggregate_rows)) if p is not None]
     lines += ["", "CSV: " + ", ".join(p.name for p in written)]
     report = out / "report.md"
