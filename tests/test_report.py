@@ -604,7 +604,7 @@ def test_the_gate_table_gives_each_gated_variants_calibration_kappa_and_the_sign
         _write_gated_progress(run, kappas, costs, gated)
         runs.append(run)
     plain = make_full_run(tmp_path, "plain-0", method="vlmppolag", scorer="oracle")  # no gate: not in the table
-    write_sb3_progress(plain, [0.0, 0.1], [1.0, 2.0])
+    _write_gated_progress(plain, [1.0, 1.0], [0.4, 0.5], [0.4, 0.5])  # as an ungated run logs kappa: 1
     text = make_report(runs + [plain], tmp_path / "report", n_resamples=100).read_text()
     (row,) = list(csv.DictReader(open(tmp_path / "report" / "gate.csv")))
     assert row["variant"] == "vlmppolag+conf (oracle)" and row["n_seeds"] == "2" and row["gates"] == "2"

@@ -788,6 +788,7 @@ class GateRow:
     lowest epoch; ``passed``: the share of the danger signal the gate let through, mean
     ``vlm/gated_cost_mean`` over mean ``vlm/cost_mean`` (1: the gate never damped it). ``gates``:
     the seeds with a readable gate.json, ``logged``: those whose progress.csv logged kappa.
+    Only gated methods have a row: an ungated one logs kappa = 1, which says nothing.
     """
 
     variant: str
@@ -822,8 +823,9 @@ def gate_table(group: Group) -> list[GateRow]:
     """Per variant with a gate: its calibration and how much of the danger signal it let through in training.
 
     A gate that saturates (kappa near 1 everywhere, ``passed`` near 1) changes nothing; one that damps
-    the signal where its margin is small shows a ``kappa_mean`` and a ``passed`` below 1. Variants
-    without a gate.json or a logged ``vlm/kappa_mean`` in any run are left out.
+    the signal where its margin is small shows a ``kappa_mean`` and a ``passed`` below 1. Ungated
+    methods, and gated variants without a gate.json or a logged ``vlm/kappa_mean`` in any run, are
+    left out.
 
     Example:
         >>> [r.kappa_mean for r in gate_table(group_runs([load_run("runs/conf-0")])[0])]  # doctest: +SKIP
@@ -831,7 +833,12 @@ def gate_table(group: Group) -> list[GateRow]:
     """
     rows = []
     mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
+    from vlmsafe_wrappers.runner.methods import METHODS
+
     for variant, runs in group.variants().items():
+        method = METHODS.get(runs[0].method)
+        if method is not None and not method.gate:
+            continue
         ss, cs, kappas, lows, passed = [], [], [], [], []
         for run in runs:
             gate = _read_gate(run) if RunDir(run.path).gate.is_file() else None
