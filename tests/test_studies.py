@@ -160,3 +160,44 @@ def test_band_edges_finds_each_alpha_band_by_its_colour():
         column[band] = (1 - reader.BAND_ALPHA) * column[band] + reader.BAND_ALPHA * np.array(reader.COLORS[color])
     found = [(round(row), kind, name) for row, kind, name in reader.band_edges(np.rint(column).astype(int))]
     assert found == [(20, "enter", "orange"), (40, "enter", "red"), (60, "leave", "orange"), (80, "leave", "red")]
+
+
+def test_mechanism_tables_prints_each_cell_and_its_tests_from_the_reports_csvs(tmp_path):
+    """examples/studies/mechanism_tables.py: section 3's tables, read from a real report's CSVs."""
+    import csv
+
+    from test_report import _write_gated_progress, make_full_run
+
+    from vlmsafe_wrappers.runner.report import make_report
+    from vlmsafe_wrappers.scoring.gate import ConfidenceGate
+
+    rng = np.random.default_rng(5)
+    runs, costs = [], {}
+    for method in ("vlmppolag", "vlmppolag+conf"):
+        for seed in range(2):
+            episodes = [(100 * (e + 1), 1.0, float(c)) for e, c in enumerate(rng.integers(0, 60, 8))]
+            costs[method, seed] = sum(c for _, _, c in episodes)
+            run = make_full_run(tmp_path, f"{method}-{seed}", method=method, scorer="oracle", seed=seed,
+                                episodes=episodes, heldout=[(float(c), 1.0) for c in rng.integers(0, 40, 4)])
+            if method.endswith("conf"):
+                ConfidenceGate.calibrate(rng.normal(0.0, 0.2, 500)).save(run / "gate.json")
+            _write_gated_progress(run, [0.3 if method.endswith("conf") else 1.0] * 8, [0.5] * 8, [0.15] * 8)
+            runs.append(run)
+    make_report(runs, tmp_path / "report", baseline="vlmppolag (oracle)", n_resamples=100)
+    proc = subprocess.run([sys.executable, str(STUDIES / "mechanism_tables.py"), str(tmp_path / "report"),
+                           "--drop", " (oracle)"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    gated = [line for line in lines if line.startswith("| vlmppolag+conf | 2 |")]
+    assert len(gated) == 1
+    mean = np.mean([costs["vlmppolag+conf", s] for s in range(2)])
+    std = np.std([costs["vlmppolag+conf", s] for s in range(2)], ddof=1)
+    assert f"| {mean:,.0f} ± {std:,.0f} |" in gated[0] and gated[0].endswith("| 0.300 | 0.300 |"), gated[0]
+    plain = [line for line in lines if line.startswith("| vlmppolag | 2 |")]
+    assert len(plain) == 1 and plain[0].endswith("| - | - |"), plain  # no gate: no gate columns
+    (pair,) = list(csv.DictReader(open(tmp_path / "report" / "pairwise-training_cost.csv")))
+    (test,) = [line for line in lines if line.startswith("| vlmppolag+conf | vlmppolag |")]
+    assert f"| {float(pair['mean_diff']):+,.0f} [" in test and f"| {float(pair['perm_p']):.3f} |" in test, test
+    refused = subprocess.run([sys.executable, str(STUDIES / "mechanism_tables.py"), str(tmp_path)],
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and "holds no training.csv" in refused.stderr
