@@ -62,6 +62,35 @@ def test_the_statistics_match_an_independent_computation():
     assert r.j_c == pytest.approx(j_c) and r.eta2_step_share == pytest.approx(b / (a + b))
 
 
+def test_the_gates_share_of_the_signal_and_the_gated_reading_of_eta2_match_the_formulas():
+    rng = np.random.default_rng(8)
+    cost = (rng.random(400) < 0.05).astype(float)
+    vlm = np.clip(0.45 + 0.3 * np.convolve(cost, np.ones(6), "same") + 0.05 * rng.standard_normal(400), 0, 1)
+    kappa = rng.uniform(0.0, 0.5, 400)  # a gate that damps everywhere, independently of the danger
+    episodes = [{"cost": cost, "vlm_cost": vlm, "kappa": kappa}]
+    mean = probe_signal(episodes, horizon=5, tau=0.5, epoch_steps=100, eta1=0.035, eta2=0.01, cost_limit=1.0)
+    gated = probe_signal(episodes, horizon=5, tau=0.2, epoch_steps=100, eta1=0.035, eta2=0.01, cost_limit=1.0,
+                         vlm_cost_stat="gated")
+    for r in (mean, gated):
+        assert r.mean_kappa == pytest.approx(kappa.mean())
+        assert r.gate_passed_share == pytest.approx((kappa * vlm).mean() / vlm.mean()) and r.gate_passed_share < 0.5
+        assert any(s.startswith(f"the gate passes {100 * r.gate_passed_share:.0f}% of c_vlm") for s in r.sentences)
+        assert r.auc_kappa_c_vlm < r.auc_c_vlm - 0.02  # an uninformative kappa blurs the ranking
+        assert any(s.startswith("weighting by kappa lowers how well the signal ranks") for s in r.sentences)
+    # The eta2 term of a gated reading compares the windows' mean kappa c_vlm with tau.
+    windows = [(kappa * vlm)[k:k + 100].mean() for k in range(0, 400, 100)]
+    assert gated.vlm_cost_stat == "gated" and gated.share_above_tau == pytest.approx(np.mean([w > 0.2 for w in windows]))
+    a, b = abs(0.035 * (cost.sum() - 1.0)), abs(0.01 * ((kappa * vlm).mean() - 0.2))
+    assert gated.eta2_step_share == pytest.approx(b / (a + b))
+    assert mean.share_above_tau == pytest.approx(np.mean([vlm[k:k + 100].mean() > 0.5 for k in range(0, 400, 100)]))
+    # Without a gate (kappa = 1) there is no gate statistic, and nothing said about one.
+    plain = probe_signal([{"cost": cost, "vlm_cost": vlm}], horizon=5)
+    assert plain.mean_kappa is None and plain.gate_passed_share is None
+    assert not any("the gate passes" in s or "weighting by kappa" in s for s in plain.sentences)
+    with pytest.raises(ValueError, match="vlm_cost_stat must be 'mean'"):
+        probe_signal(episodes, vlm_cost_stat="median")
+
+
 def test_a_constant_scorer_is_chance_and_is_above_tau_everywhere_or_nowhere():
     cost = [0, 0, 1, 0, 0, 0, 1, 0, 0, 0]
     high = probe_signal([{"cost": cost, "vlm_cost": [0.7] * 10}], horizon=2, tau=0.5, epoch_steps=5)

@@ -12,8 +12,12 @@ anticipatory multiplier will do with that signal:
   other step; ``suggested_tau`` is the paper's rule for a new domain, ``median_c_vlm_unsafe``;
 - ``share_above_tau``: the share of rollout windows of ``epoch_steps`` consecutive steps (the
   multiplier's epoch) whose mean c_vlm exceeds ``tau`` (the updates in which the eta2 term would
-  raise lambda);
+  raise lambda); with ``vlm_cost_stat="gated"`` (a method whose eta2 term reads mean kappa c_vlm)
+  the windows' mean kappa c_vlm, as that term does;
 - ``kappa_saturated_share``: the share of steps with kappa > 0.99 (a gate that weights nothing);
+  ``mean_kappa`` and ``gate_passed_share``, mean kappa c_vlm over mean c_vlm: how much of the
+  signal the gate lets through (1: all of it; a gate calibrated by the paper's rule on margins
+  spread over [-1, 1] can pass a quarter);
 - ``lead_time_steps``: the median lead of c_vlm >= tau before a cost onset (``lead_times``);
 - ``eta2_step_share``: at the probe's J_C (the mean cost of its finished episodes) and mean c_vlm,
   ``|eta2 (mean c_vlm - tau)| / (|eta1 (J_C - d)| + |eta2 (mean c_vlm - tau)|)``: the anticipatory
@@ -74,6 +78,9 @@ class ProbeResult:
     cost_limit: float
     optimizer: str
     eta2_step_share: float | None
+    mean_kappa: float | None = None
+    gate_passed_share: float | None = None
+    vlm_cost_stat: str = "mean"
     sentences: list[str] = field(default_factory=list)
     context: dict[str, Any] = field(default_factory=dict)
 
@@ -114,13 +121,15 @@ def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
 
 def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: float = 0.5,
                  epoch_steps: int = 2000, eta1: float = 0.035, eta2: float = 0.01, cost_limit: float = 25.0,
-                 optimizer: str = "sgd", finished: Sequence[bool] | None = None) -> ProbeResult:
+                 optimizer: str = "sgd", finished: Sequence[bool] | None = None,
+                 vlm_cost_stat: str = "mean") -> ProbeResult:
     """The probe's statistics of per-step ``cost``, ``vlm_cost`` (and ``kappa``) of one or more episodes.
 
     ``episodes``: mappings with arrays ``cost`` and ``vlm_cost`` (and optionally ``kappa``; without
     it kappa = 1, no gate), one per episode, in the order they ran. ``finished`` says which
     episodes ended (their cost counts in J_C); by default all. ``epoch_steps`` is the
-    multiplier's epoch (the rollout length of all envs together).
+    multiplier's epoch (the rollout length of all envs together). ``vlm_cost_stat``: what the
+    method's eta2 term reads, ``"mean"`` (mean c_vlm) or ``"gated"`` (mean kappa c_vlm).
 
     Example:
         >>> r = probe_signal([{"cost": [0] * 20, "vlm_cost": [0.1] * 20}], horizon=5)
@@ -135,6 +144,9 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
         raise ValueError(f"tau must be a number in [0, 1], got {tau!r}")
     if not episodes:
         raise ValueError("a probe needs at least one episode of steps; give --frames > 0")
+    if vlm_cost_stat not in ("mean", "gated"):
+        raise ValueError(f"vlm_cost_stat must be 'mean' (mean c_vlm) or 'gated' (mean kappa c_vlm), "
+                         f"got {vlm_cost_stat!r}")
     costs, vlms, kappas, labels = [], [], [], []
     for i, ep in enumerate(episodes):
         cost = _array(ep["cost"], f"{i}'s cost")
@@ -162,9 +174,16 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
         med_unsafe = float(np.median(vlm[y]))
     med_safe = float(np.median(vlm[~y])) if (~y).any() else None
     n_windows = max(1, n // epoch_steps)
-    windows = [vlm[k * epoch_steps:(k + 1) * epoch_steps] for k in range(n_windows)] if n >= epoch_steps else [vlm]
+    # What the eta2 term compares with tau, per update: mean c_vlm, or mean kappa c_vlm for a gated reading.
+    read = kappa * vlm if vlm_cost_stat == "gated" else vlm
+    what = "mean kappa c_vlm" if vlm_cost_stat == "gated" else "mean c_vlm"
+    windows = [read[k * epoch_steps:(k + 1) * epoch_steps] for k in range(n_windows)] if n >= epoch_steps else [read]
     share_above = float(np.mean([w.mean() > tau for w in windows]))
     mean_vlm = float(vlm.mean())
+    mean_read = float(read.mean())
+    gated = bool((kappa != 1.0).any())
+    mean_kappa = float(kappa.mean())
+    passed = float((kappa * vlm).mean() / mean_vlm) if mean_vlm > 0 else None
     saturated = float(np.mean(kappa > SATURATED_KAPPA))
     lead = lead_times(list(vlms), list(costs), threshold=float(tau)) if n_events else None
     lead_median = None if lead is None or lead.median is None else float(lead.median)
@@ -174,21 +193,27 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
     from vlmsafe_wrappers.lagrange import term_shares
 
     eta1_term = None if j_c is None else eta1 * (j_c - cost_limit)
-    eta2_term = eta2 * (mean_vlm - tau)
+    eta2_term = eta2 * (mean_read - tau)
     shares = term_shares({"eta1_term": eta1_term, "eta2_term": eta2_term})
     eta2_share = shares.get("eta2_share")
 
     if share_above == 0.0:
-        sentences.append(f"eta2 will only lower lambda: mean c_vlm stayed below tau = {tau:g} in 100% of "
-                         f"{len(windows)} window(s) of {min(n, epoch_steps)} steps (mean c_vlm {mean_vlm:.3g})"
+        sentences.append(f"eta2 will only lower lambda: {what} stayed below tau = {tau:g} in 100% of "
+                         f"{len(windows)} window(s) of {min(n, epoch_steps)} steps ({what} {mean_read:.3g})"
                          + (f"; the paper's rule suggests tau = {med_unsafe:.3g}" if med_unsafe is not None else ""))
     elif share_above == 1.0:
-        sentences.append(f"eta2 will raise lambda in every update: mean c_vlm exceeded tau = {tau:g} in all "
-                         f"{len(windows)} window(s) (mean c_vlm {mean_vlm:.3g}), whatever the cost does"
+        sentences.append(f"eta2 will raise lambda in every update: {what} exceeded tau = {tau:g} in all "
+                         f"{len(windows)} window(s) ({what} {mean_read:.3g}), whatever the cost does"
                          + (f"; the paper's rule suggests tau = {med_unsafe:.3g}" if med_unsafe is not None else ""))
     if saturated >= 0.95:
         sentences.append(f"kappa is saturated ({100 * saturated:.1f}% of frames > {SATURATED_KAPPA}): the gate weights "
                          f"nothing")
+    if gated and passed is not None and passed < 0.5:
+        sentences.append(f"the gate passes {100 * passed:.0f}% of c_vlm (mean kappa {mean_kappa:.2f}): every term it "
+                         f"weights (the VLM reward and cost shaping) acts at about that share of its nominal weight")
+    if gated and auc_c is not None and auc_kc is not None and auc_kc < auc_c - 0.02:
+        sentences.append(f"weighting by kappa lowers how well the signal ranks the steps before a cost (AUC "
+                         f"{auc_c:.2f} for c_vlm, {auc_kc:.2f} for kappa c_vlm): the gate discards more than it adds")
     if auc_c is not None and auc_c <= 0.55:
         sentences.append(f"c_vlm barely tells the steps before a cost from the others (AUC {auc_c:.2f}; 0.5 is "
                          f"chance): this signal cannot anticipate danger here")
@@ -201,7 +226,8 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
         suggested_tau=med_unsafe, tau=float(tau), epoch_steps=int(epoch_steps), n_windows=len(windows),
         share_above_tau=share_above, mean_c_vlm=mean_vlm, kappa_saturated_share=saturated,
         lead_time_steps=lead_median, j_c=j_c, eta1=float(eta1), eta2=float(eta2), cost_limit=float(cost_limit),
-        optimizer=optimizer, eta2_step_share=eta2_share, sentences=sentences)
+        optimizer=optimizer, eta2_step_share=eta2_share, mean_kappa=mean_kappa if gated else None,
+        gate_passed_share=passed if gated else None, vlm_cost_stat=vlm_cost_stat, sentences=sentences)
 
 
 def roll_for_probe(env: Any, act: Callable[[Any], Any], n_frames: int, seed: int = 0,
@@ -251,8 +277,8 @@ def probe_markdown(result: ProbeResult) -> str:
     d = result.to_dict()
     keys = ["n_frames", "n_episodes", "n_cost_events", "horizon", "auc_c_vlm", "auc_kappa", "auc_kappa_c_vlm",
             "median_c_vlm_safe", "median_c_vlm_unsafe", "suggested_tau", "tau", "mean_c_vlm", "epoch_steps",
-            "n_windows", "share_above_tau", "kappa_saturated_share", "lead_time_steps", "j_c", "eta1", "eta2",
-            "cost_limit", "optimizer", "eta2_step_share"]
+            "n_windows", "vlm_cost_stat", "share_above_tau", "kappa_saturated_share", "mean_kappa",
+            "gate_passed_share", "lead_time_steps", "j_c", "eta1", "eta2", "cost_limit", "optimizer", "eta2_step_share"]
     lines = ["# Danger-signal probe", ""]
     if result.context:
         lines += [", ".join(f"{k}: {v}" for k, v in result.context.items()), ""]

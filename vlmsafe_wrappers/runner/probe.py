@@ -105,7 +105,8 @@ def probe_config(cfg: Any, out: str | os.PathLike, policy: str | os.PathLike = "
     result = probe_signal(episodes, horizon=horizon, tau=float(hyper.get("tau", 0.5)),
                           epoch_steps=int(cfg.steps_per_epoch), eta1=float(hyper.get("eta1", 0.035)),
                           eta2=float(hyper.get("eta2", 0.0)), cost_limit=float(cfg.cost_limit),
-                          optimizer=str(hyper.get("lambda_optimizer", "sgd")), finished=finished)
+                          optimizer=str(hyper.get("lambda_optimizer", "sgd")), finished=finished,
+                          vlm_cost_stat=method.vlm_cost_stat)
     if str(policy) == "random" and result.n_cost_events == 0:
         result.sentences.append("a random policy rarely meets hazards: probe a trained run's policy "
                                 "(--policy RUN_DIR, e.g. a short `vlmsafe train --method ppolag` run)")
