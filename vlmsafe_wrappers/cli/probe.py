@@ -55,9 +55,14 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, "--out")
     result = probe_config(cfg, args.out, policy=args.policy, n_frames=args.frames, horizon=args.horizon,
                           gate_path=args.gate, calibrate=args.calibrate, progress=not args.no_progress)
+    def show(value: float | None, spec: str = ".3f") -> str:
+        return "undefined" if value is None else format(value, spec)
+
+    share = None if result.eta2_step_share is None else 100 * result.eta2_step_share
     print(f"probe of {cfg.method} ({cfg.resolved_scorer()}) on {cfg.env}, {result.n_frames} frames, "
-          f"{result.n_cost_events} cost steps: AUC c_vlm {result.auc_c_vlm}, suggested tau {result.suggested_tau}, "
-          f"eta2 share of the step {result.eta2_step_share}; written to {args.out}/probe.json, probe.md, probe.png")
+          f"{result.n_cost_events} cost steps: AUC c_vlm {show(result.auc_c_vlm)}, suggested tau "
+          f"{show(result.suggested_tau)}, eta2 share of the step {show(share, '.3g')}%; written to "
+          f"{args.out}/probe.json, probe.md, probe.png")
     for sentence in result.sentences:
         print(f"- {sentence}")
     return 0
