@@ -106,6 +106,13 @@ def test_calibrate_from_gathers_the_buffer_with_the_runs_policy(tmp_path):
     assert policy_gate["method"] == "q2.5-q97.5" and policy_gate["spread"] > 0
     assert "DEGENERATE buffer" in second.stdout  # said in the run's log, not only in gate.json
     assert f"1500 frames of the policy of {CARREACH_POLICY}" in second.stdout
+    # What the gate will do is said before training: kappa at the buffer's quartiles, tanh(|s (q - c)| / 2).
+    for out, run in ((first, random_run), (second, policy_run)):
+        gate = json.loads((run / "gate.json").read_text())
+        cal = gate["calibration"]
+        kappas = "/".join(f"{np.tanh(abs(gate['s'] * (cal[q] - gate['c'])) / 2):.2f}" for q in ("q25", "median", "q75"))
+        assert f"s = {gate['s']:.3g}, c = {gate['c']:.3g}, kappa {kappas} at the buffer's q25/median/q75 margin" \
+            in out.stdout, out.stdout[-2000:]
     saved = json.loads((policy_run / "config.json").read_text())["train_config"]
     assert saved["calibrate_from"] == str(CARREACH_POLICY)
 

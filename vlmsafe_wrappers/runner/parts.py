@@ -9,6 +9,7 @@ re-exports every name here.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -181,7 +182,13 @@ def build_gate(cfg: TrainConfig, method: Method, scorer: Any, progress: bool = T
         gate = calibrate_gate(env, scorer, n_frames=cfg.calibration_frames, kappa_star=method.hyper["kappa_star"],
                               policy=policy, seed=cfg.train_seeds[0], batch_size=batch_size, progress=progress)
         note = getattr(gate.calibration, "note", "")
-        print(f"gate calibrated on {cfg.calibration_frames} frames of {who}"
+        # What the gate will do, before any training: kappa near 1 at every quartile weights nothing, kappa
+        # well below 1 at all of them damps every term the gate weights (vlmsafe probe --gate measures it).
+        cal = gate.calibration
+        # tanh(|s (q - c)| / 2) in the gate's own space (a log-ratio gate's quartiles are log ratios).
+        quartiles = "/".join(f"{math.tanh(abs(gate.s * (q - gate.c)) / 2):.2f}" for q in (cal.q25, cal.median, cal.q75))
+        print(f"gate calibrated on {cfg.calibration_frames} frames of {who}: s = {gate.s:.3g}, c = {gate.c:.3g}, "
+              f"kappa {quartiles} at the buffer's q25/median/q75 margin"
               + (f"; DEGENERATE buffer: {note}" if note else ""))
         return gate
     finally:
