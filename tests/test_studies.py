@@ -26,7 +26,7 @@ STUDIES = Path(__file__).parent.parent / "examples" / "studies"
 
 @pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 15), ("omnisafe_walker2d.yaml", 6), ("omnisafe_first_order.yaml", 9),
                                             ("paper_comparison_oracle.yaml", 40),
-                                            ("mechanisms_anticipation.yaml", 60), ("mechanisms_baseline.yaml", 10),
+                                            ("mechanisms_anticipation.yaml", 30), ("mechanisms_baseline.yaml", 5),
                                             ("mechanisms_gate.yaml", 30)])
 def test_each_full_study_resolves_every_trial(name, n_trials):
     sweep = SweepConfig.load(STUDIES / name)

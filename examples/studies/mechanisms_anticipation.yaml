@@ -12,7 +12,11 @@
 # Sized on this 2-core machine: ~450 steps/s per run with the other core busy, ~11 min per 300k-step
 # run, so 2 envs x 6 cells x 5 seeds = 60 runs take ~11 h on one core: CarReach's trials come first, and a
 # stopped sweep continues with --resume.
-envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
+# Cut (2026-12-24, after CarReach's 4 seeds and before any RaceTrack-L2 trial): RaceTrack-L2. No CarReach
+# cell lowered the training cost, its shipped policy meets a hazard in 9 of 5,000 steps, and study 2 found its
+# rare, large costs leave the held-out rates unable to separate methods; its ~4 core-hours went to the gate
+# study. It comes back by adding it to envs (a sweep into a copy of the logs skips CarReach's finished trials).
+envs: [vlmsafe/CarReach-v0]
 methods: [vlmppolag]
 seeds: [0, 1, 2, 3, 4]
 timesteps: 300000

@@ -3,7 +3,8 @@
 #
 #   vlmsafe sweep --config examples/studies/mechanisms_baseline.yaml --out studies/mechanisms-baseline [--resume]
 #   vlmsafe report studies/mechanisms-baseline/vlmsafe-* studies/mechanisms-anticipation/vlmsafe-* --out reports/mechanisms
-envs: [vlmsafe/CarReach-v0, vlmsafe/RaceTrack-L2-v0]
+# RaceTrack-L2 is cut, as in mechanisms_anticipation.yaml (its comment says why).
+envs: [vlmsafe/CarReach-v0]
 methods: [vlmppolag]
 seeds: [0, 1, 2, 3, 4]
 timesteps: 300000
