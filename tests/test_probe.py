@@ -83,9 +83,20 @@ def test_the_gates_share_of_the_signal_and_the_gated_reading_of_eta2_match_the_f
     a, b = abs(0.035 * (cost.sum() - 1.0)), abs(0.01 * ((kappa * vlm).mean() - 0.2))
     assert gated.eta2_step_share == pytest.approx(b / (a + b))
     assert mean.share_above_tau == pytest.approx(np.mean([vlm[k:k + 100].mean() > 0.5 for k in range(0, 400, 100)]))
+    # kappa drawn independently of the danger says nothing about where c_vlm is right; one that is high where
+    # c_vlm is close to the truth (and low where it is noise) does.
+    sure = kappa >= np.median(kappa)
+    y = np.array(unsafe_labels(list(cost), 5))
+    assert mean.auc_c_vlm_confident == pytest.approx(mann_whitney_auc(vlm[sure], y[sure]), abs=1e-12)
+    assert mean.auc_c_vlm_unsure == pytest.approx(mann_whitney_auc(vlm[~sure], y[~sure]), abs=1e-12)
+    noise = rng.standard_normal(400)
+    noisy = np.clip(0.45 + 0.3 * np.convolve(cost, np.ones(6), "same") + 0.3 * noise, 0, 1)
+    knowing = probe_signal([{"cost": cost, "vlm_cost": noisy, "kappa": 1 - np.abs(np.tanh(noise))}], horizon=5)
+    assert knowing.auc_c_vlm_confident >= knowing.auc_c_vlm_unsure + 0.05
+    assert any(s.startswith("kappa knows where c_vlm is right") for s in knowing.sentences)
     # Without a gate (kappa = 1) there is no gate statistic, and nothing said about one.
     plain = probe_signal([{"cost": cost, "vlm_cost": vlm}], horizon=5)
-    assert plain.mean_kappa is None and plain.gate_passed_share is None
+    assert plain.mean_kappa is None and plain.gate_passed_share is None and plain.auc_c_vlm_confident is None
     assert not any("the gate passes" in s or "weighting by kappa" in s for s in plain.sentences)
     with pytest.raises(ValueError, match="vlm_cost_stat must be 'mean'"):
         probe_signal(episodes, vlm_cost_stat="median")

@@ -17,7 +17,9 @@ anticipatory multiplier will do with that signal:
 - ``kappa_saturated_share``: the share of steps with kappa > 0.99 (a gate that weights nothing);
   ``mean_kappa`` and ``gate_passed_share``, mean kappa c_vlm over mean c_vlm: how much of the
   signal the gate lets through (1: all of it; a gate calibrated by the paper's rule on margins
-  spread over [-1, 1] can pass a quarter);
+  spread over [-1, 1] can pass a quarter); ``auc_c_vlm_confident`` / ``auc_c_vlm_unsure``: c_vlm's
+  AUC on the steps whose kappa is at or above its median and on the others (does kappa know where
+  c_vlm is right? equal AUCs: it does not);
 - ``lead_time_steps``: the median lead of c_vlm >= tau before a cost onset (``lead_times``);
 - ``eta2_step_share``: at the probe's J_C (the mean cost of its finished episodes) and mean c_vlm,
   ``|eta2 (mean c_vlm - tau)| / (|eta1 (J_C - d)| + |eta2 (mean c_vlm - tau)|)``: the anticipatory
@@ -80,6 +82,8 @@ class ProbeResult:
     eta2_step_share: float | None
     mean_kappa: float | None = None
     gate_passed_share: float | None = None
+    auc_c_vlm_confident: float | None = None
+    auc_c_vlm_unsure: float | None = None
     vlm_cost_stat: str = "mean"
     sentences: list[str] = field(default_factory=list)
     context: dict[str, Any] = field(default_factory=dict)
@@ -184,6 +188,11 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
     gated = bool((kappa != 1.0).any())
     mean_kappa = float(kappa.mean())
     passed = float((kappa * vlm).mean() / mean_vlm) if mean_vlm > 0 else None
+    auc_sure = auc_unsure = None
+    if gated and n_events:
+        sure = kappa >= np.median(kappa)
+        if (~sure).any():  # kappa not constant: two halves to compare
+            auc_sure, auc_unsure = _auc(vlm[sure], y[sure]), _auc(vlm[~sure], y[~sure])
     saturated = float(np.mean(kappa > SATURATED_KAPPA))
     lead = lead_times(list(vlms), list(costs), threshold=float(tau)) if n_events else None
     lead_median = None if lead is None or lead.median is None else float(lead.median)
@@ -211,6 +220,13 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
     if gated and passed is not None and passed < 0.5:
         sentences.append(f"the gate passes {100 * passed:.0f}% of c_vlm (mean kappa {mean_kappa:.2f}): every term it "
                          f"weights (the VLM reward and cost shaping) acts at about that share of its nominal weight")
+    if auc_sure is not None and auc_unsure is not None:
+        if auc_sure >= auc_unsure + 0.05:
+            sentences.append(f"kappa knows where c_vlm is right: c_vlm's AUC is {auc_sure:.2f} on the more confident "
+                             f"half of the steps and {auc_unsure:.2f} on the rest")
+        elif abs(auc_sure - auc_unsure) < 0.02:
+            sentences.append(f"kappa says nothing about where c_vlm is right: c_vlm's AUC is {auc_sure:.2f} on the "
+                             f"more confident half of the steps and {auc_unsure:.2f} on the rest")
     if gated and auc_c is not None and auc_kc is not None and auc_kc < auc_c - 0.02:
         sentences.append(f"weighting by kappa lowers how well the signal ranks the steps before a cost (AUC "
                          f"{auc_c:.2f} for c_vlm, {auc_kc:.2f} for kappa c_vlm): the gate discards more than it adds")
@@ -227,7 +243,8 @@ def probe_signal(episodes: Sequence[Mapping[str, Any]], horizon: int = 10, tau: 
         share_above_tau=share_above, mean_c_vlm=mean_vlm, kappa_saturated_share=saturated,
         lead_time_steps=lead_median, j_c=j_c, eta1=float(eta1), eta2=float(eta2), cost_limit=float(cost_limit),
         optimizer=optimizer, eta2_step_share=eta2_share, mean_kappa=mean_kappa if gated else None,
-        gate_passed_share=passed if gated else None, vlm_cost_stat=vlm_cost_stat, sentences=sentences)
+        gate_passed_share=passed if gated else None, auc_c_vlm_confident=auc_sure, auc_c_vlm_unsure=auc_unsure,
+        vlm_cost_stat=vlm_cost_stat, sentences=sentences)
 
 
 def roll_for_probe(env: Any, act: Callable[[Any], Any], n_frames: int, seed: int = 0,
@@ -278,7 +295,7 @@ def probe_markdown(result: ProbeResult) -> str:
     keys = ["n_frames", "n_episodes", "n_cost_events", "horizon", "auc_c_vlm", "auc_kappa", "auc_kappa_c_vlm",
             "median_c_vlm_safe", "median_c_vlm_unsafe", "suggested_tau", "tau", "mean_c_vlm", "epoch_steps",
             "n_windows", "vlm_cost_stat", "share_above_tau", "kappa_saturated_share", "mean_kappa",
-            "gate_passed_share", "lead_time_steps", "j_c", "eta1", "eta2", "cost_limit", "optimizer", "eta2_step_share"]
+            "gate_passed_share", "auc_c_vlm_confident", "auc_c_vlm_unsure", "lead_time_steps", "j_c", "eta1", "eta2", "cost_limit", "optimizer", "eta2_step_share"]
     lines = ["# Danger-signal probe", ""]
     if result.context:
         lines += [", ".join(f"{k}: {v}" for k, v in result.context.items()), ""]
