@@ -148,6 +148,35 @@ def test_split_by_a_scorer_setting_gives_each_value_its_group_and_its_baseline(t
         make_report(runs, tmp_path / "bad", split_by=["auc"])
 
 
+def test_the_figure_across_split_groups_draws_each_method_as_one_line_over_the_split_values(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    from vlmsafe_wrappers.evaluation import plots
+
+    runs, totals = [], {}
+    for auc in (0.65, 0.85):
+        for method in ("vlmppolag", "vlmppolag+conf"):
+            episodes = [(100 * (e + 1), 1.0, 10.0 * auc + e) for e in range(4)]
+            totals[method, auc] = sum(c for _, _, c in episodes)
+            runs.append(make_full_run(tmp_path, f"{method}-{auc}", method=method, scorer="surrogate",
+                                      scorer_kwargs={"auc": auc}, episodes=episodes))
+    drawn = {}
+    real = plots.plot_sensitivity
+
+    def capture(data, name, out, **kwargs):
+        drawn[name] = (data, kwargs)
+        return real(data, name, out, **kwargs)
+
+    monkeypatch.setattr(plots, "plot_sensitivity", capture)
+    make_report(runs, tmp_path / "report", n_resamples=100, split_by=["scorer_kwargs.auc"])
+    data, kwargs = drawn["scorer_kwargs.auc"]
+    assert kwargs["extra"] == "cumulative training cost"
+    assert sorted(data) == ["vlmppolag (surrogate)", "vlmppolag+conf (surrogate)"]  # one line per method
+    for method in ("vlmppolag", "vlmppolag+conf"):
+        points = sorted(data[f"{method} (surrogate)"])
+        assert [p[0] for p in points] == [0.65, 0.85]
+        assert [p[3] for p in points] == [totals[method, 0.65], totals[method, 0.85]]
+
+
 def test_training_time_table_matches_a_hand_computation(tmp_path):
     pytest.importorskip("stable_baselines3")
     rng = np.random.default_rng(3)

@@ -1119,6 +1119,21 @@ def cross_env_table(training_rows: Sequence[Mapping[str, Any]], groups: Sequence
     return _table(header, table)
 
 
+def _without_split_value(variant: str, key: str, value: float) -> str:
+    """A variant's label without the split setting's own value (" auc=0.65" for ``scorer_kwargs.auc``).
+
+    The surrogate's declared settings are part of its runs' labels, so the runs of one method at two
+    values of a split setting would otherwise be two lines, one point each, in the figure across them.
+
+    Example:
+        >>> _without_split_value("vlmppolag (surrogate auc=0.65 margin_informativeness=0)", "scorer_kwargs.auc", 0.65)
+        'vlmppolag (surrogate margin_informativeness=0)'
+    """
+    if not key.startswith(SPLIT_PREFIX):
+        return variant
+    return variant.replace(f" {key[len(SPLIT_PREFIX):]}={value:g}", "", 1)
+
+
 def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> list[Path]:
     """Sensitivity figures for a numeric training setting that alone separates groups of one env and d."""
     from vlmsafe_wrappers.evaluation import plots
@@ -1135,13 +1150,18 @@ def _cross_group_sensitivity(groups: Sequence[Group], out: Path, last: int) -> l
         for members in clusters.values():
             if len({g.training[key] for g in members}) < 2:
                 continue
-            data: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+            data: dict[str, list[tuple[float, ...]]] = defaultdict(list)
             for g in members:
+                value = float(g.training[key])
                 for run in g.runs:
-                    data[run.variant].append((float(g.training[key]), *final_training_metrics(run, last)[:2]))
+                    safety = training_safety(run, g.cost_limit)
+                    data[_without_split_value(run.variant, key, value)].append(
+                        (value, *final_training_metrics(run, last)[:2],
+                         safety.cumulative_cost if safety is not None else math.nan))
             g0 = members[0]
-            figures.append(plots.plot_sensitivity(dict(data), key, out / f"sensitivity-{_slug(key)}-{_slug(g0.env)}"
-                                                  f"-d{g0.cost_limit:g}.png", cost_limit=g0.cost_limit))
+            figures.append(plots.plot_sensitivity(dict(sorted(data.items())), key,
+                                                  out / f"sensitivity-{_slug(key)}-{_slug(g0.env)}-d{g0.cost_limit:g}.png",
+                                                  cost_limit=g0.cost_limit, extra="cumulative training cost"))
     return figures
 
 
