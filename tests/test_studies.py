@@ -198,6 +198,11 @@ def test_mechanism_tables_prints_each_cell_and_its_tests_from_the_reports_csvs(t
     (pair,) = list(csv.DictReader(open(tmp_path / "report" / "pairwise-training_cost.csv")))
     (test,) = [line for line in lines if line.startswith("| vlmppolag+conf | vlmppolag |")]
     assert f"| {float(pair['mean_diff']):+,.0f} [" in test and f"| {float(pair['perm_p']):.3f} |" in test, test
+    # A study without a gated cell (the anticipation study) gets no gate columns.
+    make_report([r for r in runs if "+conf" not in r.name], tmp_path / "plain", n_resamples=100)
+    ungated = subprocess.run([sys.executable, str(STUDIES / "mechanism_tables.py"), str(tmp_path / "plain")],
+                             capture_output=True, text=True, timeout=120)
+    assert ungated.returncode == 0 and "kappa" not in ungated.stdout.splitlines()[0], ungated.stderr
     refused = subprocess.run([sys.executable, str(STUDIES / "mechanism_tables.py"), str(tmp_path)],
                              capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "holds no training.csv" in refused.stderr
