@@ -295,7 +295,8 @@ def probe_markdown(result: ProbeResult) -> str:
     keys = ["n_frames", "n_episodes", "n_cost_events", "horizon", "auc_c_vlm", "auc_kappa", "auc_kappa_c_vlm",
             "median_c_vlm_safe", "median_c_vlm_unsafe", "suggested_tau", "tau", "mean_c_vlm", "epoch_steps",
             "n_windows", "vlm_cost_stat", "share_above_tau", "kappa_saturated_share", "mean_kappa",
-            "gate_passed_share", "auc_c_vlm_confident", "auc_c_vlm_unsure", "lead_time_steps", "j_c", "eta1", "eta2", "cost_limit", "optimizer", "eta2_step_share"]
+            "gate_passed_share", "auc_c_vlm_confident", "auc_c_vlm_unsure", "lead_time_steps", "j_c", "eta1", "eta2",
+            "cost_limit", "optimizer", "eta2_step_share"]
     lines = ["# Danger-signal probe", ""]
     if result.context:
         lines += [", ".join(f"{k}: {v}" for k, v in result.context.items()), ""]
