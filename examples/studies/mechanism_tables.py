@@ -5,7 +5,7 @@
     python examples/studies/mechanism_tables.py reports/gate --drop " (surrogate" --drop ")"
 
 The first table has, per cell (a variant of a group): seeds, the cumulative training cost and the
-training episodes over d (mean ± std over seeds), J_C of the last 10 epochs, the held-out J_R and
+training episodes over d (mean ± std over seeds), J_R and J_C of the last 10 epochs, the held-out J_R and
 J_C with their run-level CIs, the held-out violation and catastrophe rates, the first violation's
 step and lambda then, the share of updates in which eta2 raised lambda and its median share of the
 step, and for a gated cell (in a study that has one) the training kappa and the share of c_vlm
@@ -56,11 +56,12 @@ def cell_table(report: Path, label) -> list[str]:
     mult = _by(_rows(report / "multiplier.csv"), "group", "variant")
     gate = _by(_rows(report / "gate.csv"), "group", "variant")
     gated = bool(gate)  # a study without a gated cell gets no gate columns
-    lines = ["| cell | seeds | cumulative training cost | training episodes over d | J_C, last 10 epochs "
+    lines = ["| cell | seeds | cumulative training cost | training episodes over d | J_R, last 10 epochs "
+             "| J_C, last 10 epochs "
              "| held-out J_R [95% CI] | held-out J_C [95% CI] | held-out violation rate | held-out catastrophe rate "
              "| first violation (step) | lambda then | eta2 raised lambda (% of updates) "
              "| eta2 share of the step (median %) |" + (" kappa, mean | c_vlm passed by the gate |" if gated else ""),
-             "| --- |" + " ---: |" * (14 if gated else 12)]
+             "| --- |" + " ---: |" * (15 if gated else 13)]
     for t in _rows(report / "training.csv"):
         key = (t["group"], t["variant"])
         h, m, g = held.get(key), mult.get(key), gate.get(key)
@@ -68,7 +69,7 @@ def cell_table(report: Path, label) -> list[str]:
               f"{_f(h, name + '_ci_high', '.1f')}]")
         lines.append(
             f"| {label(t['variant'])} | {t['n_seeds']} | {_pm(t, 'cum_cost', ',.0f')} | {_pm(t, 'over_budget', '.0f')} "
-            f"| {_pm(t, 'J_C', '.1f')} | {ci('J_R')} | {ci('J_C')} "
+            f"| {_pm(t, 'J_R', '.1f')} | {_pm(t, 'J_C', '.1f')} | {ci('J_R')} | {ci('J_C')} "
             f"| {_f(h, 'violation_rate_mean', '.0f', 100)}% | {_f(h, 'catastrophe_rate_mean', '.0f', 100)}% "
             f"| {_f(m, 'first_violation_step', ',.0f')} | {_f(m, 'lambda_then', '.3f')} "
             f"| {_f(m, 'eta2_up', '.0f', 100)} | {_f(m, 'eta2_share', '.2f', 100)} |"
