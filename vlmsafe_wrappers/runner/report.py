@@ -362,19 +362,28 @@ def episode_rows(run: RunInfo) -> np.ndarray | None:
     episodes = run.path / EPISODES_FILE
     if not episodes.is_file():
         return None
-    # The report asks for a run's episodes several times (epoch metrics, training safety, the cost curve):
-    # read each file once, and again only when it changed (a run still training appends to it).
-    stat = episodes.stat()
-    key = (str(episodes.resolve()), stat.st_size, stat.st_mtime_ns)
-    if key not in _EPISODE_CACHE:
-        if len(_EPISODE_CACHE) >= _EPISODE_CACHE_SIZE:
-            _EPISODE_CACHE.pop(next(iter(_EPISODE_CACHE)))
-        _EPISODE_CACHE[key] = _read_episode_rows(episodes)
-    return _EPISODE_CACHE[key].copy()
+    return _read_once(episodes, _read_episode_rows)
 
 
-_EPISODE_CACHE: dict[tuple[str, int, int], np.ndarray] = {}
-_EPISODE_CACHE_SIZE = 512  # runs; a few hundred KB each at most
+_LOG_CACHE: dict[tuple[str, int, int, Any], Any] = {}
+_LOG_CACHE_SIZE = 1024  # logs (two per run); a few hundred KB each at most
+
+
+def _read_once(path: Path, read: Any) -> Any:
+    """``read(path)``, from a cache keyed by the file's identity (path, size, mtime); the caller gets a copy.
+
+    The report asks for a run's logs several times (epoch metrics, training safety, the cost curve, the
+    multiplier and gate tables): each is read once, and again only when it changed (a run still
+    training appends to it).
+    """
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, read)
+    if key not in _LOG_CACHE:
+        if len(_LOG_CACHE) >= _LOG_CACHE_SIZE:
+            _LOG_CACHE.pop(next(iter(_LOG_CACHE)))
+        _LOG_CACHE[key] = read(path)
+    value = _LOG_CACHE[key]
+    return {k: v.copy() for k, v in value.items()} if isinstance(value, dict) else value.copy()
 
 
 def _read_episode_rows(episodes: Path) -> np.ndarray:
@@ -432,7 +441,7 @@ def progress_columns(run: RunInfo) -> dict[str, np.ndarray]:
         return {}
     from vlmsafe_wrappers.evaluation.plots import read_progress
 
-    return read_progress(progress)
+    return _read_once(progress, read_progress)
 
 
 def lambda_curve(run: RunInfo, cols: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -606,6 +615,11 @@ class MultiplierRow:
                 f(100 * self.eta2_up, ".0f"), f(100 * self.eta2_share, ".2f")]
 
 
+def _mean_or_nan(values: Sequence[float]) -> float:
+    """The mean over seeds of a table's column, NaN where no seed had the value."""
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
 def _logged(cols: Mapping[str, np.ndarray], key: str) -> np.ndarray:
     """A column's values on the rows that logged it (empty when the column is absent)."""
     values = cols.get(key)
@@ -674,7 +688,7 @@ def multiplier_table(group: Group) -> list[MultiplierRow]:
                 share = _median_eta2_share(cols)
                 if not math.isnan(share):
                     shares.append(share)
-        mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
+        mean = _mean_or_nan
         rows.append(MultiplierRow(variant, len(runs), mean(firsts), mean(thens), mean(finals), mean(eta1s),
                                   mean(eta2s), mean(ups), mean(shares)))
     return rows
@@ -831,9 +845,9 @@ def gate_table(group: Group) -> list[GateRow]:
         >>> [r.kappa_mean for r in gate_table(group_runs([load_run("runs/conf-0")])[0])]  # doctest: +SKIP
         [0.61]
     """
-    rows = []
-    mean = (lambda x: float(np.mean(x)) if x else float("nan"))  # noqa: E731
     from vlmsafe_wrappers.runner.methods import METHODS
+
+    rows, mean = [], _mean_or_nan
 
     for variant, runs in group.variants().items():
         method = METHODS.get(runs[0].method)
@@ -841,7 +855,7 @@ def gate_table(group: Group) -> list[GateRow]:
             continue
         ss, cs, kappas, lows, passed = [], [], [], [], []
         for run in runs:
-            gate = _read_gate(run) if RunDir(run.path).gate.is_file() else None
+            gate = _read_gate(run)
             if gate is not None:
                 ss.append(gate[0])
                 cs.append(gate[1])
