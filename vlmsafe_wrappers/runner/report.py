@@ -803,6 +803,11 @@ class GateRow:
     ``vlm/gated_cost_mean`` over mean ``vlm/cost_mean`` (1: the gate never damped it). ``gates``:
     the seeds with a readable gate.json, ``logged``: those whose progress.csv logged kappa.
     Only gated methods have a row: an ungated one logs kappa = 1, which says nothing.
+
+    Example:
+        >>> row = GateRow("vlmppolag+conf", 5, 5, 1.07, 0.0, 5, 0.256, 0.248, 0.256)
+        >>> row.cells()
+        ['vlmppolag+conf', '5', '1.07', '0.000', '0.256', '0.248', '0.256']
     """
 
     variant: str
