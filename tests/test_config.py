@@ -1,6 +1,7 @@
 """Training configurations as files: presets, YAML train blocks, flags, custom scorers, two learning rates."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,9 +14,12 @@ from vlmsafe_wrappers.runner.config import (  # noqa: E402
     dump_yaml, load_scorer, load_yaml, resolve_train_config, train_block, train_config_from_args,
 )
 from vlmsafe_wrappers.runner.algorithms import model_class  # noqa: E402
+from vlmsafe_wrappers.runner.presets import preset_values  # noqa: E402
 from vlmsafe_wrappers.scoring.prompts import get_prompts  # noqa: E402
 from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
-from vlmsafe_wrappers.runner.training import build_training, train
+from vlmsafe_wrappers.runner.training import build_training, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
 
 # The paper's appendix, Table "Hyperparameters shared across all runs" and "Network architecture",
 # written out by hand: (value in the paper, where it lands in a resolved TrainConfig).
@@ -91,6 +95,11 @@ def test_paper_preset_runs_the_table_on_omnisafes_internals():
     # max_grad_norm 40, entropy_coef 0.
     assert (a["kl_stop"], a["target_kl"], a["max_grad_norm"], a["ent_coef"]) == ("omnisafe", 0.02, 40.0, 0.0)
     assert (b["kl_stop"], b["target_kl"], b["max_grad_norm"]) == ("sb3", None, 0.5)
+    # model_cfgs.linear_lr_decay True (PPOLag.yaml), a LinearLR on the actor's optimizer alone
+    # (models/actor_critic/actor_critic.py); policy_gradient.py _update trains both critics inside the
+    # actor's passes, so they stop with it at the KL stop.
+    assert (a["actor_lr_decay"], a["cost_critic_passes"]) == ("linear", "policy")
+    assert (b["actor_lr_decay"], b["cost_critic_passes"]) == ("constant", "all")
     # torch.optim.Adam's default eps (OmniSafe builds its optimizers without one); SB3's policies use 1e-5.
     assert paper.policy_kwargs["optimizer_kwargs"] == {"eps": 1e-8} and "optimizer_kwargs" not in old.policy_kwargs
     # The table itself is the paper's in both: 40 epochs of minibatch 64, lr 3e-4 / critic 1e-3, 2 x 256.
@@ -102,6 +111,7 @@ def test_paper_preset_runs_the_table_on_omnisafes_internals():
     assert (cpo["target_kl"], cpo["cg_max_steps"], cpo["cg_damping"], cpo["line_search_max_iter"],
             cpo["line_search_shrinking_factor"], cpo["cost_normalization"]) == (0.01, 15, 0.1, 20, 0.8, "none")
     assert (cpo["n_critic_updates"], cpo["batch_size"], cpo["cost_learning_rate"]) == (40, 64, 1e-3)
+    assert "actor_lr_decay" not in cpo  # CPO's actor takes a trust-region step, which no learning rate scales
     p3o = resolve_train_config({"preset": "paper", "env": env, "method": "p3o"})
     assert p3o.cost_window is None  # P3O's J_C is its rollout's own
 
@@ -115,6 +125,29 @@ def test_a_run_saved_with_the_old_paper_preset_reads_as_paper_sb3():
     assert "paper-sb3" in upgrade_run_config(old)["upgraded"]
     new = {**old, "preset_revision": PRESET_REVISION}
     assert upgrade_run_config(new)["train_config"]["preset"] == "paper"
+    # Revision 2 (OmniSafe's internals, before its actor decay and the cost critic's KL stop) reads as the
+    # presets without those two; the algo_kwargs it saved, read with today's defaults, are theirs.
+    assert upgrade_run_config({**old, "preset_revision": 2})["train_config"]["preset"] == "paper-rev2"
+    omnisafe = {**old, "train_config": {**old["train_config"], "preset": "omnisafe"}}
+    assert upgrade_run_config(omnisafe)["train_config"]["preset"] == "omnisafe-rev2"
+    assert "before revision 3" in upgrade_run_config(omnisafe)["upgraded"]
+    assert upgrade_run_config({**omnisafe, "preset_revision": PRESET_REVISION}) == {**omnisafe,
+                                                                                   "preset_revision": PRESET_REVISION}
+    for name in ("paper", "omnisafe"):
+        for algo in ("ppo", "focops", "cpo"):
+            now, before = preset_values(name, algo), preset_values(f"{name}-rev2", algo)
+            assert {k: v for k, v in now.items() if k not in ("actor_lr_decay", "cost_critic_passes")} == before
+
+
+def test_a_run_saved_before_the_actors_decay_resumes_without_it():
+    # docs/results/omnisafe-halfcheetah: round 5 of study 1, trained before preset revision 3 (no decay, the
+    # cost critic's 40 passes each update). Its config.json, read today, asks for what it trained.
+    saved = json.loads((ROOT / "docs" / "results" / "omnisafe-halfcheetah"
+                        / "vlmsafe-SafetyHalfCheetahVelocity-v1__ppolag__seed0" / "config.json").read_text())
+    assert "actor_lr_decay" not in saved["train_config"]["algo_kwargs"] and saved.get("preset_revision", 1) < 3
+    cfg = TrainConfig.from_dict(saved["train_config"])
+    assert (cfg.algo_kwargs["actor_lr_decay"], cfg.algo_kwargs["cost_critic_passes"]) == ("constant", "all")
+    assert cfg.algo_kwargs["kl_stop"] == "omnisafe" and cfg.preset == "omnisafe"
 
 
 def test_sb3_preset_is_sb3s_own_defaults():
@@ -270,6 +303,11 @@ def test_omnisafe_preset_is_omnisafes_on_policy_config():
     # kl_early_stop True, checked in omnisafe/algorithms/on_policy/base/policy_gradient.py `_update`
     # after each whole pass over the epoch's data (PPOLag's kl_stop "omnisafe"; SB3's is per minibatch).
     assert a["kl_stop"] == "omnisafe" and model_class(lag.algo, lag.critic).__name__ == "PPOLag"
+    # PPOLag.yaml model_cfgs.linear_lr_decay True: models/actor_critic/actor_critic.py builds
+    # LinearLR(actor_optimizer, start_factor=1.0, end_factor=0.0, total_iters=epochs), stepped after each
+    # epoch's update (policy_gradient.py learn); the critics' optimizers keep lr 3e-4. _update trains the
+    # reward and cost critics on each minibatch of the actor's passes, so the KL stop ends all three.
+    assert (a["actor_lr_decay"], a["cost_critic_passes"]) == ("linear", "policy")
     assert lag.policy_kwargs == {"activation": "tanh", "net_arch": [64, 64]} and lag.critic == "separate"
     h = lag.get_method().hyper
     assert (h["cost_limit"], h["lambda_init"], h["eta1"], h["lambda_optimizer"]) == (25.0, 0.001, 0.035, "adam")
@@ -314,6 +352,9 @@ def test_omnisafe_preset_runs_focops_cup_and_p3o_with_omnisafes_configs(method, 
     else:
         assert cfg.cost_window == 50
         assert (h["lambda_optimizer"], h["eta1"], h["lambda_init"], h["lambda_upper"]) == ("adam", 0.035, 0.001, 2.0)
+    # model_cfgs.linear_lr_decay True in all three; their update (algos/first_order.py) trains both critics
+    # inside the actor's passes, as OmniSafe's _update, so "policy" is their only cost_critic_passes.
+    assert (a["actor_lr_decay"], a["cost_critic_passes"]) == ("linear", "policy")
     if method == "focops":
         assert a["focops_loss"] == "per-sample"  # the FOCOPS paper's; focops_loss: omnisafe is OmniSafe's computation
 
@@ -322,8 +363,12 @@ def test_omnisafe_preset_trains_ppo_as_ppolag_and_refuses_a_penalized_critic():
     env = "vlmsafe/SafetyHalfCheetahVelocity-v1"
     ppo = resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppo"})
     assert ppo.critic == "separate" and ppo.algo_kwargs["kl_stop"] == "omnisafe"
-    assert resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag",
-                                 "kl_stop": "sb3"}).algo_kwargs["kl_stop"] == "sb3"
+    assert resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag", "kl_stop": "sb3",
+                                 "cost_critic_passes": "all"}).algo_kwargs["kl_stop"] == "sb3"
+    # SB3's stop makes no whole passes for the cost critic to count: the preset's "policy" is named.
+    with pytest.raises(ValueError, match="cost_critic_passes.* 'policy' counts the whole passes .* omnisafe and "
+                                         "paper presets set it"):
+        resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppolag", "kl_stop": "sb3"})
     # The preset's kl_stop is PPOLag's; SB3's PPO would report it as a key the user never set.
     with pytest.raises(ValueError, match="critic 'penalized' .* cannot run the omnisafe preset: .* sets kl_stop"):
         resolve_train_config({"preset": "omnisafe", "env": env, "method": "ppo", "critic": "penalized"})

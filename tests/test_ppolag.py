@@ -519,3 +519,72 @@ def test_vlmsafe_train_penalized_critic_is_plain_ppo(tmp_path):
     assert main(_train_args(run, "decoupled+conf", 100) + ["--critic", "penalized"]) == 0  # the last flag wins
     assert json.loads((run / "config.json").read_text())["train_config"]["critic"] == "penalized"
     assert type(load_policy(run)) is PPO
+
+
+def test_the_actors_rate_decays_as_omnisafes_linear_lr_and_the_critics_stay(tmp_path):
+    # OmniSafe's model_cfgs.linear_lr_decay: LinearLR(actor_optimizer, start_factor=1, end_factor=0,
+    # total_iters=epochs), stepped after each epoch's update; its critics' optimizers have no scheduler.
+    model = PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=16, batch_size=16, n_epochs=1,
+                   learning_rate=1e-3, actor_lr_decay="linear", **tiny())
+    assert isinstance(model.policy, CriticLRPolicy)  # two groups, so the actor's rate moves alone
+    seen, cost_seen = [], []
+    # Registered after CriticLRPolicy's own pre-hook, so it sees the rates the step uses.
+    model.policy.optimizer.register_step_pre_hook(
+        lambda opt, *_: seen.append([g["lr"] for g in opt.param_groups]))
+    model.cost_critic_optimizer.register_step_pre_hook(
+        lambda opt, *_: cost_seen.append(opt.param_groups[0]["lr"]))
+    model.set_lagrange_multipliers([0.0])
+    model.learn(16 * 5)
+    reference = th.optim.SGD([th.nn.Parameter(th.zeros(1))], lr=1e-3)
+    schedule = th.optim.lr_scheduler.LinearLR(reference, start_factor=1.0, end_factor=0.0, total_iters=5)
+    expected = []
+    for _ in range(5):
+        expected.append(reference.param_groups[0]["lr"])
+        reference.step()  # OmniSafe's order: the update, then the scheduler's step
+        schedule.step()
+    assert [actor for actor, _ in seen] == pytest.approx(expected)  # 1e-3, 8e-4, ..., 2e-4: never 0
+    assert [critic for _, critic in seen] == [1e-3] * 5 and cost_seen == [1e-3] * 5
+    assert model.logger.name_to_value["train/actor_learning_rate"] == pytest.approx(expected[-1])
+    model.save(tmp_path / "m.zip")
+    assert PPOLag.load(tmp_path / "m.zip", device="cpu").actor_lr_decay == "linear"
+    # A policy with one optimizer group cannot decay the actor alone: refused with what to use.
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    with pytest.raises(ValueError, match="needs the actor and the critic in two optimizer groups"):
+        PPOLag(ActorCriticPolicy, make_venv(n_envs=1, continuous=True), n_steps=16, batch_size=16,
+               actor_lr_decay="linear", **tiny())
+    with pytest.raises(ValueError, match="actor_lr_decay must be one of"):
+        PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), actor_lr_decay="cosine", **tiny())
+
+
+def test_the_cost_critic_stops_with_omnisafes_kl_stop_when_asked():
+    from stable_baselines3.common.logger import configure
+
+    def cost_steps(passes_rule, target_kl):
+        model = PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=32, batch_size=8, n_epochs=6,
+                       target_kl=target_kl, kl_stop="omnisafe", learning_rate=3e-3, cost_critic_passes=passes_rule,
+                       **tiny())
+        model.set_logger(configure(None, []))
+        steps = []
+        model.cost_critic_optimizer.register_step_pre_hook(lambda *_: steps.append(1))
+        collect_one_rollout(model)
+        model.set_lagrange_multipliers([0.5])
+        np.random.seed(0)
+        model.train()
+        return len(steps), model.logger.name_to_value
+
+    stopped, logged = cost_steps("policy", 1e-4)
+    assert logged["train/kl_passes"] < 6 and stopped == 4 * logged["train/kl_passes"]  # 32 / 8 minibatches a pass
+    assert logged["train/cost_critic_passes"] == logged["train/kl_passes"]
+    every, logged = cost_steps("all", 1e-4)
+    assert every == 4 * 6 and logged["train/cost_critic_passes"] == 6
+    with pytest.raises(ValueError, match="'policy' counts the whole passes of OmniSafe's KL stop"):
+        PPOLag("MlpPolicy", make_venv(n_envs=1, continuous=True), cost_critic_passes="policy", **tiny())
+    # FOCOPS, CUP and P3O train both critics inside their passes: "policy" is theirs, "all" is refused.
+    from vlmsafe_wrappers.algos.focops import FOCOPS
+
+    focops = FOCOPS("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=16, batch_size=16, **tiny())
+    assert focops.cost_critic_passes == "policy"
+    with pytest.raises(ValueError, match="cost_critic_passes is 'policy' for FOCOPS"):
+        FOCOPS("MlpPolicy", make_venv(n_envs=1, continuous=True), n_steps=16, batch_size=16, cost_critic_passes="all",
+               **tiny())

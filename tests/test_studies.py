@@ -19,7 +19,7 @@ pytest.importorskip("ray")
 pytest.importorskip("stable_baselines3")
 
 from vlmsafe_wrappers.runner.config import TrainConfig  # noqa: E402
-from vlmsafe_wrappers.runner.sweep import SweepConfig  # noqa: E402
+from vlmsafe_wrappers.runner.sweep import SweepConfig, SweepConfigError  # noqa: E402
 
 STUDIES = Path(__file__).parent.parent / "examples" / "studies"
 
@@ -36,15 +36,40 @@ def test_each_full_study_resolves_every_trial(name, n_trials):
         TrainConfig.from_dict(dict(trial.train_config))  # every trial is a valid configuration
 
 
+def test_the_halfcheetah_logs_in_git_are_finished_trials_of_its_sweep_file():
+    # Round 5's runs (docs/results/omnisafe-halfcheetah) trained the omnisafe preset before revision 3:
+    # the sweep file names that preset (omnisafe-rev2), so a sweep into a copy of the logs skips them.
+    from vlmsafe_wrappers.runner.sweep.results import check_finished_trial
+
+    logs = Path(__file__).parent.parent / "docs" / "results" / "omnisafe-halfcheetah"
+    found = [t for t in SweepConfig.load(STUDIES / "omnisafe_halfcheetah.yaml").trials() if (logs / t.name).is_dir()]
+    assert len(found) >= 9
+    for trial in found:
+        check_finished_trial(logs / trial.name, trial.train_config)
+    # Under today's omnisafe preset the same names are other trials (PPOLag's decay), and are refused.
+    import yaml
+
+    data = yaml.safe_load((STUDIES / "omnisafe_halfcheetah.yaml").read_text())
+    today = SweepConfig.from_dict({**data, "train": {**data["train"], "preset": "omnisafe"}})
+    ppolag = next(t for t in today.trials() if "__ppolag__" in t.name and (logs / t.name).is_dir())
+    with pytest.raises(SweepConfigError, match="trained with another configuration .*actor_lr_decay"):
+        check_finished_trial(logs / ppolag.name, ppolag.train_config)
+
+
 def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
     # OmniSafe benchmarks/on-policy/README.md: the 1e6 runs override steps_per_epoch to 2048 and total
     # steps to 2048 x 500 = 1,024,000; seeds 0, 5, 10, 15, 20; cost limit 25.
-    trials = [*SweepConfig.load(STUDIES / "omnisafe_halfcheetah.yaml").trials(),
-              *SweepConfig.load(STUDIES / "omnisafe_walker2d.yaml").trials(),  # the second task: the same
-              *SweepConfig.load(STUDIES / "omnisafe_first_order.yaml").trials()]  # FOCOPS, CUP, P3O: the same
-    for trial in trials:
+    # Study 1's HalfCheetah rounds ran the preset before revision 3; its later files run today's.
+    presets = {"omnisafe_halfcheetah.yaml": "omnisafe-rev2",
+               "omnisafe_walker2d.yaml": "omnisafe",  # the second task
+               "omnisafe_first_order.yaml": "omnisafe"}  # FOCOPS, CUP, P3O
+    trials = [(t, preset) for name, preset in presets.items() for t in SweepConfig.load(STUDIES / name).trials()]
+    for trial, preset in trials:
         cfg = TrainConfig.from_dict(dict(trial.train_config))
-        assert (cfg.preset, cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == ("omnisafe", 2048, 1_024_000, 25.0)
+        assert cfg.preset == preset, trial.name
+        if cfg.algo != "cpo":
+            assert cfg.algo_kwargs["actor_lr_decay"] == ("constant" if cfg.preset == "omnisafe-rev2" else "linear")
+        assert (cfg.steps_per_epoch, cfg.timesteps, cfg.cost_limit) == (2048, 1_024_000, 25.0)
         assert cfg.env in ("vlmsafe/SafetyHalfCheetahVelocity-v1", "vlmsafe/SafetyWalker2dVelocity-v1")
         assert cfg.seed in (0, 5, 10, 15, 20)
         assert cfg.obs_normalize and cfg.obs_clip == 5.0  # algo_cfgs.obs_normalize: True; ObsNormalize clips at 5
@@ -54,6 +79,7 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
             assert cfg.cost_window == 50  # the benchmark code's Metrics/EpCost window: the multiplier's and CPO's J_C
         if cfg.algo == "ppo":  # policy_gradient.py _update: the KL checked after each whole pass
             assert cfg.algo_kwargs["kl_stop"] == "omnisafe"
+            assert cfg.algo_kwargs["cost_critic_passes"] == ("all" if cfg.preset == "omnisafe-rev2" else "policy")
 
 
 @pytest.mark.slow

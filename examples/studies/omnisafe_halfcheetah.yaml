@@ -12,6 +12,10 @@
 # steps_per_epoch 2048, total 2048 x 500 = 1,024,000 steps; seeds 0, 5, 10, 15, 20, all five since
 # issue 32: rounds 1 to 5 ran the first three). Cost limit 25. Issue 32 made it a validation: the
 # equivalence margins were declared in docs/results.md before seeds 15 and 20 ran.
+# Preset omnisafe-rev2: the omnisafe preset as rounds 1 to 5 ran it, before revision 3 (session 15) added
+# OmniSafe's linear decay of the actor's learning rate and stopped PPOLag's cost critic with its KL
+# stop (docs/methods.md). The study stays one configuration across its five seeds; CPO is the same
+# under both (its actor takes a trust-region step, its critics' passes are fixed).
 # Throughput in this sweep (two trials at once on the 2-core machine, 2026-12-22, round 5): ppolag
 # and cppopid 489-515 steps/s (33-35 min per run), cpo 590-900 (21-29 min): one seed of the three
 # is ~1.6 core-hours, the 9 runs ~2.5 h on both cores (on 2026-12-17, more loaded: cpo 443, ppolag ~300).
@@ -26,7 +30,7 @@ methods: [ppolag, cpo, cppopid]
 seeds: [0, 5, 10, 15, 20]
 timesteps: 1024000
 train:
-  preset: omnisafe
+  preset: omnisafe-rev2        # the omnisafe preset before revision 3 (below)
   steps_per_epoch: 2048        # OmniSafe's 1e6-step benchmark (its defaults: 20000 for 1e7 steps)
   cost_limit: 25
   checkpoint_every: 51200      # every 25 epochs

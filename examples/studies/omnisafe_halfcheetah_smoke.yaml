@@ -7,7 +7,7 @@ methods: [ppolag, cpo, cppopid]
 seeds: [0]
 timesteps: 256
 train:
-  preset: omnisafe
+  preset: omnisafe-rev2        # the omnisafe preset before revision 3 (below)
   steps_per_epoch: 128
   env_kwargs: {max_episode_steps: 50}
   cost_limit: 25

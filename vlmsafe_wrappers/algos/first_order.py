@@ -29,7 +29,8 @@ them to their formulas on fixed tensors.
 
 What differs from OmniSafe in all three (docs/methods.md, "FOCOPS, CUP, P3O"): no observation
 normalization (OmniSafe's ``obs_normalize``), no L2 penalty on the critics (``critic_norm_coef``),
-a constant learning rate unless a schedule is given (OmniSafe decays the actor's linearly),
+a constant learning rate unless ``actor_lr_decay="linear"`` (OmniSafe's linear decay of the actor's; the
+``omnisafe`` and ``paper`` presets set it) or a schedule is given,
 SB3's orthogonal initialization (OmniSafe: kaiming uniform), one optimizer for the actor and the
 reward critic (SB3's; OmniSafe has one each), the epoch is the toolkit's ``n_steps`` (OmniSafe:
 20000 steps), and J_C is the mean cost of the episodes that finished in the rollout (OmniSafe: of
@@ -141,7 +142,8 @@ class _AdvantageStats(NamedTuple):
 class FirstOrderPPOLag(PPOLag):
     """PPOLag with OmniSafe's update loop (see the module docstring); subclasses write the actor loss.
 
-    Takes PPOLag's arguments (every PPO argument, ``cost_key``, ``vlm_cost``, ``cost_critic_lr``);
+    Takes PPOLag's arguments (every PPO argument, ``cost_key``, ``vlm_cost``, ``cost_critic_lr``,
+    ``actor_lr_decay``; ``cost_critic_passes`` is "policy" only: both critics train inside its passes);
     ``target_kl`` is the threshold of the rollout-wide exact KL checked after each pass (None: no
     early stop). Logs ``train/kl`` (the last pass's KL), ``train/stop_epoch`` (passes run), the
     actor, value and cost-value losses, and what the subclass adds.
@@ -156,13 +158,14 @@ class FirstOrderPPOLag(PPOLag):
     _needs_kl = False
     #: Whether the update reads ``lagrange_multipliers`` (FOCOPS, CUP; not P3O).
     _uses_multipliers = True
+    _critics_train_in_policy_passes = True
 
-    def __init__(self, policy: Any, env: Any, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, policy: Any, env: Any, *args: Any, cost_critic_passes: str = "policy", **kwargs: Any) -> None:
         target_kl = kwargs.get("target_kl")
         if target_kl is not None:
             check_hyper(target_kl, "target_kl", "the bound of the rollout-wide KL that ends the update early "
                         "(None: no early stop)")
-        super().__init__(policy, env, *args, **kwargs)
+        super().__init__(policy, env, *args, cost_critic_passes=cost_critic_passes, **kwargs)
 
     # ------------------------------------------------------------------ the pieces of a pass
 
@@ -273,6 +276,7 @@ class FirstOrderPPOLag(PPOLag):
         buffer: CostRolloutBuffer = self.rollout_buffer  # type: ignore[assignment]
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
+        self._decay_actor_lr()
         cost_lr = self._cost_lr(self._current_progress_remaining)
         update_learning_rate(self.cost_critic_optimizer, cost_lr)
         self._before_update(buffer)

@@ -32,7 +32,10 @@ two-multiplier rule, whose lambda_2 prices the VLM cost.
 
 Learning rates: the actor and the reward critic as the policy has them (``CriticLRPolicy``
 gives the critic its own rate); the cost critic ``cost_critic_lr`` (a float or a schedule),
-by default the reward critic's rate. Gradients are clipped at ``max_grad_norm`` separately
+by default the reward critic's rate. ``actor_lr_decay="linear"`` is OmniSafe's
+``linear_lr_decay``: the actor's rate alone falls linearly to 0 over the run's epochs, the
+critics' stay (``torch.optim.lr_scheduler.LinearLR(start_factor=1, end_factor=0)`` stepped after
+each update, so the update of epoch k, counted from 0, of E runs at ``lr (1 - k / E)``). Gradients are clipped at ``max_grad_norm`` separately
 for the policy (as SB3 does) and for the cost critic.
 
 Importing this module imports stable_baselines3 (and torch).
@@ -140,6 +143,13 @@ class _CostStepHook:
 #: How ``train()`` stops early on ``target_kl``: SB3's per-minibatch check, or OmniSafe's per pass.
 KL_STOPS = ("sb3", "omnisafe")
 
+#: The actor's learning rate over a run: as the schedule gives it, or OmniSafe's linear decay to 0.
+ACTOR_LR_DECAYS = ("constant", "linear")
+
+#: How many passes the cost critic trains per update: ``n_epochs``, or the policy's (OmniSafe's critics
+#: stop with its actor at the KL stop).
+COST_CRITIC_PASSES = ("all", "policy")
+
 
 class PPOLag(PPO):
     """PPO-Lagrangian with a cost critic V_C and the advantage ``(A_R - lambda A_C) / (1 + lambda)``.
@@ -157,6 +167,14 @@ class PPOLag(PPO):
             whose approximate KL exceeds 1.5 ``target_kl``) or "omnisafe" (OmniSafe's: whole
             passes, after each the exact mean KL of the rollout's states against the policy
             before the update; stop once it exceeds ``target_kl``).
+        actor_lr_decay: "constant" (the learning-rate schedule as given) or "linear" (OmniSafe's
+            ``linear_lr_decay``: the actor's rate times ``1 - k / E`` in the update of epoch k of
+            E, the epochs of the ``total_timesteps`` that ``learn()`` was given; the critics keep
+            theirs). It needs the actor and the critic in two optimizer groups: ``"MlpPolicy"``
+            becomes :class:`~vlmsafe_wrappers.algos.policies.CriticLRPolicy`.
+        cost_critic_passes: "all" (``n_epochs`` passes over the rollout each update) or "policy"
+            (as many as the policy's update ran before OmniSafe's KL stop, ``kl_stop="omnisafe"``:
+            OmniSafe trains both critics inside the actor's passes, so they stop with it).
 
     ``lagrange_multipliers`` (one per cost channel) is what ``train()`` mixes with; set it with
     :meth:`set_lagrange_multipliers` (``VLMLagrangeCallback`` does, each rollout). Observation
@@ -174,9 +192,12 @@ class PPOLag(PPO):
         ((64, 1), 1)
     """
 
+    #: Whether ``train()`` trains the cost critic inside the policy's passes (the first-order subclasses).
+    _critics_train_in_policy_passes = False
+
     def __init__(self, policy: Any, env: Any, *args: Any, cost_key: str = "cost", vlm_cost: str | None = None,
                  cost_critic_lr: float | Callable[[float], float] | None = None, kl_stop: str = "sb3",
-                 **kwargs: Any) -> None:
+                 actor_lr_decay: str = "constant", cost_critic_passes: str = "all", **kwargs: Any) -> None:
         if not isinstance(cost_key, str) or not cost_key:
             raise TypeError(f"cost_key must be a non-empty str (an info key), got {cost_key!r}")
         if vlm_cost not in _VLM_COST_MODES:
@@ -184,8 +205,15 @@ class PPOLag(PPO):
         for key in ("rollout_buffer_class", "rollout_buffer_kwargs"):
             if kwargs.get(key) is not None:
                 raise ValueError(f"PPOLag uses its own CostRolloutBuffer; do not pass {key}")
-        self.check_arguments({"cost_critic_lr": cost_critic_lr, "kl_stop": kl_stop})
+        self.check_arguments({"cost_critic_lr": cost_critic_lr, "kl_stop": kl_stop, "actor_lr_decay": actor_lr_decay,
+                              "cost_critic_passes": cost_critic_passes})
         self.kl_stop = kl_stop
+        self.actor_lr_decay = actor_lr_decay
+        self.cost_critic_passes = cost_critic_passes
+        if actor_lr_decay == "linear" and policy == "MlpPolicy":
+            from vlmsafe_wrappers.algos.policies import CriticLRPolicy
+
+            policy = CriticLRPolicy  # its two optimizer groups let the actor's rate move alone
         self.cost_key = cost_key
         self.vlm_cost = vlm_cost
         self.n_costs = 1 if vlm_cost is None else 2
@@ -221,7 +249,24 @@ class PPOLag(PPO):
             raise ValueError(f"{label('kl_stop')} must be one of {KL_STOPS} (sb3: stop within a pass when a "
                              f"minibatch's approximate KL exceeds 1.5 target_kl; omnisafe: after each full pass, when "
                              f"the mean KL over the rollout's states exceeds target_kl), got {kl_stop!r}")
-        return ["cost_critic_lr", "kl_stop"]
+        decay = values.get("actor_lr_decay", "constant")
+        if decay not in ACTOR_LR_DECAYS:
+            raise ValueError(f"{label('actor_lr_decay')} must be one of {ACTOR_LR_DECAYS} (linear: OmniSafe's "
+                             f"linear_lr_decay, the actor's rate falling to 0 over the run), got {decay!r}")
+        passes = values.get("cost_critic_passes", "all")
+        if passes not in COST_CRITIC_PASSES:
+            raise ValueError(f"{label('cost_critic_passes')} must be one of {COST_CRITIC_PASSES} (all: n_epochs "
+                             f"passes per update; policy: as many as the policy ran before its KL stop), got "
+                             f"{passes!r}")
+        if cls._critics_train_in_policy_passes:
+            if passes != "policy":
+                raise ValueError(f"{label('cost_critic_passes')} is 'policy' for {cls.__name__}, whose update trains "
+                                 f"both critics inside the policy's passes (OmniSafe's loop), got {passes!r}")
+        elif passes == "policy" and kl_stop != "omnisafe":
+            raise ValueError(f"{label('cost_critic_passes')} 'policy' counts the whole passes of OmniSafe's KL stop, "
+                             f"which SB3's per-minibatch stop does not make (the omnisafe and paper presets set it): "
+                             f"set kl_stop 'omnisafe' too, or cost_critic_passes 'all'")
+        return ["cost_critic_lr", "kl_stop", "actor_lr_decay", "cost_critic_passes"]
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -233,6 +278,12 @@ class PPOLag(PPO):
         self.cost_critic = CostCritic(self.policy, self.n_costs).to(self.device)
         self.cost_critic_optimizer = self.policy.optimizer_class(
             self.cost_critic.parameters(), lr=self._cost_lr(1.0), **self.policy.optimizer_kwargs)
+        groups = self.policy.optimizer.param_groups
+        if self.actor_lr_decay == "linear" and not (len(groups) == 2 and all("lr_scale" in g for g in groups)):
+            raise ValueError(f"actor_lr_decay 'linear' decays the actor's learning rate alone (OmniSafe's "
+                             f"linear_lr_decay), which needs the actor and the critic in two optimizer groups; "
+                             f"{type(self.policy).__name__} has {len(groups)}: use 'MlpPolicy' (PPOLag then builds "
+                             f"CriticLRPolicy) or vlmsafe_wrappers.algos.policies.CriticLRPolicy")
 
     # ------------------------------------------------------------------ the multipliers
 
@@ -326,17 +377,34 @@ class PPOLag(PPO):
         # The mix normalizes A_R and A_C before it combines them (OmniSafe's order), so PPO must not
         # normalize the combination again.
         self.normalize_advantage = False
+        self._decay_actor_lr()
+        passes = self.n_epochs
         try:
             if self.kl_stop == "omnisafe" and self.target_kl is not None:
-                self._train_passes_until_kl(buffer)
+                passes = self._train_passes_until_kl(buffer)
             else:
                 super().train()
         finally:
             self.normalize_advantage = normalize
             buffer.mix = None
-        self._train_cost_critic(buffer)
+        self._train_cost_critic(buffer, passes if self.cost_critic_passes == "policy" else self.n_epochs)
 
-    def _train_passes_until_kl(self, buffer: CostRolloutBuffer) -> None:
+    def _decay_actor_lr(self) -> None:
+        """With ``actor_lr_decay="linear"``, scale the actor's group to OmniSafe's ``1 - k / E`` for this update.
+
+        ``learn()`` has just collected epoch k's rollout (``num_timesteps = (k + 1)`` rollouts), and
+        ``_total_timesteps`` is E rollouts (a resume's ``learn`` is given the steps left, with
+        ``reset_num_timesteps=False``, so E is the run's). ``CriticLRPolicy`` multiplies each group's
+        rate by its ``lr_scale`` inside the optimizer step; group 0 is the actor's.
+        """
+        if self.actor_lr_decay != "linear":
+            return
+        done_before = self.num_timesteps - self.n_steps * self.n_envs
+        factor = 1.0 - done_before / self._total_timesteps
+        self.policy.optimizer.param_groups[0]["lr_scale"] = factor
+        self.logger.record("train/actor_learning_rate", self.lr_schedule(self._current_progress_remaining) * factor)
+
+    def _train_passes_until_kl(self, buffer: CostRolloutBuffer) -> int:
         """OmniSafe's early stop: whole passes of PPO's update, each followed by the exact KL check.
 
         After every full pass over the rollout (SB3's ``train()`` with one epoch and no KL stop of
@@ -362,8 +430,10 @@ class PPOLag(PPO):
             self.n_epochs, self.target_kl = n_epochs, target_kl
         self.logger.record("train/kl_passes", passes)
         self.logger.record("train/kl_after_update", kl)
+        return passes
 
-    def _train_cost_critic(self, buffer: CostRolloutBuffer) -> None:
+    def _train_cost_critic(self, buffer: CostRolloutBuffer, passes: int | None = None) -> None:
+        """``passes`` passes (``n_epochs`` if None) of MSE regression of V_C on the cost returns."""
         lr = self._cost_lr(self._current_progress_remaining)
         update_learning_rate(self.cost_critic_optimizer, lr)
         self.cost_critic.train()
@@ -372,7 +442,7 @@ class PPOLag(PPO):
         parameters = list(self.cost_critic.parameters())
         optimizer = self.cost_critic_optimizer
         losses = []
-        for _ in range(self.n_epochs):
+        for _ in range(self.n_epochs if passes is None else passes):
             for indices in buffer.minibatch_indices(self.batch_size):
                 observations = buffer.batch_tensor(buffer.observations[indices])
                 cost_returns = buffer.batch_tensor(buffer.cost_returns[indices])
@@ -384,6 +454,7 @@ class PPOLag(PPO):
                 losses.append(loss.item())
         self.cost_critic.eval()
         self.logger.record("train/cost_value_loss", float(np.mean(losses)))
+        self.logger.record("train/cost_critic_passes", self.n_epochs if passes is None else passes)
         self.logger.record("train/cost_learning_rate", lr)
         self.logger.record("train/cost_explained_variance",
                            float(explained_variance(buffer.cost_values[:, 0], buffer.cost_returns[:, 0])))

@@ -692,7 +692,7 @@ def resolve_train_config(values: Mapping[str, Any], overrides: Mapping[str, Any]
 def _check_preset_critic(preset: str, layers: list[Mapping[str, Any]], merged: Mapping[str, Any]) -> None:
     # A preset's PPOLag-only values (OmniSafe's whole-pass KL stop) would otherwise surface as "not an
     # argument of SB3's PPO", naming a key the user never set.
-    ppolag_only = [key for key in ("kl_stop",) if key in layers[0]
+    ppolag_only = [key for key in ("kl_stop", "cost_critic_passes", "actor_lr_decay") if key in layers[0]
                    and not any(key in layer or key in (layer.get("algo_kwargs") or {}) for layer in layers[1:])]
     if ppolag_only and merged.get("critic") == "penalized":
         raise ValueError(f"critic 'penalized' (SB3's PPO, one critic) cannot run the {preset} preset: it trains PPO "

@@ -270,8 +270,13 @@ _CHANGED_IN_0_2: dict[str, tuple[Any, str, dict[str, Any]]] = {
 
 
 #: Written into every run's config.json (``preset_revision``): 2 since the ``paper`` preset runs the
-#: paper's table on OmniSafe's internals; a run without it trained ``paper`` as ``paper-sb3`` has it.
-PRESET_REVISION = 2
+#: paper's table on OmniSafe's internals (a run without it trained ``paper`` as ``paper-sb3`` has it);
+#: 3 since ``omnisafe`` and ``paper`` decay the actor's learning rate and stop PPOLag's cost critic
+#: with its KL stop, as OmniSafe does: a run saved before reads as ``omnisafe-rev2`` / ``paper-rev2``
+#: (the presets without the two), which its algo_kwargs, read with today's defaults, match.
+PRESET_REVISION = 3
+#: The first revision in which ``paper`` meant the paper's table on OmniSafe's internals.
+_PAPER_ON_OMNISAFE = 2
 
 
 def upgrade_run_config(config: dict[str, Any]) -> dict[str, Any]:
@@ -312,10 +317,16 @@ def upgrade_run_config(config: dict[str, Any]) -> dict[str, Any]:
         notes.append("preset 'paper' as saved before 0.2: lambda_optimizer sgd")
         hyper["lambda_optimizer"] = "sgd"
     preset = train_config.get("preset")
-    if preset == "paper" and config.get("preset_revision", 1) < PRESET_REVISION:
+    revision = config.get("preset_revision", 1)
+    if preset == "paper" and revision < _PAPER_ON_OMNISAFE:
         # The paper preset moved onto OmniSafe's internals; what such a run trained is paper-sb3's.
         notes.append("preset 'paper' as saved before it ran on OmniSafe's internals: paper-sb3")
         preset = "paper-sb3"
+    elif preset in ("paper", "omnisafe") and revision < 3:
+        # Revision 3 added OmniSafe's actor decay and the cost critic's KL stop to both.
+        notes.append(f"preset {preset!r} as saved before revision 3 (no actor decay, the cost critic's n_epochs "
+                     f"passes): {preset}-rev2")
+        preset = f"{preset}-rev2"
     if not notes:
         return config
     return {**config, "train_config": {**train_config, "method": name, "hyper": hyper, "preset": preset},

@@ -72,12 +72,18 @@ OMNISAFE_PRESET: dict[str, Any] = {
 
 #: Its algorithm rows. PPOLag / CPPOPID: update_iters 40, batch 64, actor and critic lr 3e-4,
 #: clip 0.2, target_kl 0.02 checked after each whole pass (``kl_stop: omnisafe``; SB3 checks after
-#: every minibatch, which cut HalfCheetah's late updates to ~1 pass of 40), max_grad_norm 40,
-#: entropy 0. CPO: critic lr 1e-3, update_iters 10, batch 128, target_kl 0.01, cg_iters 15, cg_damping 0.1, a 20-step line search shrinking by 0.8,
-#: and J_C - d as it is (no per-step normalization).
+#: every minibatch, which cut HalfCheetah's late updates to ~1 pass of 40), the cost critic trained
+#: in those passes only (``cost_critic_passes: policy``: OmniSafe's ``_update`` trains both critics
+#: inside the actor's passes), max_grad_norm 40, entropy 0. Every PPO-based row: the actor's rate
+#: decayed linearly to 0 over the run (``actor_lr_decay: linear``; ``model_cfgs.linear_lr_decay:
+#: True``, ``actor_critic.py`` LinearLR on the actor's optimizer alone; preset revision 3). CPO: critic
+#: lr 1e-3, update_iters 10, batch 128, target_kl 0.01, cg_iters 15, cg_damping 0.1, a 20-step line
+#: search shrinking by 0.8, and J_C - d as it is (no per-step normalization); its actor takes a
+#: trust-region step, which no learning rate scales.
 OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
     "ppo": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.02,
-            "max_grad_norm": 40.0, "ent_coef": 0.0, "kl_stop": "omnisafe"},
+            "max_grad_norm": 40.0, "ent_coef": 0.0, "kl_stop": "omnisafe", "cost_critic_passes": "policy",
+            "actor_lr_decay": "linear"},
     "cpo": {"learning_rate": 1e-3, "cost_learning_rate": 1e-3, "batch_size": 128, "n_critic_updates": 10,
             "target_kl": 0.01, "cg_max_steps": 15, "cg_damping": 0.1, "line_search_max_iter": 20,
             "line_search_shrinking_factor": 0.8, "cost_normalization": "none"},
@@ -86,24 +92,25 @@ OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
     # entropy; FOCOPS's focops_lam 1.5 / focops_eta 0.02 and P3O's kappa 20 are the algorithms' own defaults.
     # Their KL stop is after each whole pass already (algos/first_order.py).
     "focops": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.02,
-               "max_grad_norm": 40.0, "ent_coef": 0.0},
+               "max_grad_norm": 40.0, "ent_coef": 0.0, "actor_lr_decay": "linear"},
     "cup": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 40, "clip_range": 0.2, "target_kl": 0.01,
-            "max_grad_norm": 40.0, "ent_coef": 0.0},
+            "max_grad_norm": 40.0, "ent_coef": 0.0, "actor_lr_decay": "linear"},
     # P3O estimates J_C from each rollout's own episodes: no cost window (build_training refuses one).
     "p3o": {"learning_rate": 3e-4, "batch_size": 64, "n_epochs": 10, "clip_range": 0.2, "target_kl": 0.02,
-            "max_grad_norm": 40.0, "ent_coef": 0.0, "cost_window": None},
+            "max_grad_norm": 40.0, "ent_coef": 0.0, "cost_window": None, "actor_lr_decay": "linear"},
 }
 
 #: The ``paper`` preset: the paper's table (``PAPER_PRESET``, ``PAPER_ALGO_ARGS``) on the internals of
 #: OmniSafe, which the paper ran (a fork of it; its appendix: "all baselines use the OmniSafe
 #: implementations"): ``OMNISAFE_PRESET``'s observation normalization (clip 5) and 50-episode J_C
 #: window (actions stay clipped: the paper's envs refuse out-of-bounds ones), and of ``OMNISAFE_ALGO_ARGS`` the rows' internals the paper's table does not
-#: set: PPO's whole-pass KL stop at target_kl 0.02, max_grad_norm 40 and no entropy bonus; CPO's
+#: set: PPO's whole-pass KL stop at target_kl 0.02 (the cost critic's passes stopping with it), the actor's
+#: linear learning-rate decay, max_grad_norm 40 and no entropy bonus; CPO's
 #: target_kl 0.01, 15 CG steps (damping 0.1), a 20-step line search shrinking by 0.8 and J_C - d as it
 #: is; FOCOPS/CUP/P3O their KL bounds and max_grad_norm. Adam's eps is torch's 1e-8, as OmniSafe's
 #: optimizers (SB3's policies use 1e-5). ``paper-sb3`` is the table on SB3's internals (this
 #: toolkit's ``paper`` before 0.3): docs/methods.md lists each difference.
-_OMNISAFE_INTERNALS = ("target_kl", "kl_stop", "max_grad_norm", "ent_coef", "cg_max_steps", "cg_damping",
+_OMNISAFE_INTERNALS = ("target_kl", "kl_stop", "cost_critic_passes", "actor_lr_decay", "max_grad_norm", "ent_coef", "cg_max_steps", "cg_damping",
                        "line_search_max_iter", "line_search_shrinking_factor", "cost_normalization", "cost_window")
 PAPER_OMNISAFE_PRESET: dict[str, Any] = {
     **PAPER_PRESET,
@@ -125,11 +132,28 @@ PRESET_METHOD_HYPER: dict[str, dict[str, Any]] = {"paper": {"lambda_optimizer": 
                                                   "paper-sb3": {"lambda_optimizer": "adam"},
                                                   "omnisafe": {"lambda_optimizer": "adam"}}
 
+#: What preset revision 3 added to ``omnisafe`` and ``paper`` (OmniSafe's actor decay, and PPOLag's cost
+#: critic stopping with the KL stop). ``omnisafe-rev2`` and ``paper-rev2`` are the two without them: the
+#: presets as study 1's rounds 1 to 5 ran them, which a run saved before revision 3 reads as
+#: (``methods.upgrade_run_config``), so it resumes and is reported as it trained.
+REVISION_3_KEYS = ("actor_lr_decay", "cost_critic_passes")
+
+
+def _before_revision_3(rows: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {algo: {k: v for k, v in row.items() if k not in REVISION_3_KEYS} for algo, row in rows.items()}
+
+
+PRESET_METHOD_HYPER["omnisafe-rev2"] = PRESET_METHOD_HYPER["omnisafe"]
+PRESET_METHOD_HYPER["paper-rev2"] = PRESET_METHOD_HYPER["paper"]
+
 #: Named starting points for a train block. ``sb3`` is empty: every value is SB3's own default.
 PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_OMNISAFE_PRESET, "paper-sb3": PAPER_PRESET,
-                                      "omnisafe": OMNISAFE_PRESET}
+                                      "omnisafe": OMNISAFE_PRESET, "paper-rev2": PAPER_OMNISAFE_PRESET,
+                                      "omnisafe-rev2": OMNISAFE_PRESET}
 
-_PRESET_ALGO_ARGS = {"paper": PAPER_OMNISAFE_ALGO_ARGS, "paper-sb3": PAPER_ALGO_ARGS, "omnisafe": OMNISAFE_ALGO_ARGS}
+_PRESET_ALGO_ARGS = {"paper": PAPER_OMNISAFE_ALGO_ARGS, "paper-sb3": PAPER_ALGO_ARGS, "omnisafe": OMNISAFE_ALGO_ARGS,
+                     "paper-rev2": _before_revision_3(PAPER_OMNISAFE_ALGO_ARGS),
+                     "omnisafe-rev2": _before_revision_3(OMNISAFE_ALGO_ARGS)}
 
 
 def preset_values(name: str, algo: str = "ppo", method_hyper: Any = ()) -> dict[str, Any]:
