@@ -204,9 +204,11 @@ def test_a_run_saved_before_the_move_loads_and_resumes(tmp_path, run):
     resumed = json.loads((out / "config.json").read_text())["train_config"]
     # 0.2's paper preset steps lambda with Adam: the 0.1 run keeps its sgd, now written out.
     pinned = {"lambda_optimizer": "sgd"} if saved["preset"] == "paper" and run == "ppolag_run" else {}
-    # Algorithm arguments added since are written out at their defaults (PPOLag's kl_stop: SB3's stop, as it ran).
+    # Algorithm arguments added since are written out at their defaults (PPOLag's kl_stop: SB3's stop; a
+    # constant actor rate; the cost critic's n_epochs passes: as it ran).
     added = {k: v for k, v in resumed["algo_kwargs"].items() if k not in saved["algo_kwargs"]}
-    assert added == ({"kl_stop": "sb3"} if run == "ppolag_run" else {})
+    assert added == ({"kl_stop": "sb3", "actor_lr_decay": "constant", "cost_critic_passes": "all"}
+                     if run == "ppolag_run" else {})
     # The paper preset now runs on OmniSafe's internals; what this run trained is paper-sb3's, and it says so.
     preset = "paper-sb3" if saved["preset"] == "paper" else saved["preset"]
     assert {k: resumed[k] for k in saved} == {**saved, "timesteps": 256, "preset": preset,  # fields 0.2 added may be new

@@ -771,7 +771,9 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--preset", choices=sorted(PRESETS), default=None,
                        help="starting values: sb3 (SB3's defaults; the default), paper (the paper's hyperparameter "
                             "table on OmniSafe's internals, which the paper ran), paper-sb3 (the same table on SB3's "
-                            "internals), omnisafe (OmniSafe's on-policy benchmark configuration)")
+                            "internals), omnisafe (OmniSafe's on-policy benchmark configuration), omnisafe-rev2 "
+                            "(omnisafe before revision 3: no actor decay, the cost critic's n_epochs passes), "
+                            "paper-rev2 (paper before revision 3)")
     group.add_argument("--net-arch", type=_net_arch, default=None, help="hidden layer widths, e.g. 256,256")
     group.add_argument("--activation", choices=ACTIVATIONS, default=None, help="hidden activation")
     for key, (typ, text) in ALGO_FLAGS.items():
