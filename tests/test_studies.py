@@ -24,7 +24,8 @@ from vlmsafe_wrappers.runner.sweep import SweepConfig, SweepConfigError  # noqa:
 STUDIES = Path(__file__).parent.parent / "examples" / "studies"
 
 
-@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 15), ("omnisafe_walker2d.yaml", 6), ("omnisafe_first_order.yaml", 9),
+@pytest.mark.parametrize("name, n_trials", [("omnisafe_halfcheetah.yaml", 15), ("omnisafe_halfcheetah_rev3.yaml", 10),
+                                            ("omnisafe_walker2d.yaml", 6), ("omnisafe_first_order.yaml", 9),
                                             ("paper_comparison_oracle.yaml", 40),
                                             ("mechanisms_anticipation.yaml", 30), ("mechanisms_baseline.yaml", 5),
                                             ("mechanisms_gate.yaml", 30)])
@@ -61,6 +62,7 @@ def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
     # steps to 2048 x 500 = 1,024,000; seeds 0, 5, 10, 15, 20; cost limit 25.
     # Study 1's HalfCheetah rounds ran the preset before revision 3; its later files run today's.
     presets = {"omnisafe_halfcheetah.yaml": "omnisafe-rev2",
+               "omnisafe_halfcheetah_rev3.yaml": "omnisafe",  # round 6: PPOLag and CPPOPID at revision 3
                "omnisafe_walker2d.yaml": "omnisafe",  # the second task
                "omnisafe_first_order.yaml": "omnisafe"}  # FOCOPS, CUP, P3O
     trials = [(t, preset) for name, preset in presets.items() for t in SweepConfig.load(STUDIES / name).trials()]
@@ -232,3 +234,24 @@ def test_mechanism_tables_prints_each_cell_and_its_tests_from_the_reports_csvs(t
     refused = subprocess.run([sys.executable, str(STUDIES / "mechanism_tables.py"), str(tmp_path)],
                              capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "holds no training.csv" in refused.stderr
+
+
+def test_update_passes_prints_the_kl_stops_passes_of_both_sides_from_their_logs():
+    import csv
+
+    ours = sorted((Path(__file__).parent.parent / "docs" / "results" / "omnisafe-halfcheetah").glob("*__ppolag__*"))
+    theirs = sorted((Path(__file__).parent.parent / "docs" / "results" / "omnisafe-itself").glob("PPOLag-*"))
+    done = subprocess.run([sys.executable, str(STUDIES / "update_passes.py"), "--ours", *map(str, ours),
+                           "--omnisafe", *map(str, theirs), "--block", "100"], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    first = next(line for line in done.stdout.splitlines() if line.startswith("| 0-99 |"))
+    # Independently: OmniSafe's Train/StopIter over its first 100 epochs, every run; ours kl_passes (epoch 0
+    # logs no update).
+    stop = [float(r["Train/StopIter"]) for d in theirs for r in list(csv.DictReader(open(d / "progress.csv")))[:100]]
+    passes = [float(r["train/kl_passes"]) for d in ours for r in list(csv.DictReader(open(d / "progress.csv")))[:100]
+              if r["train/kl_passes"]]
+    assert first.startswith(f"| 0-99 | {np.mean(stop):.1f} | {np.mean(passes):.1f} |"), first
+    bad = subprocess.run([sys.executable, str(STUDIES / "update_passes.py"), "--ours", str(theirs[0]),
+                          "--omnisafe", str(theirs[0])], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "no column" in bad.stderr and "toolkit run" in bad.stderr
