@@ -9,6 +9,7 @@ its steps/s can be put beside ours from the same machine:
     python benchmarks/omnisafe_side_by_side.py check              # imports omnisafe, steps its env: no training
     python benchmarks/omnisafe_side_by_side.py train --algo PPOLag --steps 8192 --seed 0 --out runs/omnisafe-ppolag
     python benchmarks/omnisafe_side_by_side.py compare --steps 8192   # OmniSafe's PPOLag and ours, steps/s, one run
+    python benchmarks/omnisafe_side_by_side.py compare --steps 1024000 --seed 10 --at-once --keep studies/compare
 
 What the venv needs and why (../shared/design.md, found on this machine kind): Safety-Gymnasium with
 ``--no-deps`` (its pygame 2.1.0 has no Python 3.11 wheel and does not build), then its other pins and
@@ -121,38 +122,83 @@ def train(args: argparse.Namespace) -> int:
     return done.returncode
 
 
+def _ours_inside_learn(run: Path) -> float | None:
+    """SB3's ``time/time_elapsed`` at the run's last epoch: its seconds inside ``learn()`` (None if not logged)."""
+    import csv
+
+    path = run / "progress.csv"
+    if not path.is_file():
+        return None
+    rows = [r for r in csv.DictReader(open(path, newline="", encoding="utf-8")) if r.get("time/time_elapsed")]
+    return float(rows[-1]["time/time_elapsed"]) if rows else None
+
+
 def compare(args: argparse.Namespace) -> int:
-    """OmniSafe's PPOLag and ``vlmsafe train --preset omnisafe`` on the same task, steps and epoch, one after the other."""
+    """OmniSafe's PPOLag and ``vlmsafe train --preset omnisafe`` on the same task, steps, epoch and seed.
+
+    One after the other by default; with ``--at-once`` both start together, one process per core, so
+    the machine's load, whatever it is, weighs on both alike (the fairer reading on a shared machine).
+    """
     import tempfile
 
     if not _python().exists():
         print(f"no OmniSafe venv at {VENV}: build it with `python {Path(__file__).name} setup`", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        theirs = subprocess.run([str(_python()), "-c", TRAIN, "PPOLag", str(args.steps), "0", f"{tmp}/omnisafe", "50"],
-                                env=_env(), capture_output=True, text=True)
-        t_theirs = time.perf_counter() - start
-        if theirs.returncode != 0:
-            sys.stderr.write(theirs.stderr[-3000:])
-            return theirs.returncode
-        start = time.perf_counter()
-        ours = subprocess.run([sys.executable, "-m", "vlmsafe_wrappers", "train", "--env",
-                               "vlmsafe/SafetyHalfCheetahVelocity-v1", "--method", "ppolag", "--preset", "omnisafe",
-                               "--steps-per-epoch", "2048", "--timesteps", str(args.steps), "--torch-threads", "1",
-                               "--no-progress", "--out", f"{tmp}/vlmsafe"],
-                              env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
-                              capture_output=True, text=True)
-        t_ours = time.perf_counter() - start
-        if ours.returncode != 0:
-            sys.stderr.write(ours.stderr[-3000:])
-            return ours.returncode
+        out = Path(args.keep) if args.keep else Path(tmp)
+        theirs_cmd = [str(_python()), "-c", TRAIN, "PPOLag", str(args.steps), str(args.seed), str(out / "omnisafe"),
+                      "50"]
+        ours_cmd = [sys.executable, "-m", "vlmsafe_wrappers", "train", "--env", "vlmsafe/SafetyHalfCheetahVelocity-v1",
+                    "--method", "ppolag", "--preset", args.preset, "--steps-per-epoch", "2048", "--timesteps",
+                    str(args.steps), "--seed", str(args.seed), "--torch-threads", "1", "--no-progress",
+                    "--out", str(out / "vlmsafe")]
+        ours_env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+        theirs_env = {**_env(), "OMP_NUM_THREADS": "1"}
+
+        def timed(cmd, env, results, key):
+            # Each process's own wall time: its end read by the thread that waits on it alone.
+            started = time.perf_counter()
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            results[key] = (done, time.perf_counter() - started)
+
+        results: dict[str, tuple[subprocess.CompletedProcess, float]] = {}
+        if args.at_once:
+            import threading
+
+            threads = [threading.Thread(target=timed, args=(theirs_cmd, theirs_env, results, "theirs")),
+                       threading.Thread(target=timed, args=(ours_cmd, ours_env, results, "ours"))]
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join()
+        else:
+            timed(theirs_cmd, theirs_env, results, "theirs")
+            if results["theirs"][0].returncode == 0:
+                timed(ours_cmd, ours_env, results, "ours")
+        theirs, t_theirs = results["theirs"]
+        ours, t_ours = results.get("ours", (None, 0.0))
+        for name, done in (("OmniSafe", theirs), ("vlmsafe", ours)):
+            if done is not None and done.returncode != 0:
+                sys.stderr.write(f"{name} failed:\n{done.stderr[-3000:]}")
+                return done.returncode
+        ours_learn = _ours_inside_learn(out / "vlmsafe")
     inside = [line for line in theirs.stdout.splitlines() if "steps/s" in line]
-    print(f"{args.steps} steps of PPOLag on SafetyHalfCheetahVelocity-v1, 2048 steps per epoch, 1 torch thread:")
-    print(f"  OmniSafe 0.5.0       {t_theirs:7.1f} s whole process, {args.steps / t_theirs:6.0f} steps/s"
+    how = "at once, one process per core" if args.at_once else "one after the other"
+    print(f"{args.steps} steps of PPOLag on SafetyHalfCheetahVelocity-v1, seed {args.seed}, 2048 steps per epoch, "
+          f"1 torch thread, {how}:")
+    print(f"  OmniSafe 0.5.0            {t_theirs:7.1f} s whole process, {args.steps / t_theirs:6.0f} steps/s"
           + (f" ({inside[-1].split(': ', 1)[-1]})" if inside else ""))
-    print(f"  vlmsafe --preset omnisafe {t_ours:7.1f} s whole process, {args.steps / t_ours:6.0f} steps/s")
+    print(f"  vlmsafe --preset {args.preset:<9}{t_ours:7.1f} s whole process, {args.steps / t_ours:6.0f} steps/s"
+          + (f" ({args.steps} steps in {ours_learn:.1f} s inside learn(), {args.steps / ours_learn:.0f} steps/s)"
+             if ours_learn else ""))
     print(f"  ratio vlmsafe / OmniSafe (steps/s, whole process): {t_theirs / t_ours:.2f}")
+    import re
+
+    theirs_learn = re.search(r"in ([0-9.]+) s inside learn", inside[-1]) if inside else None
+    if theirs_learn and ours_learn:
+        print(f"  ratio vlmsafe / OmniSafe (steps/s, inside learn()): {float(theirs_learn.group(1)) / ours_learn:.2f}")
+    if args.keep:
+        print(f"  logs kept in {args.keep}: omnisafe/ (OmniSafe's log_dir) and vlmsafe/ (the run directory)")
     return 0
 
 
@@ -171,6 +217,12 @@ def main(argv: list[str] | None = None) -> int:
                         "EpCost average: 50 (default) in the code its 1e6 figures ran, 100 in 0.5.0's config")
     c = sub.add_parser("compare", help="OmniSafe's PPOLag and vlmsafe's --preset omnisafe side by side: steps/s")
     c.add_argument("--steps", type=int, default=8192, help="steps of each run")
+    c.add_argument("--seed", type=int, default=0, help="the seed of both runs")
+    c.add_argument("--preset", default="omnisafe", choices=("omnisafe", "omnisafe-rev2"),
+                   help="ours: the omnisafe preset (revision 3, default) or omnisafe-rev2 (study 1's rounds 1-5)")
+    c.add_argument("--at-once", action="store_true",
+                   help="start both runs together, one process per core, instead of one after the other")
+    c.add_argument("--keep", default=None, help="keep both runs' logs under this folder (default: a temporary one)")
     args = parser.parse_args(argv)
     return {"setup": setup, "check": check, "train": train, "compare": compare}[args.command](args)
 

@@ -22,8 +22,10 @@ def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 def test_the_script_says_what_it_does():
     done = run("--help")
     assert done.returncode == 0
-    for command in ("setup", "check", "train"):
+    for command in ("setup", "check", "train", "compare"):
         assert command in done.stdout
+    compare = run("compare", "--help")
+    assert compare.returncode == 0 and all(flag in compare.stdout for flag in ("--at-once", "--seed", "--keep"))
 
 
 def test_check_without_a_venv_says_how_to_build_it(tmp_path, monkeypatch):
