@@ -150,6 +150,15 @@ ACTOR_LR_DECAYS = ("constant", "linear")
 #: stop with its actor at the KL stop).
 COST_CRITIC_PASSES = ("all", "policy")
 
+#: PPOLag's arguments that take one of a few names: the names, and what they mean (for the error).
+_CHOICES = {
+    "kl_stop": (KL_STOPS, "sb3: stop within a pass when a minibatch's approximate KL exceeds 1.5 target_kl; "
+                          "omnisafe: after each full pass, when the mean KL over the rollout's states exceeds target_kl"),
+    "actor_lr_decay": (ACTOR_LR_DECAYS, "linear: OmniSafe's linear_lr_decay, the actor's rate falling to 0 over the run"),
+    "cost_critic_passes": (COST_CRITIC_PASSES, "all: n_epochs passes per update; policy: as many as the policy ran "
+                                               "before its KL stop"),
+}
+
 
 class PPOLag(PPO):
     """PPO-Lagrangian with a cost critic V_C and the advantage ``(A_R - lambda A_C) / (1 + lambda)``.
@@ -244,20 +253,14 @@ class PPOLag(PPO):
                 isinstance(lr, (int, float)) and not isinstance(lr, bool) and math.isfinite(lr) and lr > 0):
             raise ValueError(f"{label('cost_critic_lr')} must be a number > 0, a schedule, or None (the reward "
                              f"critic's rate), got {lr!r}")
-        kl_stop = values.get("kl_stop", "sb3")
-        if kl_stop not in KL_STOPS:
-            raise ValueError(f"{label('kl_stop')} must be one of {KL_STOPS} (sb3: stop within a pass when a "
-                             f"minibatch's approximate KL exceeds 1.5 target_kl; omnisafe: after each full pass, when "
-                             f"the mean KL over the rollout's states exceeds target_kl), got {kl_stop!r}")
-        decay = values.get("actor_lr_decay", "constant")
-        if decay not in ACTOR_LR_DECAYS:
-            raise ValueError(f"{label('actor_lr_decay')} must be one of {ACTOR_LR_DECAYS} (linear: OmniSafe's "
-                             f"linear_lr_decay, the actor's rate falling to 0 over the run), got {decay!r}")
-        passes = values.get("cost_critic_passes", "all")
-        if passes not in COST_CRITIC_PASSES:
-            raise ValueError(f"{label('cost_critic_passes')} must be one of {COST_CRITIC_PASSES} (all: n_epochs "
-                             f"passes per update; policy: as many as the policy ran before its KL stop), got "
-                             f"{passes!r}")
+        defaults = {"kl_stop": "sb3", "actor_lr_decay": "constant",
+                    "cost_critic_passes": "policy" if cls._critics_train_in_policy_passes else "all"}
+        chosen = {key: values.get(key, default) for key, default in defaults.items()}
+        for key, value in chosen.items():
+            choices, meaning = _CHOICES[key]
+            if value not in choices:
+                raise ValueError(f"{label(key)} must be one of {choices} ({meaning}), got {value!r}")
+        kl_stop, passes = chosen["kl_stop"], chosen["cost_critic_passes"]
         if cls._critics_train_in_policy_passes:
             if passes != "policy":
                 raise ValueError(f"{label('cost_critic_passes')} is 'policy' for {cls.__name__}, whose update trains "
