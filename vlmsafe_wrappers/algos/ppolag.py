@@ -35,8 +35,9 @@ gives the critic its own rate); the cost critic ``cost_critic_lr`` (a float or a
 by default the reward critic's rate. ``actor_lr_decay="linear"`` is OmniSafe's
 ``linear_lr_decay``: the actor's rate alone falls linearly to 0 over the run's epochs, the
 critics' stay (``torch.optim.lr_scheduler.LinearLR(start_factor=1, end_factor=0)`` stepped after
-each update, so the update of epoch k, counted from 0, of E runs at ``lr (1 - k / E)``). Gradients are clipped at ``max_grad_norm`` separately
-for the policy (as SB3 does) and for the cost critic.
+each update, so the update of epoch k, counted from 0, of E runs at ``lr (1 - k / E)``).
+Gradients are clipped at ``max_grad_norm`` separately for the policy (as SB3 does) and for the
+cost critic.
 
 Importing this module imports stable_baselines3 (and torch).
 """
