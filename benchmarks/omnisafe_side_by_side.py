@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 import time
@@ -192,8 +193,6 @@ def compare(args: argparse.Namespace) -> int:
           + (f" ({args.steps} steps in {ours_learn:.1f} s inside learn(), {args.steps / ours_learn:.0f} steps/s)"
              if ours_learn else ""))
     print(f"  ratio vlmsafe / OmniSafe (steps/s, whole process): {t_theirs / t_ours:.2f}")
-    import re
-
     theirs_learn = re.search(r"in ([0-9.]+) s inside learn", inside[-1]) if inside else None
     if theirs_learn and ours_learn:
         print(f"  ratio vlmsafe / OmniSafe (steps/s, inside learn()): {float(theirs_learn.group(1)) / ours_learn:.2f}")

@@ -110,8 +110,9 @@ OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: is; FOCOPS/CUP/P3O their KL bounds and max_grad_norm. Adam's eps is torch's 1e-8, as OmniSafe's
 #: optimizers (SB3's policies use 1e-5). ``paper-sb3`` is the table on SB3's internals (this
 #: toolkit's ``paper`` before 0.3): docs/methods.md lists each difference.
-_OMNISAFE_INTERNALS = ("target_kl", "kl_stop", "cost_critic_passes", "actor_lr_decay", "max_grad_norm", "ent_coef", "cg_max_steps", "cg_damping",
-                       "line_search_max_iter", "line_search_shrinking_factor", "cost_normalization", "cost_window")
+_OMNISAFE_INTERNALS = ("target_kl", "kl_stop", "cost_critic_passes", "actor_lr_decay", "max_grad_norm", "ent_coef",
+                       "cg_max_steps", "cg_damping", "line_search_max_iter", "line_search_shrinking_factor",
+                       "cost_normalization", "cost_window")
 PAPER_OMNISAFE_PRESET: dict[str, Any] = {
     **PAPER_PRESET,
     # Not OmniSafe's unclipped actions: the paper's own envs (vlmsafe/CarReach-v0, the RaceTrack levels) refuse an
@@ -128,9 +129,8 @@ PAPER_OMNISAFE_ALGO_ARGS: dict[str, dict[str, Any]] = {
 #: Multiplier settings of a preset, applied to the methods that have the hyperparameter (a method
 #: without a multiplier optimizer, such as cppopid or cpo, has nothing for them to set). Both the
 #: paper (which ran OmniSafe) and OmniSafe step lambda with Adam, lr eta1 = 0.035.
-PRESET_METHOD_HYPER: dict[str, dict[str, Any]] = {"paper": {"lambda_optimizer": "adam"},
-                                                  "paper-sb3": {"lambda_optimizer": "adam"},
-                                                  "omnisafe": {"lambda_optimizer": "adam"}}
+PRESET_METHOD_HYPER: dict[str, dict[str, Any]] = {
+    name: {"lambda_optimizer": "adam"} for name in ("paper", "paper-sb3", "omnisafe", "paper-rev2", "omnisafe-rev2")}
 
 #: What preset revision 3 added to ``omnisafe`` and ``paper`` (OmniSafe's actor decay, and PPOLag's cost
 #: critic stopping with the KL stop). ``omnisafe-rev2`` and ``paper-rev2`` are the two without them: the
@@ -142,9 +142,6 @@ REVISION_3_KEYS = ("actor_lr_decay", "cost_critic_passes")
 def _before_revision_3(rows: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {algo: {k: v for k, v in row.items() if k not in REVISION_3_KEYS} for algo, row in rows.items()}
 
-
-PRESET_METHOD_HYPER["omnisafe-rev2"] = PRESET_METHOD_HYPER["omnisafe"]
-PRESET_METHOD_HYPER["paper-rev2"] = PRESET_METHOD_HYPER["paper"]
 
 #: Named starting points for a train block. ``sb3`` is empty: every value is SB3's own default.
 PRESETS: dict[str, dict[str, Any]] = {"sb3": {}, "paper": PAPER_OMNISAFE_PRESET, "paper-sb3": PAPER_PRESET,
