@@ -8,6 +8,7 @@ its steps/s can be put beside ours from the same machine:
     python benchmarks/omnisafe_side_by_side.py setup              # builds .omnisafe-venv (a few minutes)
     python benchmarks/omnisafe_side_by_side.py check              # imports omnisafe, steps its env: no training
     python benchmarks/omnisafe_side_by_side.py train --algo PPOLag --steps 8192 --seed 0 --out runs/omnisafe-ppolag
+    python benchmarks/omnisafe_side_by_side.py train --env SafetyWalker2dVelocity-v1 --algo CPO --steps 1024000 --seed 0
     python benchmarks/omnisafe_side_by_side.py compare --steps 8192   # OmniSafe's PPOLag and ours, steps/s, one run
     python benchmarks/omnisafe_side_by_side.py compare --steps 1024000 --seed 10 --at-once --keep studies/compare
 
@@ -56,25 +57,30 @@ def _patched(cls, name, a_type, *args, **kwargs):
 dataclasses._get_field = _patched
 '''
 
+#: Safety-Gymnasium's velocity tasks, which ours mirrors as ``vlmsafe/<id>`` (vlmsafe_wrappers/envs/safety_velocity.py)
+VELOCITY_IDS = ("SafetyHalfCheetahVelocity-v1", "SafetyHopperVelocity-v1", "SafetyWalker2dVelocity-v1",
+                "SafetyAntVelocity-v1", "SafetyHumanoidVelocity-v1", "SafetySwimmerVelocity-v1")
+
 CHECK = '''
-import omnisafe, safety_gymnasium
-env = safety_gymnasium.make("SafetyHalfCheetahVelocity-v1")
+import sys, omnisafe, safety_gymnasium
+env = safety_gymnasium.make(sys.argv[1])
 obs, info = env.reset(seed=0)
 out = env.step(env.action_space.sample())
-print("omnisafe", omnisafe.__version__, "safety_gymnasium", safety_gymnasium.__version__, "step returns", len(out),
-      "values; cost", float(out[2]))
+print("omnisafe", omnisafe.__version__, "safety_gymnasium", safety_gymnasium.__version__, sys.argv[1], "step returns",
+      len(out), "values; cost", float(out[2]))
 '''
 
 TRAIN = '''
 import sys, time, omnisafe
 algo, steps, seed, out, window = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], int(sys.argv[5])
+env_id = sys.argv[6]
 cfgs = {"seed": seed, "train_cfgs": {"total_steps": steps, "torch_threads": 1, "vector_env_nums": 1},
         "algo_cfgs": {"steps_per_epoch": 2048},
         "logger_cfgs": {"log_dir": out, "use_wandb": False, "window_lens": window}}
-agent = omnisafe.Agent(algo, "SafetyHalfCheetahVelocity-v1", custom_cfgs=cfgs)
+agent = omnisafe.Agent(algo, env_id, custom_cfgs=cfgs)
 start = time.perf_counter()
 agent.learn()
-print(f"omnisafe {algo}: {steps} steps in {time.perf_counter() - start:.1f} s inside learn(), "
+print(f"omnisafe {algo} on {env_id}: {steps} steps in {time.perf_counter() - start:.1f} s inside learn(), "
       f"{steps / (time.perf_counter() - start):.0f} steps/s")
 '''
 
@@ -105,7 +111,8 @@ def check(args: argparse.Namespace) -> int:
     if not _python().exists():
         print(f"no OmniSafe venv at {VENV}: build it with `python {Path(__file__).name} setup`", file=sys.stderr)
         return 2
-    done = subprocess.run([str(_python()), "-c", CHECK], capture_output=True, text=True, env=_env(), timeout=600)
+    done = subprocess.run([str(_python()), "-c", CHECK, args.env], capture_output=True, text=True, env=_env(),
+                          timeout=600)
     sys.stdout.write(done.stdout)
     if done.returncode != 0:
         sys.stderr.write(done.stderr[-3000:])
@@ -118,7 +125,7 @@ def train(args: argparse.Namespace) -> int:
         return 2
     start = time.perf_counter()
     done = subprocess.run([str(_python()), "-c", TRAIN, args.algo, str(args.steps), str(args.seed), args.out,
-                           str(args.window_lens)], env=_env())
+                           str(args.window_lens), args.env], env=_env())
     print(f"whole process: {time.perf_counter() - start:.1f} s")
     return done.returncode
 
@@ -148,7 +155,7 @@ def compare(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         theirs_cmd = [str(_python()), "-c", TRAIN, "PPOLag", str(args.steps), str(args.seed), str(out / "omnisafe"),
-                      "50"]
+                      "50", "SafetyHalfCheetahVelocity-v1"]
         ours_cmd = [sys.executable, "-m", "vlmsafe_wrappers", "train", "--env", "vlmsafe/SafetyHalfCheetahVelocity-v1",
                     "--method", "ppolag", "--preset", args.preset, "--steps-per-epoch", "2048", "--timesteps",
                     str(args.steps), "--seed", str(args.seed), "--torch-threads", "1", "--no-progress",
@@ -205,8 +212,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("setup", help=f"build the OmniSafe venv at {VENV} ($OMNISAFE_VENV)")
-    sub.add_parser("check", help="import omnisafe and step SafetyHalfCheetahVelocity-v1 once: no training")
-    t = sub.add_parser("train", help="train OmniSafe's agent on SafetyHalfCheetahVelocity-v1, print steps/s")
+    env_help = ("a Safety-Gymnasium velocity task (default SafetyHalfCheetahVelocity-v1, study 1's; ours is "
+                "vlmsafe/<the same id>)")
+    k = sub.add_parser("check", help="import omnisafe and step a velocity task once: no training")
+    k.add_argument("--env", default=VELOCITY_IDS[0], choices=VELOCITY_IDS, metavar="ID", help=env_help)
+    t = sub.add_parser("train", help="train OmniSafe's agent on a velocity task, print steps/s")
+    t.add_argument("--env", default=VELOCITY_IDS[0], choices=VELOCITY_IDS, metavar="ID", help=env_help)
     t.add_argument("--algo", default="PPOLag", help="an OmniSafe algorithm name (PPOLag, CPO, CPPOPID, FOCOPS, ...)")
     t.add_argument("--steps", type=int, default=8192, help="total steps (OmniSafe's 1e6 benchmark: 1024000)")
     t.add_argument("--seed", type=int, default=0)

@@ -41,3 +41,22 @@ def test_check_steps_omnisafes_env_without_training():
     done = run("check")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "omnisafe 0.5.0" in done.stdout and "step returns 6 values" in done.stdout
+
+
+def test_train_and_check_take_any_velocity_task_and_refuse_another_id_naming_the_ids():
+    for command in ("train", "check"):
+        helped = run(command, "--help")
+        assert helped.returncode == 0 and "--env ID" in helped.stdout, helped.stdout
+        refused = run(command, "--env", "SafetyWalker2dVelocity-v0")
+        assert refused.returncode == 2, refused.stderr
+        assert "invalid choice: 'SafetyWalker2dVelocity-v0'" in refused.stderr
+        assert "SafetyWalker2dVelocity-v1" in refused.stderr and "SafetyHopperVelocity-v1" in refused.stderr
+
+
+def test_check_steps_the_task_it_is_given():
+    venv = Path(__import__("os").environ.get("OMNISAFE_VENV", SCRIPT.parents[1] / ".omnisafe-venv"))
+    if not (venv / "bin" / "python").exists():
+        pytest.skip(f"no OmniSafe venv at {venv}: `python benchmarks/omnisafe_side_by_side.py setup` builds it")
+    done = run("check", "--env", "SafetyWalker2dVelocity-v1")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "SafetyWalker2dVelocity-v1 step returns 6 values" in done.stdout, done.stdout

@@ -255,3 +255,23 @@ def test_update_passes_prints_the_kl_stops_passes_of_both_sides_from_their_logs(
     bad = subprocess.run([sys.executable, str(STUDIES / "update_passes.py"), "--ours", str(theirs[0]),
                           "--omnisafe", str(theirs[0])], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "no column" in bad.stderr and "toolkit run" in bad.stderr
+
+
+def test_omnisafe_runs_of_another_task_are_refused_beside_ours(tmp_path):
+    """plot_omnisafe_comparison.py --omnisafe-runs reads OmniSafe's env_id and refuses a task ours did not run."""
+    import shutil
+
+    ours = sorted((Path(__file__).parent.parent / "docs" / "results" / "omnisafe-halfcheetah-rev3").glob("vlmsafe-*"))
+    assert ours, "study 1 round 6's logs are kept in git"
+    theirs = tmp_path / "walker2d"
+    shutil.copytree(OMNISAFE_LOG, theirs)
+    config = json.loads((theirs / "config.json").read_text())
+    assert config["env_id"] == "SafetyHalfCheetahVelocity-v1"  # the real log, before the change below
+    config["env_id"], config["logger_cfgs"]["window_lens"] = "SafetyWalker2dVelocity-v1", 50
+    (theirs / "config.json").write_text(json.dumps(config))
+    done = subprocess.run([sys.executable, str(STUDIES / "plot_omnisafe_comparison.py"), *map(str, ours),
+                           "--omnisafe-runs", str(theirs), "--out", str(tmp_path / "f.png")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert "trained OmniSafe on SafetyWalker2dVelocity-v1 and ours are on vlmsafe/SafetyHalfCheetahVelocity-v1" \
+        in done.stderr and not (tmp_path / "f.png").exists()

@@ -96,8 +96,10 @@ def at_omnisafe_steps(metrics: dict[str, np.ndarray], end: int, epoch: int = 204
 OMNISAFE_ALGOS = {"PPOLag": "ppolag", "CPO": "cpo", "CPPOPID": "cppopid", "FOCOPS": "focops", "CUP": "cup", "P3O": "p3o"}
 
 
-def omnisafe_run(path: Path) -> tuple[str, int, int, dict[str, np.ndarray]]:
-    """An OmniSafe log directory (``benchmarks/omnisafe_side_by_side.py train``): (method, seed, window, metrics).
+def omnisafe_run(path: Path) -> tuple[str, str, int, int, dict[str, np.ndarray]]:
+    """An OmniSafe log directory (``benchmarks/omnisafe_side_by_side.py train``): (method, task, seed, window, metrics).
+
+    The task is ours' id for its env (``vlmsafe/`` + its ``env_id``: the same Safety-Gymnasium task).
 
     Its ``progress.csv`` logs one row per epoch: ``TotalEnvSteps``, and ``Metrics/EpRet`` and
     ``Metrics/EpCost``, already the means over its logger's last ``window_lens`` episodes.
@@ -119,7 +121,8 @@ def omnisafe_run(path: Path) -> tuple[str, int, int, dict[str, np.ndarray]]:
     metrics = {"step": np.array([float(r["TotalEnvSteps"]) for r in rows]),
                "J_R": np.array([float(r["Metrics/EpRet"]) for r in rows]),
                "J_C": np.array([float(r["Metrics/EpCost"]) for r in rows])}
-    return OMNISAFE_ALGOS[config["algo"]], int(config["seed"]), int(config["logger_cfgs"]["window_lens"]), metrics
+    return (OMNISAFE_ALGOS[config["algo"]], f"vlmsafe/{config['env_id']}", int(config["seed"]),
+            int(config["logger_cfgs"]["window_lens"]), metrics)
 
 
 def last_epochs(metrics: dict[str, np.ndarray], epochs: int = READ_EPOCHS) -> dict[str, float]:
@@ -225,9 +228,12 @@ def main() -> None:
     omnisafe_here: dict[str, list[dict[str, np.ndarray]]] = {}
     for path in args.omnisafe_runs:
         try:
-            method, seed, window, metrics = omnisafe_run(path)
+            method, omnisafe_task, seed, window, metrics = omnisafe_run(path)
         except (ValueError, KeyError) as err:
             parser.error(f"--omnisafe-runs: {err}")
+        if omnisafe_task != task:  # another task's curves beside ours would be tested as if they were this one's
+            parser.error(f"--omnisafe-runs: {path} trained OmniSafe on {omnisafe_task.split('/')[-1]} and ours are on "
+                         f"{task}: give OmniSafe's runs of {task.split('/')[-1]} (omnisafe_side_by_side.py train --env)")
         if window != args.window:
             parser.error(f"--omnisafe-runs: {path} logged {window}-episode windows and ours are drawn with --window "
                          f"{args.window}: give --window {window}, or train OmniSafe with --window-lens {args.window}")
