@@ -275,3 +275,32 @@ def test_omnisafe_runs_of_another_task_are_refused_beside_ours(tmp_path):
     assert done.returncode == 2, done.stderr
     assert "trained OmniSafe on SafetyWalker2dVelocity-v1 and ours are on vlmsafe/SafetyHalfCheetahVelocity-v1" \
         in done.stderr and not (tmp_path / "f.png").exists()
+
+
+def test_a_run_still_training_is_drawn_but_left_out_of_the_means_and_tests(tmp_path):
+    """plot_omnisafe_comparison.py beside a sweep in progress: a shorter run's last point is not the others'."""
+    import csv
+    import shutil
+
+    logs = Path(__file__).parent.parent / "docs" / "results"
+    finished = logs / "omnisafe-halfcheetah-rev3" / "vlmsafe-SafetyHalfCheetahVelocity-v1__ppolag__seed0"
+    runs = [tmp_path / "rev3" / f"vlmsafe-SafetyHalfCheetahVelocity-v1__ppolag__seed{s}" for s in (0, 1, 2)]
+    for run in runs:
+        shutil.copytree(finished, run)
+    with open(finished / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(runs[2] / "episodes.csv", "w", newline="") as f:  # seed 2 stopped at ~100 episodes
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows[:100])
+    done = subprocess.run([sys.executable, str(STUDIES / "plot_omnisafe_comparison.py"), *map(str, runs),
+                           "--omnisafe-runs", *map(str, sorted((logs / "omnisafe-itself").glob("PPOLag-*"))),
+                           "--out", str(tmp_path / "f.png")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "ppolag: 1 run(s) end before 1,024,000 steps (still training or stopped)" in done.stdout, done.stdout
+    (summary,) = [line for line in done.stdout.splitlines() if line.startswith("ppolag (n=")]
+    assert summary.startswith("ppolag (n=2): "), summary  # the two whole runs, the same values: sd 0
+    assert "± 0.0" in summary
+    (here,) = [line for line in done.stdout.splitlines() if line.startswith("| ppolag | J_R | 2 / 3 |")]
+    (published,) = [line for line in done.stdout.splitlines() if line.startswith("| ppolag | J_R | 2 |")]
+    assert here and published and (tmp_path / "f.png").stat().st_size > 10_000

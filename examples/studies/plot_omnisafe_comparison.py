@@ -240,8 +240,14 @@ def main() -> None:
         omnisafe_here.setdefault(method, []).append(metrics)
         print(f"{path} (OmniSafe {method}, seed {seed}): at {int(metrics['step'][-1])} steps J_R "
               f"{metrics['J_R'][-1]:.0f}, J_C {metrics['J_C'][-1]:.1f} (last {window} episodes)")
-    for (method, folder), runs in sorted(by_method.items()):
+    for (method, folder), all_runs in sorted(by_method.items()):
         name = f"{method} ({folder})" if folder else method
+        # A run still training (or stopped) ends earlier: its last point is not the others' and stays out of the mean.
+        longest = max(float(m["step"][-1]) for m in all_runs)
+        runs = [m for m in all_runs if float(m["step"][-1]) == longest]
+        if len(runs) < len(all_runs):
+            print(f"{name}: {len(all_runs) - len(runs)} run(s) end before {longest:,.0f} steps (still training or "
+                  f"stopped): drawn, not in the mean below")
         ends = {k: np.array([m[k][-1] for m in runs]) for k in ("J_R", "J_C")}
         spread = {k: f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}" for k, v in ends.items()}
         within = int(np.sum(ends["J_C"] <= 25.0))
@@ -254,17 +260,20 @@ def main() -> None:
               f"within {MARGINS['J_C'][1]:g}; alpha 0.05):")
         print("\n".join(equivalence_rows(at_reference, references)))
     if omnisafe_here and args.window:
-        ours_final = {m: [last_epochs(x) for x in runs] for (m, folder), runs in by_method.items() if not folder}
-        # Only OmniSafe runs that reached our runs' last step are compared (a stopped one is drawn, not tested).
+        # Only runs, ours or OmniSafe's, that reached our longest run's last step are compared (a stopped one, or
+        # one still training, is drawn, not tested).
         ours_end = max((float(x["step"][-1]) for (_, folder), runs in by_method.items() if not folder for x in runs),
                        default=0.0)
+        ours_final = {m: [last_epochs(x) for x in runs if float(x["step"][-1]) >= ours_end - 2048]
+                      for (m, folder), runs in by_method.items() if not folder}
         complete = {m: [last_epochs(x) for x in v if float(x["step"][-1]) >= ours_end - 2048] for m, v in omnisafe_here.items()}
         stopped = sum(len(v) for v in omnisafe_here.values()) - sum(len(v) for v in complete.values())
         print(f"\nAgainst OmniSafe run on this machine (each run's last {READ_EPOCHS} epochs; TOST with the declared "
               f"margins, J_R's 20% of OmniSafe's mean here)"
               + (f"; {stopped} OmniSafe run(s) that stopped before {ours_end:,.0f} steps drawn, not tested" if stopped
                  else "") + ":")
-        print("\n".join(equivalence_rows_here(ours_final, {m: v for m, v in complete.items() if v})))
+        print("\n".join(equivalence_rows_here({m: v for m, v in ours_final.items() if v},
+                                               {m: v for m, v in complete.items() if v})))
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     shown: set[str] = set()
