@@ -57,6 +57,22 @@ def test_the_halfcheetah_logs_in_git_are_finished_trials_of_its_sweep_file():
         check_finished_trial(logs / ppolag.name, ppolag.train_config)
 
 
+@pytest.mark.parametrize("name, folder", [("omnisafe_halfcheetah_rev3.yaml", "omnisafe-halfcheetah-rev3"),
+                                          ("omnisafe_first_order.yaml", "omnisafe-first-order"),
+                                          ("omnisafe_walker2d.yaml", "omnisafe-walker2d")])
+def test_the_revision_3_logs_in_git_are_finished_trials_of_their_sweep_files(name, folder):
+    """A sweep into a copy of the logs (docs/results.md says how) skips them and runs only the rest."""
+    from vlmsafe_wrappers.runner.sweep.results import check_finished_trial
+
+    logs = Path(__file__).parent.parent / "docs" / "results" / folder
+    trials = {t.name: t for t in SweepConfig.load(STUDIES / name).trials()}
+    kept = sorted(p.name for p in logs.iterdir() if p.is_dir())
+    assert kept and set(kept) <= set(trials), sorted(set(kept) - set(trials))
+    for run in kept:
+        check_finished_trial(logs / run, trials[run].train_config)
+        assert json.loads((logs / run / "config.json").read_text())["preset_revision"] == 3
+
+
 def test_the_omnisafe_study_runs_omnisafes_1e6_benchmark():
     # OmniSafe benchmarks/on-policy/README.md: the 1e6 runs override steps_per_epoch to 2048 and total
     # steps to 2048 x 500 = 1,024,000; seeds 0, 5, 10, 15, 20; cost limit 25.
