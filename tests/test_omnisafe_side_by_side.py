@@ -60,3 +60,16 @@ def test_check_steps_the_task_it_is_given():
     done = run("check", "--env", "SafetyWalker2dVelocity-v1")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "SafetyWalker2dVelocity-v1 step returns 6 values" in done.stdout, done.stdout
+
+
+def test_its_velocity_ids_are_the_tasks_ours_mirrors():
+    """VELOCITY_IDS is written out (the script runs without importing MuJoCo); it must not drift from ours."""
+    import importlib.util
+
+    pytest.importorskip("mujoco")
+    from vlmsafe_wrappers.envs.safety_velocity import VELOCITY_TASKS
+
+    spec = importlib.util.spec_from_file_location("omnisafe_side_by_side", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.VELOCITY_IDS == tuple(VELOCITY_TASKS)
